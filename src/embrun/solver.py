@@ -1,0 +1,141 @@
+"""The Solver interface every method plugs into, and the phase timer.
+
+A solver owns the state arrays of one method and advances them. It never prints
+and never writes files: the driver (:mod:`embrun.simulation`) does the time loop,
+output, checkpoints and guards.
+
+Particle state: every particle solver reports its particles through
+:meth:`Solver.state` as a dict of NumPy arrays, one row per particle, ordered by
+the stable particle ``id``. Solvers that mix particles of different masses
+(e.g. the hybrid band's light band particles and heavy fictitious particles)
+report per-particle ``mass`` and ``kind`` (see :class:`ParticleKind`).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from enum import IntEnum
+
+import numpy as np
+import warp as wp
+
+from embrun.scene import Scene
+
+
+class ParticleKind(IntEnum):
+    FLUID = 0
+    FICTITIOUS = 1
+    SPLASH = 2
+
+
+class SolverError(RuntimeError):
+    """A solver cannot go on (e.g. a setup that produces no particles)."""
+
+
+class PhaseTimer:
+    """Wall time per named phase. On CUDA it synchronises at phase ends so times are real."""
+
+    def __init__(self, device: str = "cpu", synchronize: bool = True) -> None:
+        self.device = device
+        self.sync = synchronize and device != "cpu"
+        self.totals: dict[str, float] = defaultdict(float)
+        self.counts: dict[str, int] = defaultdict(int)
+
+    @contextmanager
+    def phase(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self.sync:
+                wp.synchronize_device(self.device)
+            self.totals[name] += time.perf_counter() - t0
+            self.counts[name] += 1
+
+    def reset(self) -> None:
+        self.totals.clear()
+        self.counts.clear()
+
+
+class Solver(ABC):
+    """One simulation method. Construct with the scene, a Warp device and a PhaseTimer."""
+
+    #: registered name, as in ``solver.type`` of the scene
+    name: str = ""
+
+    def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
+        self.scene = scene
+        self.device = device
+        self.timer = timer or PhaseTimer(device)
+        #: statistics of the last step, e.g. {"pressure_iterations": 4, "density_error": 3e-4}
+        self.step_stats: dict[str, float] = {}
+
+    # -- time stepping ---------------------------------------------------------
+    @abstractmethod
+    def step(self, dt: float) -> None:
+        """Advance the state by ``dt`` seconds and fill :attr:`step_stats`."""
+
+    @abstractmethod
+    def max_stable_dt(self) -> float:
+        """The largest time step the method allows now (CFL and max_dt)."""
+
+    @property
+    @abstractmethod
+    def blowup_distance(self) -> float:
+        """Displacement in one step (m) above which the step is taken as broken."""
+
+    @property
+    @abstractmethod
+    def particle_radius(self) -> float:
+        """Radius of one output particle (m), written to the Sequence metadata."""
+
+    # -- state -----------------------------------------------------------------
+    @abstractmethod
+    def num_particles(self) -> int: ...
+
+    @abstractmethod
+    def max_speed(self) -> float:
+        """Largest particle speed (m/s); NaN if the state holds NaN."""
+
+    @abstractmethod
+    def state(self) -> dict[str, np.ndarray]:
+        """Output attributes (at least position, velocity, id), ordered by id."""
+
+    @abstractmethod
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The full solver state (internal order included), enough to resume bitwise."""
+
+    @abstractmethod
+    def restore(self, data: dict[str, np.ndarray]) -> None:
+        """Load a state written by :meth:`checkpoint`."""
+
+    def kinetic_energy(self) -> float:
+        s = self.state()
+        v = s["velocity"].astype(np.float64)
+        m = s["mass"].astype(np.float64) if "mass" in s else np.ones(len(v))
+        return float(0.5 * np.sum(m * np.einsum("ij,ij->i", v, v)))
+
+
+_REGISTRY: dict[str, type[Solver]] = {}
+
+
+def register(cls: type[Solver]) -> type[Solver]:
+    """Class decorator: make a solver available under ``cls.name``."""
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def solver_class(name: str) -> type[Solver]:
+    import embrun.solvers  # noqa: F401  (imports register every built-in solver)
+
+    if name not in _REGISTRY:
+        raise SolverError(f"unknown solver '{name}'; available: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
+
+
+def make_solver(scene: Scene, device: str, timer: PhaseTimer | None = None) -> Solver:
+    return solver_class(scene.solver.type)(scene, device, timer)
