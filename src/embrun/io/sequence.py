@@ -1,0 +1,244 @@
+"""Sequences on disk: a folder of frames plus one metadata file.
+
+Layout::
+
+    OUT/
+      sequence.json                 metadata: format version, scene, solver, fps, particle radius, ...
+      frames/frame_00000.npz        one file per frame: time, step, per-particle attributes,
+                                    and the per-step diagnostics of the steps that led to it
+      checkpoints/state_00010.npz   full solver state at a frame (for --resume)
+      summary.json                  timing statistics of the last run
+
+Frames and checkpoints are written atomically (temporary name, then rename), so a
+killed run never leaves a partial frame. Post-processors and the learner read and
+write Sequences and nothing else.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from embrun.io.atomic import atomic_path, write_json_atomic
+
+FORMAT = "embrun-sequence"
+FORMAT_VERSION = 1
+META_FILE = "sequence.json"
+FRAMES_DIR = "frames"
+CHECKPOINTS_DIR = "checkpoints"
+STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
+
+
+class SequenceError(ValueError):
+    """A Sequence folder that cannot be read: missing metadata, missing or corrupt frame."""
+
+
+def frame_name(index: int) -> str:
+    return f"frame_{index:05d}.npz"
+
+
+def checkpoint_name(index: int) -> str:
+    return f"state_{index:05d}.npz"
+
+
+def _index_of(p: Path) -> int | None:
+    try:
+        return int(p.stem.split("_")[-1])
+    except ValueError:
+        return None
+
+
+@dataclass
+class Frame:
+    """One frame: time and per-particle attributes (``position`` is (N, 3) float32)."""
+
+    index: int
+    time: float
+    attributes: dict[str, np.ndarray]
+    steps: dict[str, np.ndarray] = field(default_factory=dict)
+    step: int = 0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.attributes[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.attributes
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.attributes["position"]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.attributes["velocity"]
+
+    @property
+    def density(self) -> np.ndarray:
+        return self.attributes["density"]
+
+    def __len__(self) -> int:
+        return len(self.attributes["position"])
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, Any]) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise SequenceError(f"{what} '{path}' is missing")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise SequenceError(f"{what} '{path}' is corrupt: {e}") from None
+
+
+def write_frame(root: Path, frame: Frame) -> Path:
+    arrays: dict[str, Any] = {"time": np.float64(frame.time), "step": np.int64(frame.step)}
+    for k, v in frame.attributes.items():
+        arrays[k] = v
+    for k, v in frame.steps.items():
+        arrays[STEP_PREFIX + k] = v
+    path = root / FRAMES_DIR / frame_name(frame.index)
+    save_npz_atomic(path, arrays)
+    return path
+
+
+def read_frame_file(path: Path, index: int) -> Frame:
+    data = load_npz(path, f"frame {index}")
+    if "time" not in data or "position" not in data:
+        raise SequenceError(f"frame {index} '{path}' is corrupt: no time or position")
+    pos = data["position"]
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise SequenceError(f"frame {index} '{path}' is corrupt: position has shape {pos.shape}")
+    steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
+    attrs = {k: v for k, v in data.items() if k not in ("time", "step") and not k.startswith(STEP_PREFIX)}
+    return Frame(index=index, time=float(data["time"]), attributes=attrs, steps=steps,
+                 step=int(data.get("step", 0)))
+
+
+class Sequence:
+    """A Sequence folder. ``len()`` counts its frames; ``seq[i]`` loads frame ``i``."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        meta_path = self.path / META_FILE
+        if not meta_path.is_file():
+            raise SequenceError(f"'{self.path}' is not an embrun Sequence (no {META_FILE})")
+        try:
+            self.meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise SequenceError(f"'{meta_path}' is corrupt: {e}") from None
+        if self.meta.get("format") != FORMAT:
+            raise SequenceError(f"'{meta_path}' is not embrun Sequence metadata")
+        self._indices = self._scan()
+
+    def _scan(self) -> list[int]:
+        folder = self.path / FRAMES_DIR
+        found = sorted(i for p in folder.glob("frame_*.npz") if (i := _index_of(p)) is not None)
+        # A gap in the middle is a missing frame: keep its index so that reading it names it.
+        return list(range(found[-1] + 1)) if found else []
+
+    def refresh(self) -> None:
+        self._indices = self._scan()
+
+    def __len__(self) -> int:
+        return len(self._indices)
+
+    def frame_path(self, index: int) -> Path:
+        return self.path / FRAMES_DIR / frame_name(index)
+
+    def __getitem__(self, index: int) -> Frame:
+        n = len(self)
+        if index < 0:
+            index += n
+        if not 0 <= index < n:
+            raise IndexError(f"frame {index} out of range (sequence has {n} frames)")
+        return read_frame_file(self.frame_path(index), index)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    # metadata shortcuts
+    @property
+    def fps(self) -> float:
+        return float(self.meta["fps"])
+
+    @property
+    def particle_radius(self) -> float:
+        return float(self.meta["particle_radius"])
+
+    @property
+    def solver(self) -> str:
+        return str(self.meta["solver"])
+
+    @property
+    def scene(self) -> dict[str, Any]:
+        return self.meta["scene"]
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.meta["domain"]
+        return np.asarray(d["min"], dtype=np.float64), np.asarray(d["max"], dtype=np.float64)
+
+    def times(self) -> np.ndarray:
+        return np.array([self[i].time for i in range(len(self))])
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """Per-step statistics over the whole run (time, dt, iterations, errors, ...),
+        plus per-frame ``frame_time`` and ``kinetic_energy``."""
+        steps: dict[str, list[np.ndarray]] = {}
+        frame_time, energy = [], []
+        for fr in self:
+            for k, v in fr.steps.items():
+                steps.setdefault(k, []).append(np.atleast_1d(v))
+            frame_time.append(fr.time)
+            if "velocity" in fr:
+                v = fr.velocity.astype(np.float64)
+                m = fr["mass"].astype(np.float64) if "mass" in fr else np.full(len(v), 1.0)
+                energy.append(0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v))))
+        out = {k: np.concatenate(v) for k, v in steps.items()}
+        out["frame_time"] = np.asarray(frame_time)
+        if energy:
+            out["kinetic_energy"] = np.asarray(energy)
+        return out
+
+    # checkpoints
+    def checkpoint_indices(self) -> list[int]:
+        folder = self.path / CHECKPOINTS_DIR
+        return sorted(i for p in folder.glob("state_*.npz") if (i := _index_of(p)) is not None)
+
+    def read_checkpoint(self, index: int) -> dict[str, np.ndarray]:
+        return load_npz(self.path / CHECKPOINTS_DIR / checkpoint_name(index), f"checkpoint {index}")
+
+
+def read_sequence(path: str | Path) -> Sequence:
+    """Open a Sequence folder written by embrun."""
+    return Sequence(path)
+
+
+def create_sequence(path: str | Path, meta: dict[str, Any]) -> Sequence:
+    """Write the metadata of a new Sequence (the folder may already hold nothing of ours)."""
+    root = Path(path)
+    (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
+    full = {"format": FORMAT, "version": FORMAT_VERSION, **meta}
+    write_json_atomic(root / META_FILE, full)
+    return Sequence(root)
+
+
+def write_checkpoint(root: Path, index: int, arrays: dict[str, Any]) -> None:
+    save_npz_atomic(root / CHECKPOINTS_DIR / checkpoint_name(index), arrays)
+
+
+def is_sequence(path: str | Path) -> bool:
+    return (Path(path) / META_FILE).is_file()

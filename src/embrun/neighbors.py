@@ -1,0 +1,223 @@
+"""Uniform cell grid for neighbour search, with particles sorted by cell in Z-order.
+
+Shared by the SPH and FLIP solvers. The grid covers the box ``lo..hi`` with cubic
+cells of ``cell_size`` (the kernel support, so all neighbours of a particle lie in
+the 27 cells around its own). Positions outside the box are clamped into the
+border cells, so every particle belongs to exactly one cell.
+
+``build(positions, n)`` sorts the particles by a Morton (Z-order) key of their
+cell with ``wp.utils.radix_sort_pairs`` (stable, so deterministic), then fills
+
+- ``order``: sorted slot k -> original particle index (int32),
+- ``cell_start[c]`` / ``cell_end[c]``: the half-open range of sorted slots of the
+  particles in dense cell ``c = ix + nx * (iy + ny * iz)`` (empty cells: 0, 0).
+
+``reorder(a, b, ...)`` permutes arrays in place into sorted order; afterwards
+particle k of those arrays is the one in sorted slot k, so a kernel loops the
+neighbours of a cell as ``for k in range(grid.cell_start[c], grid.cell_end[c])``.
+
+In kernels, take a :class:`GridInfo` (``CellGrid.info``) and use
+:func:`cell_coord` / :func:`cell_index`::
+
+    c = cell_coord(x, grid)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cc = c + wp.vec3i(dx, dy, dz)
+                if cell_inside(cc, grid):
+                    ci = cell_index(cc, grid)
+                    for k in range(grid.cell_start[ci], grid.cell_end[ci]):
+                        ...
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+
+#: Morton keys use 10 bits per axis; larger grids sort by the dense cell index instead
+_MORTON_MAX_DIM = 1024
+
+
+@wp.struct
+class GridInfo:
+    origin: wp.vec3
+    inv_cell_size: float
+    dims: wp.vec3i
+    cell_start: wp.array(dtype=wp.int32)
+    cell_end: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def cell_coord(p: wp.vec3, grid: GridInfo) -> wp.vec3i:
+    """Integer cell of point ``p``, clamped into the grid."""
+    q = (p - grid.origin) * grid.inv_cell_size
+    ix = wp.clamp(int(wp.floor(q[0])), 0, grid.dims[0] - 1)
+    iy = wp.clamp(int(wp.floor(q[1])), 0, grid.dims[1] - 1)
+    iz = wp.clamp(int(wp.floor(q[2])), 0, grid.dims[2] - 1)
+    return wp.vec3i(ix, iy, iz)
+
+
+@wp.func
+def cell_inside(c: wp.vec3i, grid: GridInfo) -> bool:
+    return (
+        c[0] >= 0
+        and c[1] >= 0
+        and c[2] >= 0
+        and c[0] < grid.dims[0]
+        and c[1] < grid.dims[1]
+        and c[2] < grid.dims[2]
+    )
+
+
+@wp.func
+def cell_index(c: wp.vec3i, grid: GridInfo) -> int:
+    """Dense linear cell index ``ix + nx * (iy + ny * iz)``."""
+    return c[0] + grid.dims[0] * (c[1] + grid.dims[1] * c[2])
+
+
+@wp.func
+def _spread_bits(v: int) -> int:
+    # insert two zero bits between each of the 10 low bits (Morton encoding)
+    x = v & 0x3FF
+    x = (x | (x << 16)) & 0x030000FF
+    x = (x | (x << 8)) & 0x0300F00F
+    x = (x | (x << 4)) & 0x030C30C3
+    x = (x | (x << 2)) & 0x09249249
+    return x
+
+
+@wp.func
+def morton_key(c: wp.vec3i) -> int:
+    return _spread_bits(c[0]) | (_spread_bits(c[1]) << 1) | (_spread_bits(c[2]) << 2)
+
+
+@wp.kernel
+def _cell_keys(
+    start: int,
+    positions: wp.array(dtype=wp.vec3),
+    grid: GridInfo,
+    use_morton: int,
+    keys: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.int32),
+    cell_of: wp.array(dtype=wp.int32),
+):
+    i = wp.tid() + start
+    c = cell_coord(positions[i], grid)
+    lin = cell_index(c, grid)
+    cell_of[i] = lin
+    if use_morton != 0:
+        keys[i] = morton_key(c)
+    else:
+        keys[i] = lin
+    values[i] = i
+
+
+@wp.kernel
+def _cell_ranges(
+    start: int,
+    n: int,
+    order: wp.array(dtype=wp.int32),
+    cell_of: wp.array(dtype=wp.int32),
+    cell_start: wp.array(dtype=wp.int32),
+    cell_end: wp.array(dtype=wp.int32),
+):
+    # each cell's first and last slot are written by exactly one thread (gather-safe)
+    k = wp.tid() + start
+    c = cell_of[order[k]]
+    if k == 0:
+        cell_start[c] = k
+    elif cell_of[order[k - 1]] != c:
+        cell_start[c] = k
+    if k == n - 1:
+        cell_end[c] = k + 1
+    elif cell_of[order[k + 1]] != c:
+        cell_end[c] = k + 1
+
+
+@wp.kernel
+def _gather(
+    start: int,
+    order: wp.array(dtype=wp.int32),
+    src: wp.array(dtype=Any),
+    dst: wp.array(dtype=Any),
+):
+    k = wp.tid() + start
+    dst[k] = src[order[k]]
+
+
+class CellGrid:
+    """Cell grid over ``lo..hi`` for up to ``capacity`` particles (see module docs)."""
+
+    def __init__(
+        self,
+        lo: Any,
+        hi: Any,
+        cell_size: float,
+        capacity: int,
+        device: str = "cpu",
+    ) -> None:
+        lo_a = np.asarray(lo, dtype=np.float64)
+        hi_a = np.asarray(hi, dtype=np.float64)
+        if cell_size <= 0 or np.any(hi_a <= lo_a):
+            raise ValueError(f"CellGrid needs hi > lo and cell_size > 0 (got {lo}, {hi}, {cell_size})")
+        self.device = device
+        self.cell_size = float(cell_size)
+        self.origin = tuple(float(v) for v in lo_a)
+        self.dims = tuple(int(max(1, np.ceil((h - l) / cell_size))) for l, h in zip(lo_a, hi_a, strict=True))
+        self.num_cells = self.dims[0] * self.dims[1] * self.dims[2]
+        self.capacity = int(capacity)
+        self.use_morton = int(max(self.dims) <= _MORTON_MAX_DIM)
+        cap = max(1, self.capacity)
+        self.keys = wp.zeros(2 * cap, dtype=wp.int32, device=device)
+        self.values = wp.zeros(2 * cap, dtype=wp.int32, device=device)
+        self.cell_of = wp.zeros(cap, dtype=wp.int32, device=device)
+        self.cell_start = wp.zeros(self.num_cells, dtype=wp.int32, device=device)
+        self.cell_end = wp.zeros(self.num_cells, dtype=wp.int32, device=device)
+        #: sorted slot -> original particle index (valid for the first ``n`` entries)
+        self.order = self.values[:cap]
+        self.n = 0
+        self._scratch: dict[tuple[Any, int], wp.array] = {}
+        info = GridInfo()
+        info.origin = wp.vec3(*self.origin)
+        info.inv_cell_size = 1.0 / self.cell_size
+        info.dims = wp.vec3i(*self.dims)
+        info.cell_start = self.cell_start
+        info.cell_end = self.cell_end
+        #: pass this to kernels that loop over neighbour cells
+        self.info = info
+
+    def build(self, positions: wp.array, n: int) -> None:
+        """Sort particles ``0..n-1`` by cell and fill order, cell_start, cell_end."""
+        if n > self.capacity:
+            raise ValueError(f"CellGrid capacity {self.capacity} is smaller than {n} particles")
+        self.n = n
+        self.cell_start.zero_()
+        self.cell_end.zero_()
+        if n == 0:
+            return
+        launch_gather(
+            _cell_keys,
+            n,
+            [positions, self.info, self.use_morton, self.keys, self.values, self.cell_of],
+            self.device,
+        )
+        wp.utils.radix_sort_pairs(self.keys, self.values, n)
+        launch_gather(
+            _cell_ranges, n, [n, self.order, self.cell_of, self.cell_start, self.cell_end], self.device
+        )
+
+    def reorder(self, *arrays: wp.array) -> None:
+        """Permute each array (first ``n`` entries) in place into sorted order."""
+        for a in arrays:
+            key = (a.dtype, a.shape[0])
+            tmp = self._scratch.get(key)
+            if tmp is None:
+                tmp = wp.empty_like(a)
+                self._scratch[key] = tmp
+            launch_gather(_gather, self.n, [self.order, a, tmp], self.device)
+            wp.copy(a, tmp, count=self.n)

@@ -1,0 +1,346 @@
+"""The simulation driver: the one time loop for every solver.
+
+It owns the CFL time step, frame boundaries, output, checkpoints and resume, the
+progress bar, timing statistics, and the NaN and blow-up guards. Solvers only
+advance their state (see :mod:`embrun.solver`).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from embrun import __version__
+from embrun.backend import resolve_device
+from embrun.io.atomic import write_json_atomic
+from embrun.io.sequence import (
+    CHECKPOINTS_DIR,
+    FRAMES_DIR,
+    META_FILE,
+    Frame,
+    Sequence,
+    SequenceError,
+    create_sequence,
+    is_sequence,
+    write_checkpoint,
+    write_frame,
+)
+from embrun.scene import Scene, SceneError, scene_from_dict
+from embrun.solver import PhaseTimer, Solver, make_solver
+
+_DRIVER_KEYS = ("__time", "__step", "__frame")
+
+
+class OutputExistsError(ValueError):
+    """The output folder holds a run already and neither force nor resume was given."""
+
+
+class BlowUpError(RuntimeError):
+    """The simulation produced NaN or particles faster than the time step allows."""
+
+
+@dataclass
+class RunSummary:
+    """What a run did: counts, times per phase and solver statistics."""
+
+    output: str
+    solver: str
+    device: str
+    particles: int
+    frames_written: int
+    steps: int
+    simulated_time: float
+    wall_time: float
+    mean_dt: float
+    phase_times: dict[str, float] = field(default_factory=dict)
+    step_means: dict[str, float] = field(default_factory=dict)
+    resumed_from_frame: int | None = None
+
+    @property
+    def wall_per_simulated_second(self) -> float:
+        return self.wall_time / self.simulated_time if self.simulated_time > 0 else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["wall_per_simulated_second"] = self.wall_per_simulated_second
+        return d
+
+
+def _frame_dt_split(t: float, t_next: float, dt: float) -> float:
+    """Clamp dt to land exactly on the next frame time without a sliver of a last step."""
+    remaining = t_next - t
+    if dt >= remaining:
+        return remaining
+    if 2.0 * dt > remaining:
+        return 0.5 * remaining
+    return dt
+
+
+def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
+    """The scene a resumed run continues: the stored one, with a new end time if given."""
+    stored_scene = scene_from_dict(stored, source="stored scene", check_geometry=False)
+    if scene is None:
+        return stored_scene
+    a = scene.model_dump(mode="json")
+    b = stored_scene.model_dump(mode="json")
+    a["output"].pop("end_time")
+    b["output"].pop("end_time")
+    if a != b:
+        diff = sorted(k for k in a if a[k] != b.get(k))
+        raise SceneError(
+            "--resume: the scene differs from the one this run was started with "
+            f"(sections: {', '.join(diff)}); only output.end_time may change"
+        )
+    return scene
+
+
+class Simulation:
+    """A run of one scene into one Sequence folder."""
+
+    def __init__(
+        self,
+        scene: Scene | None,
+        out_dir: str | Path,
+        device: str = "auto",
+        end_time: float | None = None,
+        resume: bool = False,
+        force: bool = False,
+    ) -> None:
+        self.out = Path(out_dir)
+        self.device = resolve_device(device)
+        self.resume_from: int | None = None
+        self._checkpoint: dict[str, np.ndarray] | None = None
+        exists = self.out.exists() and any(self.out.iterdir())
+        if resume:
+            if not is_sequence(self.out):
+                raise SequenceError(f"--resume: '{self.out}' holds no embrun run to resume")
+            seq = Sequence(self.out)
+            scene = _scene_for_resume(seq.meta["scene"], scene)
+            self.resume_from, self._checkpoint = self._latest_checkpoint(seq)
+        elif exists and not force:
+            raise OutputExistsError(
+                f"output '{self.out}' already exists and is not empty; "
+                "pass --force to replace it or --resume to continue it"
+            )
+        elif exists and force and not is_sequence(self.out):
+            raise OutputExistsError(
+                f"output '{self.out}' is not an embrun run; --force replaces only embrun runs"
+            )
+        if scene is None:
+            raise SceneError("no scene given")
+        if end_time is not None:
+            if not end_time > 0:
+                raise SceneError(f"--end-time must be > 0, got {end_time}")
+            scene = scene.model_copy(update={"output": scene.output.model_copy(update={"end_time": end_time})})
+        self.scene = scene
+        self.force = force and exists and not resume
+        self.timer = PhaseTimer(self.device)
+        # Building the solver validates what the schema cannot (sizes vs. memory, empty fluid).
+        self.solver: Solver = make_solver(scene, self.device, self.timer)
+
+    # ----------------------------------------------------------------- checkpoints
+    @staticmethod
+    def _latest_checkpoint(seq: Sequence) -> tuple[int, dict[str, np.ndarray]]:
+        n_frames = len(seq)
+        for idx in reversed(seq.checkpoint_indices()):
+            if idx >= n_frames:
+                continue
+            try:
+                data = seq.read_checkpoint(idx)
+            except SequenceError:
+                continue  # a corrupt checkpoint: fall back to an earlier one
+            if all(k in data for k in _DRIVER_KEYS):
+                return idx, data
+        raise SequenceError(f"--resume: '{seq.path}' has no usable checkpoint (start it again with --force)")
+
+    def _save_checkpoint(self, frame: int, t: float, step: int) -> None:
+        data = dict(self.solver.checkpoint())
+        data["__time"] = np.float64(t)
+        data["__step"] = np.int64(step)
+        data["__frame"] = np.int64(frame)
+        write_checkpoint(self.out, frame, data)
+
+    # ----------------------------------------------------------------- output
+    def _meta(self) -> dict[str, Any]:
+        s = self.scene
+        return {
+            "embrun_version": __version__,
+            "solver": s.solver.type,
+            "fps": s.output.fps,
+            "particle_radius": self.solver.particle_radius,
+            "domain": {"min": list(s.domain.min), "max": list(s.domain.max)},
+            "up_axis": s.up_axis,
+            "attributes": self._attribute_names(),
+            "device": self.device,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "scene": s.model_dump(mode="json"),
+        }
+
+    def _attribute_names(self) -> list[str]:
+        names = list(dict.fromkeys(["position", "id", *self.scene.output.attributes]))
+        return names
+
+    def _write_frame(self, index: int, t: float, step: int, steps: dict[str, list[float]]) -> None:
+        state = self.solver.state()
+        attrs = {k: state[k] for k in self._attribute_names() if k in state}
+        step_arrays = {k: np.asarray(v, dtype=np.float64) for k, v in steps.items()}
+        write_frame(self.out, Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step))
+
+    def _prepare_output(self) -> None:
+        if self.force:
+            for sub in (FRAMES_DIR, CHECKPOINTS_DIR, "render", "surface", "export"):
+                shutil.rmtree(self.out / sub, ignore_errors=True)
+            for f in (META_FILE, "summary.json"):
+                (self.out / f).unlink(missing_ok=True)
+        if self.resume_from is None:
+            create_sequence(self.out, self._meta())
+
+    # ----------------------------------------------------------------- guards
+    def _check(self, t: float, step: int, dt: float) -> None:
+        vmax = self.solver.max_speed()
+        where = f"at t = {t:.5f} s (step {step}, dt = {dt:.3g} s)"
+        if not math.isfinite(vmax):
+            raise BlowUpError(
+                f"the simulation produced NaN {where}; reduce solver.max_dt or solver.cfl, "
+                "or check the scene for overlapping fluid and obstacles"
+            )
+        if vmax * dt > self.solver.blowup_distance:
+            raise BlowUpError(
+                f"particles moved {vmax * dt:.3g} m in one step {where}, more than the "
+                f"{self.solver.blowup_distance:.3g} m the solver allows; reduce solver.cfl or "
+                "solver.max_dt (WCSPH: raise solver.stiffness)"
+            )
+
+    # ----------------------------------------------------------------- the loop
+    def run(self, progress: bool = False) -> RunSummary:
+        scene, solver = self.scene, self.solver
+        fps, end = scene.output.fps, scene.output.end_time
+        n_frames = int(math.floor(end * fps + 1e-9))  # frames after frame 0
+        every = scene.output.checkpoint_every
+        self._prepare_output()
+
+        if self._checkpoint is not None:
+            solver.restore({k: v for k, v in self._checkpoint.items() if k not in _DRIVER_KEYS})
+            t = float(self._checkpoint["__time"])
+            step = int(self._checkpoint["__step"])
+            frame = int(self._checkpoint["__frame"])
+        else:
+            t, step, frame = 0.0, 0, 0
+            with self.timer.phase("output"):
+                self._write_frame(0, 0.0, 0, {})
+                if every:
+                    self._save_checkpoint(0, 0.0, 0)
+
+        steps_log: dict[str, list[float]] = {}
+        total_dt, run_steps, written = 0.0, 0, 0
+        means: dict[str, float] = {}
+        t_start = t
+        wall0 = time.perf_counter()
+        bar = _ProgressBar(progress, end, n_frames, solver.num_particles(), t)
+        try:
+            while frame < n_frames:
+                t_next = (frame + 1) / fps
+                dt = _frame_dt_split(t, t_next, solver.max_stable_dt())
+                with self.timer.phase("step"):
+                    solver.step(dt)
+                self._check(t, step, dt)
+                t = t_next if t + dt >= t_next - 1e-12 else t + dt
+                step += 1
+                run_steps += 1
+                total_dt += dt
+                steps_log.setdefault("time", []).append(t)
+                steps_log.setdefault("dt", []).append(dt)
+                for k, v in solver.step_stats.items():
+                    steps_log.setdefault(k, []).append(float(v))
+                    means[k] = means.get(k, 0.0) + float(v)
+                if t >= t_next:
+                    frame += 1
+                    with self.timer.phase("output"):
+                        self._write_frame(frame, t, step, steps_log)
+                        if every and frame % every == 0:
+                            self._save_checkpoint(frame, t, step)
+                    written += 1
+                    steps_log = {}
+                bar.update(t, frame, solver.num_particles(), run_steps, time.perf_counter() - wall0)
+        finally:
+            bar.close()
+
+        wall = time.perf_counter() - wall0
+        summary = RunSummary(
+            output=str(self.out),
+            solver=scene.solver.type,
+            device=self.device,
+            particles=solver.num_particles(),
+            frames_written=written,
+            steps=run_steps,
+            simulated_time=t - t_start,
+            wall_time=wall,
+            mean_dt=total_dt / run_steps if run_steps else math.nan,
+            phase_times=dict(self.timer.totals),
+            step_means={k: v / run_steps for k, v in means.items()} if run_steps else {},
+            resumed_from_frame=self.resume_from,
+        )
+        write_json_atomic(self.out / "summary.json", summary.to_dict())
+        return summary
+
+
+class _ProgressBar:
+    """Rich progress: simulated time, frames, particles, steps per second, ETA."""
+
+    def __init__(self, enabled: bool, end: float, n_frames: int, particles: int, t0: float) -> None:
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.progress = Progress(
+            TextColumn("[bold]simulating"),
+            BarColumn(),
+            TextColumn("t {task.completed:.3f}/{task.total:.3f} s"),
+            TextColumn("frame {task.fields[frame]}/{task.fields[frames]}"),
+            TextColumn("{task.fields[particles]:,} particles"),
+            TextColumn("{task.fields[sps]:.1f} steps/s"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            transient=False,
+        )
+        self.task = self.progress.add_task("run", total=end, completed=t0, frame=0, frames=n_frames,
+                                           particles=particles, sps=0.0)
+        self.progress.start()
+        self.last = 0.0
+
+    def update(self, t: float, frame: int, particles: int, steps: int, wall: float) -> None:
+        if not self.enabled or (wall - self.last < 0.2 and frame == 0):
+            return
+        self.last = wall
+        self.progress.update(self.task, completed=t, frame=frame, particles=particles,
+                             sps=steps / wall if wall > 0 else 0.0)
+
+    def close(self) -> None:
+        if self.enabled:
+            self.progress.stop()
+
+
+def simulate(
+    scene: Scene | None,
+    out_dir: str | Path,
+    device: str = "auto",
+    end_time: float | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = False,
+) -> RunSummary:
+    """Run ``scene`` into the Sequence folder ``out_dir`` and return its summary.
+
+    With ``resume`` the run continues from the last checkpoint of ``out_dir``
+    (``scene`` may be None: the stored scene is used).
+    """
+    return Simulation(scene, out_dir, device=device, end_time=end_time, resume=resume,
+                      force=force).run(progress=progress)

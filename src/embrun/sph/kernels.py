@@ -1,0 +1,143 @@
+"""SPH smoothing kernels in 3D, written by their support radius H (W = 0 for r >= H).
+
+Each kernel has a value ``W(r, H)`` and a gradient ``grad W(x_ij, H)`` (with respect to
+x_i, x_ij = x_i - x_j) as ``@wp.func``, selected at run time by an integer id from
+:data:`KERNEL_IDS`, plus a NumPy twin (:func:`w_numpy`, :func:`grad_numpy`) for tests
+and set-up. All are normalised: the integral of W over R^3 is 1.
+
+- cubic spline (Monaghan 1992; Koschier et al. 2019 tutorial Eq. 1.11 with support H = 2h)
+- poly6 and spiky (Mueller et al. 2003)
+- Wendland C2 (Wendland 1995; Dehnen & Aly 2012 normalisation)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+KERNEL_IDS = {"cubic": 0, "poly6": 1, "spiky": 2, "wendland": 3}
+_PI = math.pi
+
+
+@wp.func
+def kernel_w(r: float, H: float, kind: int) -> float:
+    """Kernel value at distance r for support radius H."""
+    if r >= H:
+        return 0.0
+    q = r / H
+    H3 = H * H * H
+    w = float(0.0)
+    if kind == 0:  # cubic spline
+        s = 8.0 / (wp.pi * H3)
+        if q <= 0.5:
+            w = s * (6.0 * q * q * q - 6.0 * q * q + 1.0)
+        else:
+            t = 1.0 - q
+            w = s * 2.0 * t * t * t
+    elif kind == 1:  # poly6
+        d = H * H - r * r
+        w = 315.0 / (64.0 * wp.pi * H3 * H3 * H3) * d * d * d
+    elif kind == 2:  # spiky
+        t = H - r
+        w = 15.0 / (wp.pi * H3 * H3) * t * t * t
+    else:  # Wendland C2
+        t = 1.0 - q
+        w = 21.0 / (2.0 * wp.pi * H3) * t * t * t * t * (1.0 + 4.0 * q)
+    return w
+
+
+@wp.func
+def kernel_dw(r: float, H: float, kind: int) -> float:
+    """Radial derivative dW/dr at distance r (<= 0 inside the support)."""
+    if r >= H:
+        return 0.0
+    q = r / H
+    H3 = H * H * H
+    d = float(0.0)
+    if kind == 0:
+        s = 48.0 / (wp.pi * H3 * H)
+        if q <= 0.5:
+            d = s * q * (3.0 * q - 2.0)
+        else:
+            t = 1.0 - q
+            d = -s * t * t
+    elif kind == 1:
+        e = H * H - r * r
+        d = -945.0 / (32.0 * wp.pi * H3 * H3 * H3) * e * e * r
+    elif kind == 2:
+        t = H - r
+        d = -45.0 / (wp.pi * H3 * H3) * t * t
+    else:
+        t = 1.0 - q
+        d = -210.0 / (wp.pi * H3 * H) * q * t * t * t
+    return d
+
+
+@wp.func
+def kernel_grad(xij: wp.vec3, H: float, kind: int) -> wp.vec3:
+    """Gradient of W(|xij|) with respect to x_i; zero at r = 0 and outside the support."""
+    r = wp.length(xij)
+    if r < 1.0e-9 * H or r >= H:
+        return wp.vec3(0.0)
+    return xij * (kernel_dw(r, H, kind) / r)
+
+
+# ----------------------------------------------------------------------------- NumPy twin
+
+
+def w_numpy(r: np.ndarray, H: float, kernel: str) -> np.ndarray:
+    """NumPy version of :func:`kernel_w` (float64)."""
+    r = np.asarray(r, dtype=np.float64)
+    q = r / H
+    H3 = H**3
+    inside = r < H
+    if kernel == "cubic":
+        t = np.clip(1.0 - q, 0.0, None)
+        w = np.where(q <= 0.5, 6.0 * q**3 - 6.0 * q**2 + 1.0, 2.0 * t**3) * 8.0 / (_PI * H3)
+    elif kernel == "poly6":
+        w = 315.0 / (64.0 * _PI * H3**3) * np.clip(H * H - r * r, 0.0, None) ** 3
+    elif kernel == "spiky":
+        w = 15.0 / (_PI * H3 * H3) * np.clip(H - r, 0.0, None) ** 3
+    elif kernel == "wendland":
+        w = 21.0 / (2.0 * _PI * H3) * np.clip(1.0 - q, 0.0, None) ** 4 * (1.0 + 4.0 * q)
+    else:
+        raise ValueError(f"unknown kernel '{kernel}'; allowed: {', '.join(KERNEL_IDS)}")
+    return np.where(inside, w, 0.0)
+
+
+def dw_numpy(r: np.ndarray, H: float, kernel: str) -> np.ndarray:
+    """NumPy version of :func:`kernel_dw`."""
+    r = np.asarray(r, dtype=np.float64)
+    q = r / H
+    H3 = H**3
+    t = np.clip(1.0 - q, 0.0, None)
+    if kernel == "cubic":
+        d = np.where(q <= 0.5, q * (3.0 * q - 2.0), -(t**2)) * 48.0 / (_PI * H3 * H)
+    elif kernel == "poly6":
+        d = -945.0 / (32.0 * _PI * H3**3) * np.clip(H * H - r * r, 0.0, None) ** 2 * r
+    elif kernel == "spiky":
+        d = -45.0 / (_PI * H3 * H3) * np.clip(H - r, 0.0, None) ** 2
+    elif kernel == "wendland":
+        d = -210.0 / (_PI * H3 * H) * q * t**3
+    else:
+        raise ValueError(f"unknown kernel '{kernel}'; allowed: {', '.join(KERNEL_IDS)}")
+    return np.where(r < H, d, 0.0)
+
+
+def grad_numpy(xij: np.ndarray, H: float, kernel: str) -> np.ndarray:
+    """NumPy version of :func:`kernel_grad` for an (N, 3) array of x_i - x_j."""
+    xij = np.asarray(xij, dtype=np.float64)
+    r = np.linalg.norm(xij, axis=-1)
+    safe = np.where(r > 1e-9 * H, r, 1.0)
+    f = np.where(r > 1e-9 * H, dw_numpy(r, H, kernel) / safe, 0.0)
+    return xij * f[..., None]
+
+
+def lattice_density_sum(spacing: float, H: float, kernel: str) -> float:
+    """Sum of W over a full cubic lattice of the given spacing around one of its nodes."""
+    m = int(math.ceil(H / spacing))
+    g = np.arange(-m, m + 1) * spacing
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    return float(np.sum(w_numpy(np.sqrt(x * x + y * y + z * z), H, kernel)))
