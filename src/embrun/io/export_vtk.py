@@ -104,7 +104,8 @@ def read_vtu_points(path: str | Path) -> dict[str, np.ndarray]:
         a = np.frombuffer(raw[8 : 8 + nbytes], dtype=np.dtype(_NUMPY_TYPES[vtk_t]).newbyteorder("<"))
         if int(comps) > 1:
             a = a.reshape(-1, int(comps))
-        out["position" if name == "Points" else name] = a.copy()
+        if name not in ("connectivity", "offsets", "types"):
+            out["position" if name == "Points" else name] = a.copy()
     if "position" not in out:
         raise SequenceError(f"'{path}' has no Points")
     return out

@@ -1,0 +1,241 @@
+"""Particle sampling of shape volumes (fluid) and surfaces (boundary particles).
+
+``spacing`` is the particle diameter 2r. Volumes are filled with a cubic lattice
+(one particle per spacing^3); surfaces get a single layer of points about
+``spacing`` apart with no hole wider than ``spacing`` (Akinci et al. 2012
+boundary particles: fluid must never leak through).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from embrun.geometry.mesh import GeometryError, TriangleMesh, load_shape_mesh
+from embrun.geometry.sdf import signed_distance
+from embrun.scene import BoxShape, Domain, MeshShape, Scene, SphereShape
+
+_TOL = 1e-4  # relative tolerance (fraction of spacing) for "on the boundary" tests
+
+
+def _check_spacing(spacing: float) -> float:
+    spacing = float(spacing)
+    if not spacing > 0:
+        raise GeometryError(f"sampling spacing must be positive, got {spacing}")
+    return spacing
+
+
+def shape_bounds(shape) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (lo, hi) of a box, sphere, mesh shape or Domain."""
+    if isinstance(shape, MeshShape):
+        return load_shape_mesh(shape).bounds()
+    if isinstance(shape, Domain):
+        return np.asarray(shape.min, dtype=np.float64), np.asarray(shape.max, dtype=np.float64)
+    lo, hi = shape.bounds()
+    return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+
+
+def lattice(lo, hi, spacing: float) -> np.ndarray:
+    """Cubic lattice lo + spacing/2 + k*spacing, round((hi-lo)/spacing) points per axis."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    n = np.maximum(np.round((hi - lo) / spacing).astype(np.int64), 1)
+    axes = [lo[a] + spacing * (0.5 + np.arange(n[a])) for a in range(3)]
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([x.reshape(-1) for x in g], axis=1)
+
+
+def sample_volume(shape, spacing: float, jitter: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Lattice points (N,3) float32 inside a shape, one per spacing^3.
+
+    Boxes get exactly the lattice filling the box. Spheres and meshes get the
+    lattice over their bounds (extended by one point per side, then centred on
+    the shape) whose points have negative signed distance. ``jitter`` moves each
+    point by up to ``jitter * spacing / 2`` per axis (seeded, deterministic).
+    """
+    spacing = _check_spacing(spacing)
+    if isinstance(shape, BoxShape):
+        pts = lattice(shape.min, shape.max, spacing)
+    else:
+        lo, hi = shape_bounds(shape)
+        n = np.ceil((hi - lo) / spacing) + 1
+        c = 0.5 * (lo + hi)
+        pts = lattice(c - 0.5 * n * spacing, c + 0.5 * n * spacing, spacing)
+        pts = pts[signed_distance(shape, pts) < 0.0]
+    if jitter > 0 and len(pts):
+        rng = np.random.default_rng(seed)
+        pts = pts + rng.uniform(-0.5, 0.5, pts.shape) * (jitter * spacing)
+        if isinstance(shape, BoxShape):
+            pts = np.clip(pts, shape.min, shape.max)
+    return np.ascontiguousarray(pts, dtype=np.float32)
+
+
+# --------------------------------------------------------------------------- surfaces
+
+
+def _box_surface(lo, hi, spacing: float) -> np.ndarray:
+    """Regular grid on the six faces (edges and corners once), neighbours <= spacing apart."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    n = np.maximum(np.ceil((hi - lo) / spacing - _TOL).astype(np.int64), 1)
+    coords = [lo[a] + (hi[a] - lo[a]) * np.arange(n[a] + 1) / n[a] for a in range(3)]
+    inner = [c[1:-1] for c in coords]
+    parts = []
+    # faces normal to x take every (y, z); faces normal to y skip x ends; faces normal to z skip both
+    for axis, (u, v) in ((0, (coords[1], coords[2])), (1, (inner[0], coords[2])), (2, (inner[0], inner[1]))):
+        uu, vv = np.meshgrid(u, v, indexing="ij")
+        uu, vv = uu.reshape(-1), vv.reshape(-1)
+        others = [a for a in range(3) if a != axis]
+        for w in (coords[axis][0], coords[axis][-1]):
+            p = np.empty((len(uu), 3))
+            p[:, axis], p[:, others[0]], p[:, others[1]] = w, uu, vv
+            parts.append(p)
+    return np.concatenate(parts)
+
+
+def _sphere_surface(center, radius: float, spacing: float) -> np.ndarray:
+    """Fibonacci spiral lattice with hexagonal density: area per point = (sqrt 3 / 2) spacing^2."""
+    n = max(4, int(math.ceil(4.0 * math.pi * radius**2 / (0.5 * math.sqrt(3.0) * spacing**2))))
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.asarray(center) + radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
+
+
+def _dense_mesh_points(mesh: TriangleMesh, step: float) -> np.ndarray:
+    """Vertices, then edge points, then a barycentric grid inside each triangle, about ``step`` apart."""
+    tri = mesh.triangles()
+    edge_len = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)
+    n_tri = np.maximum(np.ceil(edge_len.max(axis=1) / step).astype(np.int64), 1)
+    parts = [mesh.vertices[np.unique(mesh.faces)]]
+    # unique undirected edges, each subdivided
+    f = mesh.faces.astype(np.int64)
+    edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    a, b = mesh.vertices[edges[:, 0]], mesh.vertices[edges[:, 1]]
+    n_e = np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64)
+    for m in np.unique(n_e[n_e > 1]):
+        sel = n_e == m
+        t = (np.arange(1, m) / m)[None, :, None]
+        parts.append((a[sel, None] + t * (b[sel, None] - a[sel, None])).reshape(-1, 3))
+    # interior barycentric grid, grouped by subdivision count
+    for m in np.unique(n_tri[n_tri > 2]):
+        i, j = np.meshgrid(np.arange(1, m), np.arange(1, m), indexing="ij")
+        keep = i + j < m
+        bu, bv = (i[keep] / m)[None, :, None], (j[keep] / m)[None, :, None]
+        t = tri[n_tri == m]
+        parts.append((t[:, None, 0] + bu * (t[:, None, 1] - t[:, None, 0]) + bv * (t[:, None, 2] - t[:, None, 0]))
+                     .reshape(-1, 3))  # fmt: skip
+    return np.concatenate(parts)
+
+
+def poisson_thin(points: np.ndarray, radius: float) -> np.ndarray:
+    """Greedy Poisson-disk thinning in input order: keep a point when no kept one is within ``radius``.
+
+    Every input point ends up within ``radius`` of a kept point, and kept points
+    are at least ``radius`` apart.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return pts.reshape(0, 3)
+    cells = np.floor((pts - pts.min(axis=0)) / radius).astype(np.int64)
+    r2 = radius * radius
+    grid: dict[tuple[int, int, int], list[int]] = {}
+    kept: list[int] = []
+    offsets = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
+    for idx, (cx, cy, cz) in enumerate(cells.tolist()):
+        p = pts[idx]
+        ok = True
+        for dx, dy, dz in offsets:
+            for q in grid.get((cx + dx, cy + dy, cz + dz), ()):
+                d = pts[q] - p
+                if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < r2:
+                    ok = False
+                    break
+            if not ok:
+                break
+        if ok:
+            kept.append(idx)
+            grid.setdefault((cx, cy, cz), []).append(idx)
+    return pts[kept]
+
+
+def _mesh_surface(mesh: TriangleMesh, spacing: float) -> np.ndarray:
+    # dense points spacing/4 apart, thinned at 0.75 spacing: kept points are >= 0.75 spacing
+    # apart and every surface point is within ~0.75 + 0.15 spacing of one
+    return poisson_thin(_dense_mesh_points(mesh, 0.25 * spacing), 0.75 * spacing)
+
+
+def sample_surface(shape, spacing: float) -> np.ndarray:
+    """Points (N,3) float32 on a shape's surface, neighbours about ``spacing`` apart."""
+    spacing = _check_spacing(spacing)
+    if isinstance(shape, Domain):
+        pts = _box_surface(shape.min, shape.max, spacing)
+    elif isinstance(shape, BoxShape):
+        pts = _box_surface(shape.min, shape.max, spacing)
+    elif isinstance(shape, SphereShape):
+        pts = _sphere_surface(shape.center, shape.radius, spacing)
+    elif isinstance(shape, MeshShape):
+        pts = _mesh_surface(load_shape_mesh(shape), spacing)
+    elif isinstance(shape, TriangleMesh):
+        pts = _mesh_surface(shape, spacing)
+    else:
+        raise GeometryError(f"cannot sample the surface of {type(shape).__name__}")
+    return np.ascontiguousarray(pts, dtype=np.float32)
+
+
+def sample_domain_walls(domain: Domain, spacing: float, layers: int = 1) -> np.ndarray:
+    """Points on the six faces of the domain box; extra ``layers`` go outwards, spacing apart."""
+    spacing = _check_spacing(spacing)
+    lo, hi = np.asarray(domain.min, dtype=np.float64), np.asarray(domain.max, dtype=np.float64)
+    parts = [_box_surface(lo - k * spacing, hi + k * spacing, spacing) for k in range(max(1, int(layers)))]
+    return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
+
+
+def sample_obstacles(scene: Scene, spacing: float) -> np.ndarray:
+    """Boundary points of all obstacles plus the domain walls (when ``scene.domain.walls``).
+
+    Obstacle points outside the walled domain or buried deeper than spacing/2
+    inside another obstacle are dropped (they can never touch fluid).
+    """
+    spacing = _check_spacing(spacing)
+    parts = []
+    for k, obs in enumerate(scene.obstacles):
+        pts = sample_surface(obs, spacing)
+        if scene.domain.walls:
+            pts = pts[signed_distance(scene.domain, pts) > -_TOL * spacing]
+        for j, other in enumerate(scene.obstacles):
+            if j != k and len(pts):
+                pts = pts[signed_distance(other, pts) > -0.5 * spacing]
+        parts.append(pts)
+    if scene.domain.walls:
+        parts.append(sample_domain_walls(scene.domain, spacing))
+    if not parts:
+        return np.zeros((0, 3), dtype=np.float32)
+    return np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
+
+
+def sample_fluids(scene: Scene, spacing: float, jitter: float = 0.0, seed: int = 0):
+    """Fluid particles (positions (N,3) float32, velocities (N,3) float32) of all scene fluids.
+
+    Points outside the domain, inside an obstacle or closer than spacing/2 to one
+    (or to a wall) are removed, and where fluid volumes overlap the later one
+    keeps only points at least spacing/2 outside the earlier ones.
+    """
+    spacing = _check_spacing(spacing)
+    margin = 0.5 * spacing * (1.0 - _TOL)
+    pos_parts, vel_parts = [], []
+    for k, fluid in enumerate(scene.fluids):
+        pts = sample_volume(fluid, spacing, jitter=jitter, seed=seed + k)
+        d_dom = signed_distance(scene.domain, pts)
+        pts = pts[d_dom >= (margin if scene.domain.walls else 0.0)]
+        for obs in scene.obstacles:
+            if len(pts):
+                pts = pts[signed_distance(obs, pts) >= margin]
+        for earlier in scene.fluids[:k]:
+            if len(pts):
+                pts = pts[signed_distance(earlier, pts) >= margin]
+        pos_parts.append(pts)
+        vel_parts.append(np.broadcast_to(np.asarray(fluid.velocity, dtype=np.float32), pts.shape))
+    pos = np.ascontiguousarray(np.concatenate(pos_parts), dtype=np.float32)
+    vel = np.ascontiguousarray(np.concatenate(vel_parts), dtype=np.float32)
+    return pos, vel

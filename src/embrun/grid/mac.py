@@ -1,0 +1,265 @@
+"""MAC (staggered) grid: face velocities u, v, w, cell-centred pressure, cell flags.
+
+Layout (flat arrays, x fastest): cell ``(i, j, k)`` has index ``i + nx * (j + ny * k)``,
+the same order as :class:`embrun.neighbors.CellGrid`. The face array of axis ``a``
+has ``n_a + 1`` entries along ``a``; face ``(i, j, k)`` of axis ``a`` lies between
+cell ``(i, j, k) - e_a`` and cell ``(i, j, k)``, at ``origin + h * (ijk + 0.5 - 0.5 e_a)``.
+
+Cell flags: AIR, FLUID, SOLID. A face is *solid* when either neighbouring cell
+is solid or it lies on the grid boundary of a walled domain; its normal velocity
+is the solid's (static solids: 0, free slip).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.backend import launch_gather
+
+AIR = wp.constant(0)
+FLUID = wp.constant(1)
+SOLID = wp.constant(2)
+
+
+@wp.struct
+class Grid:
+    origin: wp.vec3
+    h: float
+    dims: wp.vec3i
+    #: 1 when the grid boundary is a solid wall, 0 when it is open (air)
+    walls: int
+
+
+@wp.func
+def unit(axis: int) -> wp.vec3i:
+    if axis == 0:
+        return wp.vec3i(1, 0, 0)
+    if axis == 1:
+        return wp.vec3i(0, 1, 0)
+    return wp.vec3i(0, 0, 1)
+
+
+@wp.func
+def face_dims(g: Grid, axis: int) -> wp.vec3i:
+    return g.dims + unit(axis)
+
+
+@wp.func
+def flat(c: wp.vec3i, d: wp.vec3i) -> int:
+    return c[0] + d[0] * (c[1] + d[1] * c[2])
+
+
+@wp.func
+def unflat(t: int, d: wp.vec3i) -> wp.vec3i:
+    return wp.vec3i(t % d[0], (t // d[0]) % d[1], t // (d[0] * d[1]))
+
+
+@wp.func
+def inside(c: wp.vec3i, d: wp.vec3i) -> bool:
+    return c[0] >= 0 and c[1] >= 0 and c[2] >= 0 and c[0] < d[0] and c[1] < d[1] and c[2] < d[2]
+
+
+@wp.func
+def cell_center(g: Grid, c: wp.vec3i) -> wp.vec3:
+    return g.origin + g.h * wp.vec3(float(c[0]) + 0.5, float(c[1]) + 0.5, float(c[2]) + 0.5)
+
+
+@wp.func
+def face_offset(axis: int) -> wp.vec3:
+    """Position of face (0,0,0) of ``axis`` in cell units."""
+    e = unit(axis)
+    return wp.vec3(0.5 - 0.5 * float(e[0]), 0.5 - 0.5 * float(e[1]), 0.5 - 0.5 * float(e[2]))
+
+
+@wp.func
+def face_position(g: Grid, axis: int, f: wp.vec3i) -> wp.vec3:
+    return g.origin + g.h * (wp.vec3(float(f[0]), float(f[1]), float(f[2])) + face_offset(axis))
+
+
+@wp.func
+def cell_flag(flags: wp.array(dtype=wp.int32), g: Grid, c: wp.vec3i) -> int:
+    """Flag of cell ``c``; outside the grid: SOLID with walls, AIR without."""
+    if inside(c, g.dims):
+        return flags[flat(c, g.dims)]
+    if g.walls != 0:
+        return SOLID
+    return AIR
+
+
+@wp.func
+def face_solid(flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i) -> bool:
+    lo = cell_flag(flags, g, f - unit(axis))
+    hi = cell_flag(flags, g, f)
+    return lo == SOLID or hi == SOLID
+
+
+@wp.func
+def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> float:
+    """Trilinear interpolation of the face field of ``axis`` at ``x`` (clamped to the grid)."""
+    d = face_dims(g, axis)
+    s = (x - g.origin) / g.h - face_offset(axis)
+    i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
+    j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
+    k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
+    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
+    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
+    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    r = float(0.0)
+    for dk in range(2):
+        wz = wp.where(dk == 0, 1.0 - fz, fz)
+        for dj in range(2):
+            wy = wp.where(dj == 0, 1.0 - fy, fy)
+            for di in range(2):
+                wx = wp.where(di == 0, 1.0 - fx, fx)
+                r += wx * wy * wz * u[flat(wp.vec3i(i0 + di, j0 + dj, k0 + dk), d)]
+    return r
+
+
+@wp.func
+def sample_face_gradient(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> wp.vec3:
+    """sum_f u_f grad w_f(x) for the trilinear weights (APIC affine row, Jiang et al. 2015)."""
+    d = face_dims(g, axis)
+    s = (x - g.origin) / g.h - face_offset(axis)
+    i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
+    j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
+    k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
+    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
+    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
+    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    r = wp.vec3(0.0)
+    for dk in range(2):
+        wz = wp.where(dk == 0, 1.0 - fz, fz)
+        gz = wp.where(dk == 0, -1.0, 1.0)
+        for dj in range(2):
+            wy = wp.where(dj == 0, 1.0 - fy, fy)
+            gy = wp.where(dj == 0, -1.0, 1.0)
+            for di in range(2):
+                wx = wp.where(di == 0, 1.0 - fx, fx)
+                gx = wp.where(di == 0, -1.0, 1.0)
+                val = u[flat(wp.vec3i(i0 + di, j0 + dj, k0 + dk), d)]
+                r += val * wp.vec3(gx * wy * wz, wx * gy * wz, wx * wy * gz)
+    return r / g.h
+
+
+@wp.func
+def sample_velocity(
+    u: wp.array(dtype=float), v: wp.array(dtype=float), w: wp.array(dtype=float), g: Grid, x: wp.vec3
+) -> wp.vec3:
+    return wp.vec3(sample_face(u, g, 0, x), sample_face(v, g, 1, x), sample_face(w, g, 2, x))
+
+
+@wp.func
+def sample_cell(a: wp.array(dtype=float), g: Grid, x: wp.vec3) -> float:
+    """Trilinear interpolation of a cell-centred field at ``x`` (clamped to the grid)."""
+    d = g.dims
+    s = (x - g.origin) / g.h - wp.vec3(0.5)
+    i0 = wp.clamp(int(wp.floor(s[0])), 0, wp.max(d[0] - 2, 0))
+    j0 = wp.clamp(int(wp.floor(s[1])), 0, wp.max(d[1] - 2, 0))
+    k0 = wp.clamp(int(wp.floor(s[2])), 0, wp.max(d[2] - 2, 0))
+    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
+    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
+    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    r = float(0.0)
+    for dk in range(2):
+        wz = wp.where(dk == 0, 1.0 - fz, fz)
+        for dj in range(2):
+            wy = wp.where(dj == 0, 1.0 - fy, fy)
+            for di in range(2):
+                wx = wp.where(di == 0, 1.0 - fx, fx)
+                c = wp.vec3i(wp.min(i0 + di, d[0] - 1), wp.min(j0 + dj, d[1] - 1), wp.min(k0 + dk, d[2] - 1))
+                r += wx * wy * wz * a[flat(c, d)]
+    return r
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@wp.kernel
+def add_gravity(start: int, u: wp.array(dtype=float), accel: float):
+    """Explicit body force on every face of one axis (non-fluid faces are overwritten later)."""
+    t = wp.tid() + start
+    u[t] = u[t] + accel
+
+
+@wp.kernel
+def enforce_solid(start: int, u: wp.array(dtype=float), flags: wp.array(dtype=wp.int32), g: Grid, axis: int):
+    """Free slip on static solids: zero normal velocity on solid faces."""
+    t = wp.tid() + start
+    f = unflat(t, face_dims(g, axis))
+    if face_solid(flags, g, axis, f):
+        u[t] = 0.0
+
+
+@wp.kernel
+def divergence(
+    start: int,
+    u: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    out: wp.array(dtype=float),
+):
+    """Discrete divergence (1/h) sum of face differences on fluid cells, 0 elsewhere."""
+    t = wp.tid() + start
+    c = unflat(t, g.dims)
+    if flags[t] != FLUID:
+        out[t] = 0.0
+        return
+    du = u[flat(c + unit(0), face_dims(g, 0))] - u[flat(c, face_dims(g, 0))]
+    dv = v[flat(c + unit(1), face_dims(g, 1))] - v[flat(c, face_dims(g, 1))]
+    dw = w[flat(c + unit(2), face_dims(g, 2))] - w[flat(c, face_dims(g, 2))]
+    out[t] = (du + dv + dw) / g.h
+
+
+class MACGrid:
+    """The arrays of one MAC grid: velocities (and their pre-force copies), flags, level sets."""
+
+    def __init__(self, origin, h: float, dims, walls: bool, device: str) -> None:
+        self.device = device
+        self.h = float(h)
+        self.dims = tuple(int(d) for d in dims)
+        self.origin = tuple(float(o) for o in origin)
+        nx, ny, nz = self.dims
+        self.num_cells = nx * ny * nz
+        g = Grid()
+        g.origin = wp.vec3(*self.origin)
+        g.h = self.h
+        g.dims = wp.vec3i(*self.dims)
+        g.walls = int(walls)
+        self.info = g
+        self.face_counts = tuple(
+            (nx + (a == 0)) * (ny + (a == 1)) * (nz + (a == 2)) for a in range(3)
+        )
+        z = wp.zeros
+        self.vel = [z(n, dtype=float, device=device) for n in self.face_counts]
+        #: velocities right after particle-to-grid (FLIP's "old" grid velocity)
+        self.vel_old = [z(n, dtype=float, device=device) for n in self.face_counts]
+        self.flags = z(self.num_cells, dtype=wp.int32, device=device)
+        #: liquid level set on cell centres (negative inside the liquid)
+        self.phi = z(self.num_cells, dtype=float, device=device)
+        #: solid level set on cell centres (negative inside solids)
+        self.solid_phi = z(self.num_cells, dtype=float, device=device)
+
+    @staticmethod
+    def bytes_per_cell() -> int:
+        """Estimated device bytes per cell, pressure solver and multigrid included."""
+        # 6 face arrays + 2 extrapolation buffers, flags, phi, solid phi, cell ranges (2),
+        # pressure solve: x, r, z, d, q, b, diag, neighbour mask, MG levels (~1/7 of 6 arrays)
+        return 4 * (6 + 2 + 3 + 2 + 8 + 1) + 64
+
+    def add_gravity(self, gravity, dt: float) -> None:
+        for a in range(3):
+            if gravity[a] != 0.0:
+                launch_gather(add_gravity, self.face_counts[a], [self.vel[a], float(gravity[a] * dt)], self.device)
+
+    def enforce_solid(self) -> None:
+        for a in range(3):
+            launch_gather(enforce_solid, self.face_counts[a], [self.vel[a], self.flags, self.info, a], self.device)
+
+    def divergence(self, out: wp.array) -> None:
+        launch_gather(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device)
+
+    def save_old(self) -> None:
+        for a in range(3):
+            wp.copy(self.vel_old[a], self.vel[a])

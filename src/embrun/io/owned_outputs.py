@@ -1,0 +1,52 @@
+"""Which files in an output folder embrun wrote, so that re-running never destroys other data.
+
+Every exporter and renderer claims its output paths here before writing. A path that
+already exists and is not listed in the folder's manifest (``.embrun-outputs.json``)
+belongs to someone else: claiming it raises :class:`OutputCollisionError` and nothing
+is written. Files we wrote before (for the same frames) may be overwritten. Paths are
+recorded before they are written, so an interrupted run never leaves files we would
+later refuse to replace.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+from embrun.io.atomic import write_json_atomic
+from embrun.io.sequence import SequenceError
+
+MANIFEST = ".embrun-outputs.json"
+
+
+class OutputCollisionError(SequenceError):
+    """An output path exists and was not written by embrun."""
+
+
+def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]:
+    """Record ``paths`` (inside ``folder``) as ours; refuse if one exists and is not ours."""
+    folder = Path(folder)
+    manifest = folder / MANIFEST
+    owned: set[str] = set()
+    if manifest.is_file():
+        try:
+            owned = set(json.loads(manifest.read_text(encoding="utf-8")).get("files", []))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+            raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
+                                       "--output folder") from None
+    paths = [Path(p) for p in paths]
+    names = []
+    for p in paths:
+        try:
+            name = p.resolve().relative_to(folder.resolve()).as_posix()
+        except ValueError:
+            raise OutputCollisionError(f"output '{p}' is outside '{folder}'") from None
+        if p.exists() and name not in owned:
+            raise OutputCollisionError(
+                f"'{p}' already exists and was not written by embrun; move it away or pick "
+                "another --output folder")
+        names.append(name)
+    if not set(names) <= owned:
+        write_json_atomic(manifest, {"files": sorted(owned | set(names))})
+    return paths

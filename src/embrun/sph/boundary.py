@@ -1,0 +1,129 @@
+"""Akinci et al. 2012 boundary particles: static samples of walls and obstacles.
+
+Each boundary particle b carries the rest-density-weighted volume
+``psi_b = rho0 / sum_k W_bk`` (sum over boundary neighbours, itself included),
+which acts as its mass in the fluid's density sum and pressure force. Boundary
+particles never move; their contributions to a fluid particle i that stay the
+same during a step are gathered once per step by :func:`boundary_sums`:
+
+- density:  rho_i += sum_b psi_b W_ib
+- gradient: gb_i   = sum_b psi_b grad W_ib  (for the pressure force -p_i/rho_i^2 gb_i,
+  i.e. the boundary pressure mirrored from the fluid particle, and for DFSPH's
+  alpha factor and source terms, Bender & Koschier 2017)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, cell_inside
+from embrun.sph.kernels import kernel_grad, kernel_w
+
+
+@wp.kernel
+def _boundary_volume(
+    start: int,
+    xb: wp.array(dtype=wp.vec3),
+    grid: GridInfo,
+    H: float,
+    kind: int,
+    rho0: float,
+    psi: wp.array(dtype=float),
+):
+    # Akinci 2012, Eq. 4-5: psi_b = rho0 / sum_k W_bk
+    i = wp.tid() + start
+    xi = xb[i]
+    c = cell_coord(xi, grid)
+    s = float(0.0)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cc = c + wp.vec3i(dx, dy, dz)
+                if cell_inside(cc, grid):
+                    ci = cell_index(cc, grid)
+                    for k in range(grid.cell_start[ci], grid.cell_end[ci]):
+                        s += kernel_w(wp.length(xi - xb[k]), H, kind)
+    psi[i] = rho0 / s
+
+
+@wp.kernel
+def _boundary_sums(
+    start: int,
+    x: wp.array(dtype=wp.vec3),
+    grid: GridInfo,
+    xb: wp.array(dtype=wp.vec3),
+    psi: wp.array(dtype=float),
+    H: float,
+    kind: int,
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+):
+    i = wp.tid() + start
+    xi = x[i]
+    c = cell_coord(xi, grid)
+    d = float(0.0)
+    g = wp.vec3(0.0)
+    nb = int(0)
+    H2 = H * H
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cc = c + wp.vec3i(dx, dy, dz)
+                if cell_inside(cc, grid):
+                    ci = cell_index(cc, grid)
+                    for k in range(grid.cell_start[ci], grid.cell_end[ci]):
+                        xik = xi - xb[k]
+                        if wp.dot(xik, xik) < H2:
+                            d += psi[k] * kernel_w(wp.length(xik), H, kind)
+                            g += psi[k] * kernel_grad(xik, H, kind)
+                            nb += 1
+    rho[i] = rho[i] + d
+    gb[i] = g
+    count[i] = count[i] + nb
+
+
+class Boundary:
+    """Boundary particles sorted in their own cell grid, with their psi values."""
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        lo,
+        hi,
+        H: float,
+        kind: int,
+        rest_density: float,
+        device: str,
+    ) -> None:
+        pts = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+        self.n = len(pts)
+        self.H = float(H)
+        self.kind = int(kind)
+        self.device = device
+        self.grid = CellGrid(lo, hi, H, max(1, self.n), device)
+        self.x = wp.array(pts if self.n else np.zeros((1, 3), np.float32), dtype=wp.vec3, device=device)
+        self.psi = wp.zeros(max(1, self.n), dtype=float, device=device)
+        if self.n:
+            self.grid.build(self.x, self.n)
+            self.grid.reorder(self.x)
+            launch_gather(
+                _boundary_volume,
+                self.n,
+                [self.x, self.grid.info, self.H, self.kind, float(rest_density), self.psi],
+                device,
+            )
+
+    def add_sums(self, x: wp.array, n: int, rho: wp.array, gb: wp.array, count: wp.array) -> None:
+        """rho_i += sum_b psi_b W_ib, gb_i = sum_b psi_b grad W_ib, count_i += #boundary neighbours."""
+        if self.n == 0:
+            gb.zero_()
+            return
+        launch_gather(
+            _boundary_sums,
+            n,
+            [x, self.grid.info, self.x, self.psi, self.H, self.kind, rho, gb, count],
+            self.device,
+        )

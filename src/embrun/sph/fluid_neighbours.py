@@ -1,0 +1,103 @@
+"""Per-step fluid neighbour lists, built together with the fluid density and the
+gradient sums that DFSPH's alpha factor needs (one pass over the 27 cells).
+
+For particle i the list holds, for each fluid neighbour j != i within the support H,
+the index j and ``m_j grad W_ij`` (precomputed once per step so that solver
+iterations only stream the list). Lists have a fixed stride ``capacity``; a
+particle with more neighbours keeps the first ``capacity`` of them and
+``overflow`` counts how many particles were cut (reported in step_stats).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, cell_inside
+from embrun.sph.kernels import kernel_dw, kernel_w
+
+
+@wp.kernel
+def _build_lists(
+    start: int,
+    x: wp.array(dtype=wp.vec3),
+    mass: wp.array(dtype=float),
+    grid: GridInfo,
+    H: float,
+    kind: int,
+    capacity: int,
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    grad_sum: wp.array(dtype=wp.vec3),
+    grad_sq: wp.array(dtype=float),
+    total_count: wp.array(dtype=wp.int32),
+):
+    i = wp.tid() + start
+    xi = x[i]
+    mi = mass[i]
+    c = cell_coord(xi, grid)
+    d = mi * kernel_w(0.0, H, kind)  # density summation, self term
+    gs = wp.vec3(0.0)
+    sq = float(0.0)
+    cnt = int(0)
+    base = i * capacity
+    H2 = H * H
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cc = c + wp.vec3i(dx, dy, dz)
+                if cell_inside(cc, grid):
+                    ci = cell_index(cc, grid)
+                    for j in range(grid.cell_start[ci], grid.cell_end[ci]):
+                        xij = xi - x[j]
+                        r2 = wp.dot(xij, xij)
+                        if r2 < H2 and j != i:
+                            r = wp.sqrt(r2)
+                            mj = mass[j]
+                            d += mj * kernel_w(r, H, kind)
+                            g = wp.vec3(0.0)
+                            if r > 1.0e-9 * H:
+                                g = xij * (kernel_dw(r, H, kind) / r)
+                            mg = mj * g
+                            gs += mg
+                            sq += mi * mj * wp.dot(g, g)
+                            if cnt < capacity:
+                                nbr_index[base + cnt] = j
+                                nbr_mgrad[base + cnt] = mg
+                            cnt += 1
+    nbr_count[i] = wp.min(cnt, capacity)
+    total_count[i] = cnt
+    rho[i] = d
+    grad_sum[i] = gs
+    grad_sq[i] = sq
+
+
+class FluidNeighbours:
+    """Neighbour lists of up to ``num`` fluid particles, ``capacity`` neighbours each."""
+
+    def __init__(self, num: int, capacity: int, device: str) -> None:
+        self.capacity = int(capacity)
+        self.device = device
+        n = max(1, num)
+        self.count = wp.zeros(n, dtype=wp.int32, device=device)
+        #: fluid plus boundary neighbours (fluid part not cut at capacity)
+        self.total = wp.zeros(n, dtype=wp.int32, device=device)
+        self.index = wp.zeros(n * self.capacity, dtype=wp.int32, device=device)
+        self.mgrad = wp.zeros(n * self.capacity, dtype=wp.vec3, device=device)
+        #: sum_j m_j grad W_ij and sum_j m_i m_j |grad W_ij|^2 over fluid neighbours
+        self.grad_sum = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.grad_sq = wp.zeros(n, dtype=float, device=device)
+
+    def build(
+        self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array
+    ) -> None:
+        """Fill the lists of particles sorted by ``grid`` and write their fluid density into rho."""
+        launch_gather(
+            _build_lists,
+            n,
+            [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.mgrad,
+             rho, self.grad_sum, self.grad_sq, self.total],
+            self.device,
+        )

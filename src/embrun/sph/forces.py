@@ -1,0 +1,95 @@
+"""Non-pressure accelerations and time integration shared by the SPH solvers."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.neighbors import GridInfo, cell_coord, cell_index, cell_inside
+from embrun.sph.kernels import kernel_grad
+
+
+@wp.kernel
+def non_pressure_accel(
+    start: int,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    bgrid: GridInfo,
+    xb: wp.array(dtype=wp.vec3),
+    psi: wp.array(dtype=float),
+    nb: int,
+    H: float,
+    kind: int,
+    rho0: float,
+    nu: float,
+    gravity: wp.vec3,
+    accel: wp.array(dtype=wp.vec3),
+):
+    # gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form):
+    # a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
+    # boundary particles as neighbours at rest with volume psi_b / rho0
+    i = wp.tid() + start
+    a = gravity
+    if nu > 0.0:
+        xi = x[i]
+        vi = v[i]
+        eps = 0.01 * 0.25 * H * H
+        s = wp.vec3(0.0)
+        base = i * capacity
+        for k in range(nbr_count[i]):
+            j = nbr_index[base + k]
+            xij = xi - x[j]
+            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * nbr_mgrad[base + k]
+        if nb > 0:
+            c = cell_coord(xi, bgrid)
+            for dz in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        cc = c + wp.vec3i(dx, dy, dz)
+                        if cell_inside(cc, bgrid):
+                            ci = cell_index(cc, bgrid)
+                            for b in range(bgrid.cell_start[ci], bgrid.cell_end[ci]):
+                                xib = xi - xb[b]
+                                r2 = wp.dot(xib, xib)
+                                if r2 < H * H:
+                                    s += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                                        xib, H, kind
+                                    )
+        a += (10.0 * nu) * s
+    accel[i] = a
+
+
+@wp.kernel
+def kick(start: int, v: wp.array(dtype=wp.vec3), accel: wp.array(dtype=wp.vec3), dt: float):
+    # symplectic Euler, velocity half: v += dt a
+    i = wp.tid() + start
+    v[i] = v[i] + dt * accel[i]
+
+
+@wp.kernel
+def drift(
+    start: int,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    dt: float,
+    lo: wp.vec3,
+    hi: wp.vec3,
+):
+    # symplectic Euler, position half: x += dt v, then a safety clamp into the domain
+    # (the boundary particles do the physical work; this only catches rare leaks)
+    i = wp.tid() + start
+    p = x[i] + dt * v[i]
+    u = v[i]
+    for a in range(3):
+        if p[a] < lo[a]:
+            p[a] = lo[a]
+            u[a] = wp.max(u[a], 0.0)
+        if p[a] > hi[a]:
+            p[a] = hi[a]
+            u[a] = wp.min(u[a], 0.0)
+    x[i] = p
+    v[i] = u
