@@ -102,8 +102,7 @@ def read_legacy_vtk_points(path: Path) -> dict[str, np.ndarray]:
         elif parts[0] == "SCALARS":
             name, dt = parts[1], np.dtype(types[parts[2]])
             comps = int(parts[3]) if len(parts) > 3 else 1
-            if line().startswith("LOOKUP_TABLE") is False:
-                pass
+            line()  # LOOKUP_TABLE default
             arrays[name] = np.frombuffer(raw, dt, comps * n, pos).astype(np.float32).reshape(n, comps).squeeze()
             pos += comps * n * dt.itemsize
         elif parts[0] == "VECTORS":
@@ -116,7 +115,8 @@ def read_legacy_vtk_points(path: Path) -> dict[str, np.ndarray]:
                 while not hdr:
                     hdr = line().split()
                 name, comps, count, dt = hdr[0], int(hdr[1]), int(hdr[2]), np.dtype(types[hdr[3]])
-                arrays[name] = np.frombuffer(raw, dt, comps * count, pos).astype(np.float32).reshape(count, comps).squeeze()
+                values = np.frombuffer(raw, dt, comps * count, pos).astype(np.float32)
+                arrays[name] = values.reshape(count, comps).squeeze()
                 pos += comps * count * dt.itemsize
     return arrays
 
