@@ -181,9 +181,7 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if len(nums) % 3:
             raise GeometryError(f"mesh '{path.name}': malformed ASCII STL (vertex count not a multiple of 3)")
     else:
-        raise GeometryError(
-            f"mesh '{path.name}': not a valid STL file (binary size does not match its triangle count)"
-        )
+        raise GeometryError(f"mesh '{path.name}': not a valid STL file (binary size does not match its triangle count)")
     f = np.arange(3 * len(tri), dtype=np.int64).reshape(-1, 3)
     return _weld(tri.reshape(-1, 3), f)
 
@@ -354,8 +352,7 @@ def load_mesh(path, scale: float = 1.0, translate=(0.0, 0.0, 0.0), require_close
         n_open = mesh.open_edge_count()
         if n_open:
             raise GeometryError(
-                f"mesh '{name}' is not closed: {n_open} boundary edges; "
-                "fluid and obstacle meshes must be watertight"
+                f"mesh '{name}' is not closed: {n_open} boundary edges; fluid and obstacle meshes must be watertight"
             )
         if mesh.volume() < 0:
             mesh = TriangleMesh(mesh.vertices, mesh.faces[:, ::-1])

@@ -11,7 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import warp as wp
 
+from embrun.backend import init
 from embrun.geometry.mesh import GeometryError, TriangleMesh, load_shape_mesh
 from embrun.geometry.sdf import signed_distance
 from embrun.scene import BoxShape, Domain, MeshShape, Scene, SphereShape
@@ -49,8 +51,9 @@ def sample_volume(shape, spacing: float, jitter: float = 0.0, seed: int = 0) -> 
     """Lattice points (N,3) float32 inside a shape, one per spacing^3.
 
     Boxes get exactly the lattice filling the box. Spheres and meshes get the
-    lattice over their bounds (extended by one point per side, then centred on
-    the shape) whose points have negative signed distance. ``jitter`` moves each
+    lattice covering their bounds (ceil(extent/spacing) points per axis,
+    centred on the bounds; the box lattice for box-like meshes) whose points
+    have negative signed distance. ``jitter`` moves each
     point by up to ``jitter * spacing / 2`` per axis (seeded, deterministic).
     """
     spacing = _check_spacing(spacing)
@@ -58,7 +61,7 @@ def sample_volume(shape, spacing: float, jitter: float = 0.0, seed: int = 0) -> 
         pts = lattice(shape.min, shape.max, spacing)
     else:
         lo, hi = shape_bounds(shape)
-        n = np.ceil((hi - lo) / spacing) + 1
+        n = np.maximum(np.ceil((hi - lo) / spacing - _TOL), 1)
         c = 0.5 * (lo + hi)
         pts = lattice(c - 0.5 * n * spacing, c + 0.5 * n * spacing, spacing)
         pts = pts[signed_distance(shape, pts) < 0.0]
@@ -128,35 +131,81 @@ def _dense_mesh_points(mesh: TriangleMesh, step: float) -> np.ndarray:
     return np.concatenate(parts)
 
 
+@wp.func
+def _far_from_kept(
+    i: int,
+    points: wp.array(dtype=wp.vec3),
+    cell_of: wp.array(dtype=int),
+    cell_start: wp.array(dtype=int),
+    by_cell: wp.array(dtype=int),
+    neighbours: wp.array2d(dtype=int),
+    r2: float,
+    kept: wp.array(dtype=int),
+) -> int:
+    p = points[i]
+    c = cell_of[i]
+    for n in range(27):
+        nc = neighbours[c, n]
+        if nc >= 0:
+            for s in range(cell_start[nc], cell_start[nc + 1]):
+                q = by_cell[s]
+                if kept[q] == 1 and wp.length_sq(points[q] - p) < r2:
+                    return 0
+    return 1
+
+
+@wp.kernel
+def _poisson_thin_serial(
+    points: wp.array(dtype=wp.vec3),
+    cell_of: wp.array(dtype=int),
+    cell_start: wp.array(dtype=int),
+    by_cell: wp.array(dtype=int),
+    neighbours: wp.array2d(dtype=int),
+    r2: float,
+    kept: wp.array(dtype=int),
+):
+    """Greedy Poisson-disk thinning, one thread in input order (inherently sequential)."""
+    for i in range(points.shape[0]):
+        kept[i] = _far_from_kept(i, points, cell_of, cell_start, by_cell, neighbours, r2, kept)
+
+
 def poisson_thin(points: np.ndarray, radius: float) -> np.ndarray:
     """Greedy Poisson-disk thinning in input order: keep a point when no kept one is within ``radius``.
 
     Every input point ends up within ``radius`` of a kept point, and kept points
-    are at least ``radius`` apart.
+    are at least ``radius`` apart. Runs as one sequential Warp thread on the CPU.
     """
-    pts = np.asarray(points, dtype=np.float64)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
-        return pts.reshape(0, 3)
-    cells = np.floor((pts - pts.min(axis=0)) / radius).astype(np.int64)
-    r2 = radius * radius
-    grid: dict[tuple[int, int, int], list[int]] = {}
-    kept: list[int] = []
-    offsets = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
-    for idx, (cx, cy, cz) in enumerate(cells.tolist()):
-        p = pts[idx]
-        ok = True
-        for dx, dy, dz in offsets:
-            for q in grid.get((cx + dx, cy + dy, cz + dz), ()):
-                d = pts[q] - p
-                if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < r2:
-                    ok = False
-                    break
-            if not ok:
-                break
-        if ok:
-            kept.append(idx)
-            grid.setdefault((cx, cy, cz), []).append(idx)
-    return pts[kept]
+        return pts
+    init()
+    cells = np.floor((pts - pts.min(axis=0)) / radius).astype(np.int64) + 1  # >= 1: room for -1 neighbours
+    dims = cells.max(axis=0) + 2
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    uniq, cell_of = np.unique(keys, return_inverse=True)
+    cell_of = cell_of.reshape(-1)
+    by_cell = np.argsort(cell_of, kind="stable")
+    cell_start = np.searchsorted(cell_of[by_cell], np.arange(len(uniq) + 1))
+    off = np.array([(i * dims[1] + j) * dims[2] + k for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+    nkeys = uniq[:, None] + off[None, :]
+    pos = np.minimum(np.searchsorted(uniq, nkeys), len(uniq) - 1)
+    neighbours = np.where(uniq[pos] == nkeys, pos, -1)
+    kept = wp.zeros(len(pts), dtype=int, device="cpu")
+    wp.launch(
+        _poisson_thin_serial,
+        dim=1,
+        inputs=[
+            wp.array(pts.astype(np.float32), dtype=wp.vec3, device="cpu"),
+            wp.array(cell_of.astype(np.int32), dtype=int, device="cpu"),
+            wp.array(cell_start.astype(np.int32), dtype=int, device="cpu"),
+            wp.array(by_cell.astype(np.int32), dtype=int, device="cpu"),
+            wp.array(neighbours.astype(np.int32), dtype=int, device="cpu"),
+            float(radius * radius),
+            kept,
+        ],
+        device="cpu",
+    )
+    return pts[kept.numpy().astype(bool)]
 
 
 def _mesh_surface(mesh: TriangleMesh, spacing: float) -> np.ndarray:

@@ -1,0 +1,40 @@
+"""A rich progress bar (frames, frames/s, ETA) that library callbacks can drive."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from embrun.cli.common import err_console
+
+
+class _Rate(TextColumn):
+    def __init__(self) -> None:
+        super().__init__("")
+
+    def render(self, task):  # type: ignore[override]
+        speed = task.finished_speed or task.speed
+        return f"{speed:.2f} frames/s" if speed else "- frames/s"
+
+
+@contextmanager
+def frame_progress(description: str) -> Iterator[Callable[..., None]]:
+    """Yield ``update(done, total, *_)`` for a library ``progress`` callback."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), _Rate(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=err_console, transient=False) as bar:
+        task = bar.add_task(description, total=None)
+
+        def update(done: int, total: int, *_: object) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update

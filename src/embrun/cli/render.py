@@ -1,0 +1,53 @@
+"""`embrun render`: preview PNGs + MP4 of a Sequence (CPU only), and its diagnostics plot."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from embrun.cli.common import UsageError, app, console, handles_bad_input
+from embrun.cli.progress import frame_progress
+from embrun.io.owned_outputs import claim_outputs
+from embrun.io.sequence import read_sequence
+from embrun.render.diagnostics import plot_diagnostics
+from embrun.render.preview import render_sequence, render_side_by_side
+
+
+@app.command()
+@handles_bad_input
+def render(
+    out: Annotated[Path, typer.Argument(help="Sequence folder (written by `embrun run`).")],
+    output: Annotated[Path | None, typer.Option(
+        "--output", "-o", help="Output folder (default OUT/render).")] = None,
+    width: Annotated[int, typer.Option(help="Image width in pixels (even).")] = 960,
+    height: Annotated[int, typer.Option(help="Image height in pixels (even).")] = 540,
+    surface: Annotated[bool, typer.Option(
+        help="Draw the surface meshes of `embrun surface` instead of particles.")] = False,
+    side_by_side: Annotated[Path | None, typer.Option(
+        help="A second Sequence to show to the right of OUT.")] = None,
+    labels: Annotated[str | None, typer.Option(
+        help='Panel labels for --side-by-side, "A,B".')] = None,
+    diagnostics: Annotated[bool, typer.Option(
+        help="Also plot dt, iterations, density error, energy to diagnostics.png.")] = True,
+) -> None:
+    """Render particles (coloured by speed) or surfaces to PNG frames and an MP4."""
+    seq = read_sequence(out)
+    out_dir = output if output is not None else seq.path / "render"
+    with frame_progress("render") as update:
+        if side_by_side is not None:
+            other = read_sequence(side_by_side)
+            names = (labels or f"{seq.path.name},{other.path.name}").split(",")
+            if len(names) != 2:
+                raise UsageError(f'--labels "{labels}": expected two labels, "A,B"')
+            pngs, mp4 = render_side_by_side(seq, other, out_dir, (names[0].strip(),
+                                            names[1].strip()), width, height, surface, update)
+        else:
+            if labels is not None:
+                raise UsageError("--labels needs --side-by-side")
+            pngs, mp4 = render_sequence(seq, out_dir, width, height, surface, update)
+    console.print(f"wrote {len(pngs)} frames and {mp4}")
+    if diagnostics:
+        (png,) = claim_outputs(out_dir, [Path(out_dir) / "diagnostics.png"])
+        console.print(f"wrote {plot_diagnostics(seq, png)}")

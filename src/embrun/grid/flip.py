@@ -1,0 +1,240 @@
+"""FLIP / PIC / APIC liquid on a MAC grid (Bridson, "Fluid Simulation for Computer
+Graphics"; Zhu & Bridson 2005; Jiang et al. 2015), registered as solver "flip".
+
+One step (Algorithm 2 of the thesis, completed):
+  1. bin particles by cell, liquid level set, mark cells fluid/air/solid
+  2. P2G (gather), extrapolate the weighted faces, keep u_old
+  3. density control (reseed / remove)
+  4. gravity, free-slip solid faces, pressure projection (ghost fluid, MGPCG)
+  5. velocity extrapolation, solid faces again
+  6. G2P (PIC/FLIP blend or APIC), 7. RK2 advection with CFL sub-steps, out of solids
+Every grid quantity is rebuilt from the particles each step, so the particle arrays
+(with the id counter and step count) are the whole state.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.grid import advect as advect_mod
+from embrun.grid import extrapolate as extrap_mod
+from embrun.grid import levelset, mac, pressure, reduce, reseed, transfer
+from embrun.grid.extrapolate import Extrapolator
+from embrun.grid.mac import MACGrid
+from embrun.grid.particles import ParticleArrays
+from embrun.grid.pressure import PressureSolver
+from embrun.grid.reduce import Reducer
+from embrun.grid.reseed import Reseeder
+from embrun.neighbors import CellGrid
+from embrun.scene import FLIPSolver as FLIPConfig
+from embrun.scene import Scene, SceneError
+from embrun.solver import Solver, SolverError, register
+
+#: fewest cells along the longest domain axis
+MIN_CELLS = 8
+#: refuse runs whose estimated memory exceeds this share of the device's memory
+MEMORY_SHARE = 0.75
+#: particle slots per seeded particle (room for reseeding)
+CAPACITY_FACTOR = 1.5
+
+
+def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
+    """Cell size and cells per axis of a FLIP scene (refuses grids that are too small)."""
+    cfg = scene.solver
+    lo, hi = np.asarray(scene.domain.min, dtype=np.float64), np.asarray(scene.domain.max, dtype=np.float64)
+    extent = hi - lo
+    field = "solver.cell_size" if cfg.cell_size is not None else "solver.resolution"
+    h = float(cfg.cell_size) if cfg.cell_size is not None else float(extent.max() / cfg.resolution)
+    if not h > 0.0:
+        raise SceneError(f"{field}: the cell size must be positive (got {h})")
+    dims = tuple(int(max(1, math.ceil(e / h - 1e-6))) for e in extent)
+    if max(dims) < MIN_CELLS:
+        raise SceneError(
+            f"{field}: the grid has {dims[0]}x{dims[1]}x{dims[2]} cells; at least {MIN_CELLS} cells "
+            "along the longest domain axis are needed (use a smaller cell_size or a larger resolution)"
+        )
+    return h, dims
+
+
+def _available_memory(device: str) -> int:
+    if device != "cpu":
+        return int(wp.get_device(device).total_memory)
+    return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def _fluid_box_volume(scene: Scene) -> float:
+    """Sum of the fluid volumes' bounding boxes clipped to the domain (an upper bound)."""
+    from embrun.geometry.sampling import shape_bounds
+
+    lo, hi = np.asarray(scene.domain.min), np.asarray(scene.domain.max)
+    total = 0.0
+    for f in scene.fluids:
+        flo, fhi = (np.asarray(b, dtype=np.float64) for b in shape_bounds(f))
+        total += float(np.prod(np.clip(np.minimum(fhi, hi) - np.maximum(flo, lo), 0.0, None)))
+    return total
+
+
+def estimate_bytes(num_cells: int, capacity: int) -> int:
+    return num_cells * MACGrid.bytes_per_cell() + capacity * ParticleArrays.BYTES_PER_PARTICLE
+
+
+@register
+class FLIPLiquid(Solver):
+    name = "flip"
+
+    def __init__(self, scene: Scene, device: str, timer=None) -> None:
+        super().__init__(scene, device, timer)
+        cfg = scene.solver
+        if not isinstance(cfg, FLIPConfig):
+            raise SceneError(f"solver.type: the flip solver needs a FLIP solver section, got '{cfg.type}'")
+        self.cfg = cfg
+        h, dims = grid_layout(scene)
+        self.h = h
+        self.spacing = h / cfg.particles_per_cell ** (1.0 / 3.0)
+        num_cells = dims[0] * dims[1] * dims[2]
+        # a first bound from the fluids' bounding boxes, before any sampling work
+        bound = int(CAPACITY_FACTOR * _fluid_box_volume(scene) / self.spacing**3) + 1024
+        self._check_memory(num_cells, bound, upper_bound=True)
+
+        from embrun.geometry.sampling import sample_fluids
+
+        x0, v0 = sample_fluids(scene, self.spacing, jitter=0.0, seed=0)
+        if len(x0) == 0:
+            raise SolverError("the scene's fluid volumes produce no FLIP particles (all inside solids?)")
+        rng = np.random.default_rng(0)
+        x0 = x0 + rng.uniform(-0.25, 0.25, x0.shape).astype(np.float32) * np.float32(self.spacing)
+        self.margin = 0.25 * self.spacing
+        lo = np.asarray(scene.domain.min, dtype=np.float32)
+        hi = np.asarray(scene.domain.max, dtype=np.float32)
+        x0 = np.clip(x0, lo + self.margin, hi - self.margin).astype(np.float32)
+        capacity = int(CAPACITY_FACTOR * len(x0)) + 1024
+        self._check_memory(num_cells, capacity, upper_bound=False)
+
+        for module in (mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed):
+            wp.load_module(module, device=device)
+        self.grid = MACGrid(scene.domain.min, h, dims, scene.domain.walls, device)
+        levelset.solid_level_set(scene, self.grid)
+        self.particles = ParticleArrays(capacity, device)
+        self.particles.load(x0, v0)
+        self.particles.next_id = len(x0)
+        origin = np.asarray(self.grid.origin)
+        self.cells = CellGrid(origin, origin + (np.asarray(dims) - 0.5) * h, h, capacity, device)
+        assert self.cells.dims == dims
+        self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)
+        self.extrapolator = Extrapolator(self.grid, int(math.ceil(cfg.cfl)) + 2)
+        ppc = cfg.particles_per_cell
+        self.reseeder = Reseeder(capacity, num_cells, max(1, ppc // 2), 2 * ppc, device)
+        self.reducer = Reducer(capacity, 2, device)
+        self.lo = wp.vec3(*lo)
+        self.hi = wp.vec3(*hi)
+        self.mode = transfer.MODE_APIC if cfg.transfer == "apic" else transfer.MODE_BLEND
+        self.flip_ratio = {"pic": 0.0, "flip": 1.0}.get(cfg.transfer, float(cfg.flip_ratio))
+        self.steps = 0
+        self.rest_density = float(scene.material.rest_density)
+
+    def _check_memory(self, num_cells: int, capacity: int, upper_bound: bool) -> None:
+        need = estimate_bytes(num_cells, capacity)
+        avail = _available_memory(self.device)
+        if need > MEMORY_SHARE * avail:
+            field = "solver.cell_size" if self.cfg.cell_size is not None else "solver.resolution"
+            what = "up to " if upper_bound else ""
+            raise SceneError(
+                f"{field}: the FLIP grid of {num_cells} cells with {what}{capacity} particles needs about "
+                f"{need / 2**30:.1f} GiB, more than {int(MEMORY_SHARE * 100)} % of the "
+                f"{avail / 2**30:.1f} GiB of '{self.device}'; use a coarser grid"
+            )
+
+    # -- Solver interface --------------------------------------------------------
+    @property
+    def blowup_distance(self) -> float:
+        return 5.0 * self.h
+
+    @property
+    def particle_radius(self) -> float:
+        return 0.5 * self.spacing
+
+    def num_particles(self) -> int:
+        return self.particles.n
+
+    def max_speed(self) -> float:
+        self.reducer.max_norm(self.particles.v, self.particles.n, 0)
+        return self.reducer.read(0)
+
+    def max_stable_dt(self) -> float:
+        vmax = self.max_speed()
+        if not math.isfinite(vmax):
+            return self.cfg.max_dt
+        if vmax <= 0.0:
+            return float(self.cfg.max_dt)
+        return float(min(self.cfg.max_dt, self.cfg.cfl * self.h / vmax))
+
+    def step(self, dt: float) -> None:
+        p, g, dev = self.particles, self.grid, self.device
+        apic = self.mode == transfer.MODE_APIC
+        with self.timer.phase("particle to grid"):
+            self.cells.build(p.x, p.n)
+            self.cells.reorder(p.x, p.v, p.c, p.id)
+            levelset.build_liquid(g, p.x, self.cells, self.spacing)
+            ex = self.extrapolator
+            for a in range(3):
+                inputs = [p.x, p.v, p.c, self.cells.info, g.info, a, int(apic), g.vel[a], ex.valid[a]]
+                launch_gather(transfer.p2g, g.face_counts[a], inputs, dev)
+            ex.run(from_flags=False)
+            g.save_old()
+        removed = added = 0
+        if self.cfg.reseed:
+            with self.timer.phase("reseed"):
+                removed, added = self.reseeder.run(p, self.cells, g, self.margin, apic, self.steps + 1)
+        with self.timer.phase("pressure solve"):
+            g.add_gravity(self.scene.gravity, dt)
+            g.enforce_solid()
+            iterations, residual = self.pressure.project()
+        with self.timer.phase("extrapolation"):
+            self.extrapolator.run(from_flags=True)
+            g.enforce_solid()
+        with self.timer.phase("grid to particle"):
+            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, g.info, self.mode, self.flip_ratio]
+            launch_gather(transfer.g2p, p.n, inputs, dev)
+        with self.timer.phase("advection"):
+            inputs = [p.x, *g.vel, g.solid_phi, g.info, float(dt), 1.0, self.margin, self.lo, self.hi]
+            launch_gather(advect_mod.advect, p.n, inputs, dev)
+        self.steps += 1
+        self.step_stats = {
+            "pressure_iterations": float(iterations),
+            "pressure_residual": float(residual),
+            "particles_added": float(added),
+            "particles_removed": float(removed),
+        }
+
+    # -- state -------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        h = self.particles.host()
+        order = np.argsort(h["id"], kind="stable")
+        n = len(order)
+        return {
+            "position": h["x"][order],
+            "velocity": h["v"][order],
+            "id": h["id"][order].astype(np.int32),
+            "density": np.full(n, self.rest_density, dtype=np.float32),
+        }
+
+    def liquid_volume(self) -> float:
+        """Liquid volume (m^3) of the level set of the last step."""
+        return levelset.liquid_volume(self.grid)
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        h = self.particles.host()
+        h["counters"] = np.array([self.particles.next_id, self.steps], dtype=np.int64)
+        return h
+
+    def restore(self, data: dict[str, np.ndarray]) -> None:
+        x = np.asarray(data["x"], dtype=np.float32)
+        if len(x) > self.particles.capacity:
+            raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
+        self.particles.load(x, data["v"], data["c"], data["id"])
+        self.particles.next_id, self.steps = (int(a) for a in data["counters"])

@@ -1,0 +1,78 @@
+"""Deterministic device reductions without atomics: per-block partial sums, then one sum.
+
+Results stay on the device in a float64 ``scalars`` array, so iterative solvers read
+them in later kernels without a host round trip.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.backend import launch_gather
+
+#: elements summed by one thread of the partial pass
+_CHUNK = 256
+
+
+@wp.kernel
+def _dot_partial(
+    start: int, a: wp.array(dtype=float), b: wp.array(dtype=float), n: int, partial: wp.array(dtype=wp.float64)
+):
+    blk = wp.tid() + start
+    s = wp.float64(0.0)
+    for i in range(blk * _CHUNK, wp.min(n, blk * _CHUNK + _CHUNK)):
+        s += wp.float64(a[i]) * wp.float64(b[i])
+    partial[blk] = s
+
+
+@wp.kernel
+def _max_norm_partial(start: int, v: wp.array(dtype=wp.vec3), n: int, partial: wp.array(dtype=wp.float64)):
+    """Largest |v| of a block; NaN propagates (a NaN speed makes the block NaN)."""
+    blk = wp.tid() + start
+    s = wp.float64(0.0)
+    for i in range(blk * _CHUNK, wp.min(n, blk * _CHUNK + _CHUNK)):
+        m = wp.float64(wp.length(v[i]))
+        if m > s or m != m:
+            s = m
+    partial[blk] = s
+
+
+@wp.kernel
+def _finish_sum(partial: wp.array(dtype=wp.float64), nblk: int, scalars: wp.array(dtype=wp.float64), slot: int):
+    s = wp.float64(0.0)
+    for k in range(nblk):
+        s += partial[k]
+    scalars[slot] = s
+
+
+@wp.kernel
+def _finish_max(partial: wp.array(dtype=wp.float64), nblk: int, scalars: wp.array(dtype=wp.float64), slot: int):
+    s = wp.float64(0.0)
+    for k in range(nblk):
+        m = partial[k]
+        if m > s or m != m:
+            s = m
+    scalars[slot] = s
+
+
+class Reducer:
+    """Dot products and max norms of arrays up to ``capacity`` long, into ``scalars[slot]``."""
+
+    def __init__(self, capacity: int, num_slots: int, device: str) -> None:
+        self.device = device
+        self.partial = wp.zeros(max(1, (capacity + _CHUNK - 1) // _CHUNK), dtype=wp.float64, device=device)
+        self.scalars = wp.zeros(num_slots, dtype=wp.float64, device=device)
+
+    def dot(self, a: wp.array, b: wp.array, n: int, slot: int) -> None:
+        nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
+        launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device)
+        wp.launch(_finish_sum, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+
+    def max_norm(self, v: wp.array, n: int, slot: int) -> None:
+        nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
+        launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device)
+        wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+
+    def read(self, slot: int) -> float:
+        """Host copy of one scalar (a device sync)."""
+        return float(self.scalars[slot : slot + 1].numpy()[0])

@@ -1,0 +1,169 @@
+"""Particle density control (after P2G, particles sorted by cell).
+
+Interior liquid cells (fluid with six fluid neighbours, so well inside the level
+set) holding fewer than ``min_count`` particles get new ones at random positions
+in the cell, with the grid velocity there (and the APIC affine matrix); cells
+holding more than ``max_count`` lose the extras. Kept particles keep their order;
+new ones are appended with fresh ids.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.grid.mac import FLUID, Grid, cell_center, cell_flag, flat, sample_cell, sample_velocity, unflat, unit
+from embrun.grid.transfer import affine_from_grid
+from embrun.neighbors import GridInfo, cell_coord, cell_index
+
+
+@wp.kernel
+def _count_missing(
+    start: int, cells: GridInfo, flags: wp.array(dtype=wp.int32), g: Grid, min_count: int, n_add: wp.array(dtype=wp.int32)
+):
+    t = wp.tid() + start
+    c = unflat(t, g.dims)
+    add = int(0)
+    if flags[t] == FLUID:
+        interior = int(1)
+        for a in range(3):
+            if cell_flag(flags, g, c - unit(a)) != FLUID or cell_flag(flags, g, c + unit(a)) != FLUID:
+                interior = 0
+        count = cells.cell_end[t] - cells.cell_start[t]
+        if interior != 0 and count < min_count:
+            add = min_count - count
+    n_add[t] = add
+
+
+@wp.kernel
+def _mark_keep(
+    start: int, x: wp.array(dtype=wp.vec3), cells: GridInfo, max_count: int, keep: wp.array(dtype=wp.int32)
+):
+    i = wp.tid() + start
+    ci = cell_index(cell_coord(x[i], cells), cells)
+    keep[i] = wp.where(i - cells.cell_start[ci] < max_count, 1, 0)
+
+
+@wp.kernel
+def _totals(
+    keep: wp.array(dtype=wp.int32),
+    keep_scan: wp.array(dtype=wp.int32),
+    n: int,
+    n_add: wp.array(dtype=wp.int32),
+    add_scan: wp.array(dtype=wp.int32),
+    m: int,
+    out: wp.array(dtype=wp.int32),
+):
+    out[0] = keep_scan[n - 1] + keep[n - 1]
+    out[1] = add_scan[m - 1] + n_add[m - 1]
+
+
+@wp.kernel
+def _compact(
+    start: int,
+    keep: wp.array(dtype=wp.int32),
+    keep_scan: wp.array(dtype=wp.int32),
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    c: wp.array(dtype=wp.mat33),
+    pid: wp.array(dtype=wp.int32),
+    x2: wp.array(dtype=wp.vec3),
+    v2: wp.array(dtype=wp.vec3),
+    c2: wp.array(dtype=wp.mat33),
+    pid2: wp.array(dtype=wp.int32),
+):
+    # each kept particle writes its own slot: a conflict-free scatter
+    i = wp.tid() + start
+    if keep[i] != 0:
+        k = keep_scan[i]
+        x2[k] = x[i]
+        v2[k] = v[i]
+        c2[k] = c[i]
+        pid2[k] = pid[i]
+
+
+@wp.kernel
+def _seed(
+    start: int,
+    n_add: wp.array(dtype=wp.int32),
+    add_scan: wp.array(dtype=wp.int32),
+    base: int,
+    capacity: int,
+    next_id: int,
+    seed: int,
+    g: Grid,
+    phi: wp.array(dtype=float),
+    solid_phi: wp.array(dtype=float),
+    margin: float,
+    u: wp.array(dtype=float),
+    uv: wp.array(dtype=float),
+    uw: wp.array(dtype=float),
+    apic: int,
+    x2: wp.array(dtype=wp.vec3),
+    v2: wp.array(dtype=wp.vec3),
+    c2: wp.array(dtype=wp.mat33),
+    pid2: wp.array(dtype=wp.int32),
+):
+    t = wp.tid() + start
+    cnt = n_add[t]
+    if cnt == 0:
+        return
+    centre = cell_center(g, unflat(t, g.dims))
+    rng = wp.rand_init(seed, t)
+    for k in range(cnt):
+        slot = base + add_scan[t] + k
+        if slot < capacity:
+            p = centre
+            for _ in range(4):  # rejection: inside the liquid, clear of solids
+                q = centre + g.h * (wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)) - wp.vec3(0.5))
+                if sample_cell(phi, g, q) < 0.0 and sample_cell(solid_phi, g, q) >= margin:
+                    p = q
+                    break
+            x2[slot] = p
+            v2[slot] = sample_velocity(u, uv, uw, g, p)
+            if apic != 0:
+                c2[slot] = affine_from_grid(u, uv, uw, g, p)
+            else:
+                c2[slot] = wp.mat33(0.0)
+            pid2[slot] = next_id + add_scan[t] + k
+
+
+class Reseeder:
+    """Buffers for density control of up to ``capacity`` particles on ``num_cells`` cells."""
+
+    def __init__(self, capacity: int, num_cells: int, min_count: int, max_count: int, device: str) -> None:
+        self.device = device
+        self.capacity = capacity
+        self.min_count, self.max_count = int(min_count), int(max_count)
+        z = wp.zeros
+        self.keep = z(capacity, dtype=wp.int32, device=device)
+        self.keep_scan = z(capacity, dtype=wp.int32, device=device)
+        self.n_add = z(num_cells, dtype=wp.int32, device=device)
+        self.add_scan = z(num_cells, dtype=wp.int32, device=device)
+        self.totals = z(2, dtype=wp.int32, device=device)
+
+    def run(self, particles, cells, grid, margin: float, apic: bool, seed: int) -> tuple[int, int]:
+        """Reseed/remove in ``particles`` (a ParticleArrays); returns (removed, added)."""
+        n, dev, m = particles.n, self.device, grid.num_cells
+        if n == 0:
+            return 0, 0
+        launch_gather(_count_missing, m, [cells.info, grid.flags, grid.info, self.min_count, self.n_add], dev)
+        launch_gather(_mark_keep, n, [particles.x, cells.info, self.max_count, self.keep], dev)
+        wp.utils.array_scan(self.keep[:n], self.keep_scan[:n], inclusive=False)
+        wp.utils.array_scan(self.n_add, self.add_scan, inclusive=False)
+        wp.launch(_totals, dim=1, inputs=[self.keep, self.keep_scan, n, self.n_add, self.add_scan, m, self.totals], device=dev)
+        n_keep, n_new = (int(a) for a in self.totals.numpy())
+        n_new = min(n_new, self.capacity - n_keep)
+        if n_keep == n and n_new == 0:
+            return 0, 0
+        p, b = particles, particles.back
+        launch_gather(_compact, n, [self.keep, self.keep_scan, p.x, p.v, p.c, p.id, b.x, b.v, b.c, b.id], dev)
+        inputs = [self.n_add, self.add_scan, n_keep, self.capacity, p.next_id, seed, grid.info, grid.phi,
+                  grid.solid_phi, margin, *grid.vel, int(apic), b.x, b.v, b.c, b.id]
+        launch_gather(_seed, m, inputs, dev)
+        particles.swap(n_keep + n_new)
+        particles.next_id += n_new
+        return n - n_keep, n_new
+
+
+__all__ = ["Reseeder", "flat"]

@@ -1,0 +1,85 @@
+"""Export a Sequence to files other tools open: PLY, VTK (.vtu + .pvd), USD, BGEO.
+
+Default output folder: ``OUT/export/<format>/``. Per-frame formats write
+``frame_00000.<ext>``; USD writes one stage ``<scene name>.usdc``; VTK adds
+``<scene name>.pvd``. Outputs are claimed with :mod:`embrun.io.owned_outputs` first:
+existing files that embrun did not write are never overwritten.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from embrun.io.bgeo import write_bgeo
+from embrun.io.export_ply import write_points_ply
+from embrun.io.export_vtk import write_pvd, write_vtu_points
+from embrun.io.owned_outputs import claim_outputs
+from embrun.io.sequence import Sequence
+from embrun.scene import SceneError
+
+#: format -> per-frame file extension (None: one file for the whole Sequence)
+FORMATS: dict[str, str | None] = {"ply": ".ply", "vtk": ".vtu", "usd": None, "bgeo": ".bgeo"}
+
+
+def parse_frames(spec: str | None, n: int) -> list[int]:
+    """``"a:b"`` -> frames a..b-1 (Python slice; either end may be left out, negatives count
+    from the end); ``"a"`` -> frame a; None -> all ``n`` frames."""
+    if spec is None or spec.strip() in ("", ":"):
+        return list(range(n))
+    try:
+        if ":" in spec:
+            a, b = spec.split(":", 1)
+            sl = slice(int(a) if a.strip() else None, int(b) if b.strip() else None)
+        else:
+            i = int(spec)
+            sl = slice(i, i + 1 if i != -1 else None)
+    except ValueError:
+        raise SceneError(f"--frames '{spec}': expected a:b (e.g. 0:10) or one frame number") \
+            from None
+    frames = list(range(n))[sl]
+    if not frames:
+        raise SceneError(f"--frames '{spec}' selects no frame (the sequence has {n} frames)")
+    return frames
+
+
+def _stem(seq: Sequence) -> str:
+    name = str(seq.scene.get("name", "scene")) if isinstance(seq.scene, dict) else "scene"
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "scene"
+
+
+def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
+                    frames: list[int] | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> list[Path]:
+    """Write ``frames`` (default all) of ``seq`` as ``fmt``; return the files written."""
+    if fmt not in FORMATS:
+        raise SceneError(f"--format '{fmt}' is not one of {', '.join(FORMATS)}")
+    out = Path(out_dir) if out_dir is not None else seq.path / "export" / fmt
+    frames = list(range(len(seq))) if frames is None else frames
+    if not frames:
+        raise SceneError(f"'{seq.path}' has no frames to export")
+    if fmt == "usd":
+        from embrun.io.usd import write_usd  # usd-core is slow to import: only when asked
+
+        (path,) = claim_outputs(out, [out / f"{_stem(seq)}.usdc"])
+        return [write_usd(seq, path, frames, progress)]
+    ext = FORMATS[fmt]
+    paths = [out / f"frame_{i:05d}{ext}" for i in frames]
+    pvd = out / f"{_stem(seq)}.pvd"
+    claim_outputs(out, paths + ([pvd] if fmt == "vtk" else []))
+    times = []
+    for k, (i, path) in enumerate(zip(frames, paths, strict=True)):
+        fr = seq[i]
+        times.append(fr.time)
+        if fmt == "ply":
+            write_points_ply(path, fr.attributes)
+        elif fmt == "vtk":
+            write_vtu_points(path, fr.attributes)
+        else:
+            write_bgeo(path, fr.attributes, pscale=seq.particle_radius)
+        if progress is not None:
+            progress(k + 1, len(frames))
+    if fmt == "vtk":
+        write_pvd(pvd, list(zip(times, paths, strict=True)))
+        paths.append(pvd)
+    return paths

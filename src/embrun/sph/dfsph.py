@@ -1,0 +1,204 @@
+"""Divergence-free SPH (Bender & Koschier 2015, 2017).
+
+Per step: neighbour search; density and the alpha factors; the divergence-free
+solve (Drho/Dt = 0) on the current velocities; non-pressure forces and the
+predicted velocity; the constant-density solve (rho* = rho0); positions.
+
+Both solves are Jacobi iterations on a stiffness kappa_i (= p_i / rho_i^2) with
+
+    kappa_i += d_i rho0 / (dt^2 (|sum_j m_j grad W_ij + sum_b psi_b grad W_ib|^2
+                                 + sum_j m_i m_j |grad W_ij|^2))
+    v_i     -= dt (dkappa_i gb_i + sum_j m_j (dkappa_i + dkappa_j) grad W_ij)
+
+where d_i is the predicted relative density error (dt Drho/Dt / rho0, plus
+rho_i / rho0 - 1 for the constant-density solve). The accumulated kappa is kept
+non-negative (no tension: a projected Jacobi step) and carried to the next step
+as the warm start (Bender & Koschier 2017, Sec. 4.3). Boundary particles mirror
+the fluid particle's pressure (Akinci 2012).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.solver import register
+from embrun.sph.particles import SPHSolverBase
+
+#: below this many neighbours the divergence estimate is unreliable (free surface); skip them
+_MIN_DIVERGENCE_NEIGHBOURS = 20
+
+
+@wp.kernel
+def _alpha_factor(
+    start: int,
+    grad_sum: wp.array(dtype=wp.vec3),
+    gb: wp.array(dtype=wp.vec3),
+    grad_sq: wp.array(dtype=float),
+    factor: wp.array(dtype=float),
+):
+    # DFSPH factor alpha_i / rho_i: 1 / (|sum m grad W|^2 + sum m_i m_j |grad W|^2)
+    i = wp.tid() + start
+    g = grad_sum[i] + gb[i]
+    den = wp.dot(g, g) + grad_sq[i]
+    f = float(0.0)
+    if den > 1.0e-12:
+        f = 1.0 / den
+    factor[i] = f
+
+
+@wp.kernel
+def _stiffness_update(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    total_count: wp.array(dtype=wp.int32),
+    factor: wp.array(dtype=float),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_neighbours: int,
+    omega: float,
+    kappa: wp.array(dtype=float),
+    dkappa: wp.array(dtype=float),
+    err: wp.array(dtype=float),
+):
+    i = wp.tid() + start
+    vi = v[i]
+    s = wp.dot(gb[i], vi)  # boundary at rest
+    base = i * capacity
+    for k in range(nbr_count[i]):
+        s += wp.dot(nbr_mgrad[base + k], vi - v[nbr_index[base + k]])
+    d = dt * s / rho0  # predicted relative density change over dt
+    if with_density != 0:
+        d += rho[i] / rho0 - 1.0
+    k_old = kappa[i]
+    k_new = float(0.0)
+    e = float(0.0)
+    if total_count[i] >= min_neighbours:
+        k_new = k_old + omega * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
+        e = wp.max(d, 0.0)
+    kappa[i] = k_new
+    dkappa[i] = k_new - k_old
+    err[i] = e
+
+
+@wp.kernel
+def _apply_stiffness(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    gb: wp.array(dtype=wp.vec3),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    dkappa: wp.array(dtype=float),
+    dt: float,
+):
+    # pressure acceleration -grad p / rho, symmetric form with kappa = p / rho^2
+    i = wp.tid() + start
+    ki = dkappa[i]
+    a = ki * gb[i]
+    base = i * capacity
+    for k in range(nbr_count[i]):
+        a += (ki + dkappa[nbr_index[base + k]]) * nbr_mgrad[base + k]
+    v[i] = v[i] - dt * a
+
+
+@register
+class DFSPH(SPHSolverBase):
+    name = "dfsph"
+
+    def __init__(self, scene, device, timer=None) -> None:
+        super().__init__(scene, device, timer)
+        n = self.n
+        self.kappa = wp.zeros(n, dtype=float, device=device)
+        self.kappa_v = wp.zeros(n, dtype=float, device=device)
+        self.carried["kappa"] = self.kappa
+        self.carried["kappa_v"] = self.kappa_v
+        self.factor = wp.zeros(n, dtype=float, device=device)
+        self.dkappa = wp.zeros(n, dtype=float, device=device)
+        #: Jacobi relaxation of the stiffness update
+        self.omega = 1.0
+        #: warm start from last step (off: with increments clamped at >= 0 it lets kappa grow)
+        self.warm = False
+
+    def _apply(self, dkappa: wp.array, dt: float) -> None:
+        nb = self.nbrs
+        launch_gather(
+            _apply_stiffness,
+            self.n,
+            [self.v, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, dkappa, float(dt)],
+            self.device,
+        )
+
+    def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int) -> int:
+        """Warm start with last step's kappa, then iterate until the mean error <= tol."""
+        cfg = self.scene.solver
+        nb = self.nbrs
+        if self.warm:
+            self._apply(kappa, dt)
+        else:
+            kappa.zero_()
+        iterations = 0
+        inputs = [self.v, self.rho, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, nb.total,
+                  self.factor, float(dt), self.rho0, with_density, min_nb, self.omega, kappa, self.dkappa,
+                  self.scratch]
+        while True:
+            launch_gather(_stiffness_update, self.n, inputs, self.device)
+            self.last_error = self.mean(self.scratch)
+            converged = self.last_error <= tol and iterations >= cfg.min_iterations
+            if converged or iterations >= cfg.max_iterations:
+                break
+            self._apply(self.dkappa, dt)
+            iterations += 1
+        # the last update of kappa was not applied to the velocities: undo it
+        launch_gather(_undo_increment, self.n, [kappa, self.dkappa], self.device)
+        return iterations
+
+    def step(self, dt: float) -> None:
+        cfg = self.scene.solver
+        stats: dict[str, float] = {}
+        with self.timer.phase("neighbour search"):
+            self.find_neighbours()
+        with self.timer.phase("density & alpha"):
+            self.add_boundary()
+            launch_gather(
+                _alpha_factor,
+                self.n,
+                [self.nbrs.grad_sum, self.gb, self.nbrs.grad_sq, self.factor],
+                self.device,
+            )
+        if cfg.divergence_solve:
+            with self.timer.phase("divergence solve"):
+                stats["divergence_iterations"] = self._solve(
+                    self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS
+                )
+                stats["divergence_error"] = self.last_error
+        with self.timer.phase("non-pressure forces"):
+            self.compute_non_pressure()
+            self.kick(dt)
+        with self.timer.phase("pressure solve"):
+            stats["pressure_iterations"] = self._solve(self.kappa, dt, 1, cfg.max_density_error, 0)
+            stats["density_error"] = self.last_error
+            stats["max_density_error"] = float(np.max(self.scratch.numpy()[: self.n]))
+        with self.timer.phase("integration"):
+            self.drift(dt)
+        self.time += dt
+        self.step_stats = stats
+
+    def pressure_array(self) -> np.ndarray:
+        rho = self.rho.numpy()[: self.n]
+        return self.kappa.numpy()[: self.n] * rho * rho
+
+
+@wp.kernel
+def _undo_increment(start: int, kappa: wp.array(dtype=float), dkappa: wp.array(dtype=float)):
+    i = wp.tid() + start
+    kappa[i] = kappa[i] - dkappa[i]

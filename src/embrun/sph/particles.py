@@ -1,0 +1,205 @@
+"""The part shared by the SPH solvers: particles from the scene, neighbour search,
+density, non-pressure forces, integration, time step and state I/O.
+
+Particles are stored in cell (Z-order) order and re-sorted every step. Each has a
+stable int32 ``id`` (its index in the initial sampling); :meth:`SPHSolverBase.state`
+reports rows ordered by id, :meth:`checkpoint` the internal order (bitwise resume).
+Every particle carries its own mass (uniform for a pure fluid; a hybrid solver can
+give heavier fictitious particles more): all sums use m_j per neighbour.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.geometry.sampling import sample_fluids
+from embrun.neighbors import CellGrid
+from embrun.scene import Scene
+from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
+from embrun.sph.boundary import Boundary, boundary_points, wall_offset
+from embrun.sph.fluid_neighbours import FluidNeighbours
+from embrun.sph.forces import drift, kick, non_pressure_accel
+from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
+
+
+def neighbour_capacity(support: float, spacing: float) -> int:
+    """List stride: twice the neighbours of a rest lattice (room for strong compression)."""
+    return int(2.0 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 16
+
+
+@wp.kernel
+def _relative_density_excess(
+    start: int, rho: wp.array(dtype=float), rho0: float, out: wp.array(dtype=float)
+):
+    i = wp.tid() + start
+    out[i] = wp.max(rho[i] / rho0 - 1.0, 0.0)
+
+
+class SPHSolverBase(Solver):
+    """Common set-up and helpers; subclasses implement :meth:`step`."""
+
+    def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
+        super().__init__(scene, device, timer)
+        cfg = scene.solver
+        self.r = float(cfg.particle_radius)
+        self.spacing = 2.0 * self.r
+        self.H = float(cfg.support_factor) * self.r
+        self.kind = KERNEL_IDS[cfg.kernel]
+        self.rho0 = float(scene.material.rest_density)
+        self.nu = float(scene.material.viscosity)
+        self.gravity = wp.vec3(*scene.gravity)
+        self.time = 0.0
+
+        pos, vel = sample_fluids(scene, self.spacing)
+        self.n = len(pos)
+        if self.n == 0:
+            raise SolverError(
+                f"the fluids of scene '{scene.name}' hold no particle at particle_radius {self.r}"
+            )
+        lo = np.asarray(scene.domain.min, dtype=np.float64)
+        hi = np.asarray(scene.domain.max, dtype=np.float64)
+        self.lo = wp.vec3(*lo)
+        self.hi = wp.vec3(*hi)
+        grid_lo, grid_hi = lo - self.H, hi + self.H
+        self.grid = CellGrid(grid_lo, grid_hi, self.H, self.n, device)
+        #: uniform mass that gives the rest density on an interior lattice
+        self.particle_mass = self.rho0 / lattice_density_sum(self.spacing, self.H, cfg.kernel)
+        offset = wall_offset(self.spacing, self.H, cfg.kernel, self.particle_mass, self.rho0)
+        wall_points = boundary_points(scene, self.spacing, offset)
+        self.boundary = Boundary(wall_points, grid_lo, grid_hi, self.H, self.kind, self.rho0, device)
+        self.fluid_extent = float(np.ptp(pos @ self._down_axis())) + self.spacing
+
+        n = self.n
+        self.x = wp.array(pos, dtype=wp.vec3, device=device)
+        self.v = wp.array(vel, dtype=wp.vec3, device=device)
+        self.mass = wp.full(n, self.particle_mass, dtype=float, device=device)
+        self.pid = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
+        #: arrays that move with the particles when they are re-sorted (and are checkpointed)
+        self.carried: dict[str, wp.array] = {"x": self.x, "v": self.v, "mass": self.mass, "id": self.pid}
+
+        self.rho = wp.zeros(n, dtype=float, device=device)
+        self.gb = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.accel = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.scratch = wp.zeros(n, dtype=float, device=device)
+        self.sum_out = wp.zeros(1, dtype=float, device=device)
+        self.nbrs = FluidNeighbours(n, neighbour_capacity(self.H, self.spacing), device)
+
+    def _down_axis(self) -> np.ndarray:
+        g = np.asarray(self.scene.gravity, dtype=np.float64)
+        norm = np.linalg.norm(g)
+        return g / norm if norm > 0 else np.array([0.0, -1.0, 0.0])
+
+    # -- step building blocks ----------------------------------------------------
+    def find_neighbours(self) -> None:
+        """Re-sort the particles by cell, build the lists and the fluid part of the density."""
+        self.grid.build(self.x, self.n)
+        self.grid.reorder(*self.carried.values())
+        self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho)
+
+    def add_boundary(self) -> None:
+        """Boundary density and gradient sums (Akinci 2012)."""
+        self.boundary.add_sums(self.x, self.n, self.rho, self.gb, self.nbrs.total)
+
+    def compute_non_pressure(self) -> None:
+        """accel = gravity + viscosity."""
+        b = self.boundary
+        launch_gather(
+            non_pressure_accel,
+            self.n,
+            [self.x, self.v, self.rho, self.nbrs.count, self.nbrs.index, self.nbrs.mgrad,
+             self.nbrs.capacity, b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.rho0,
+             self.nu, self.gravity, self.accel],
+            self.device,
+        )
+
+    def kick(self, dt: float) -> None:
+        launch_gather(kick, self.n, [self.v, self.accel, float(dt)], self.device)
+
+    def drift(self, dt: float) -> None:
+        launch_gather(drift, self.n, [self.x, self.v, float(dt), self.lo, self.hi], self.device)
+
+    def mean(self, values: wp.array) -> float:
+        """Average of the first n entries (one host sync)."""
+        wp.utils.array_sum(values[: self.n], out=self.sum_out)
+        return float(self.sum_out.numpy()[0]) / self.n
+
+    def density_excess_stats(self) -> tuple[float, float]:
+        """(average, max) of max(rho/rho0 - 1, 0) over the fluid."""
+        launch_gather(_relative_density_excess, self.n, [self.rho, self.rho0, self.scratch], self.device)
+        avg = self.mean(self.scratch)
+        return avg, float(np.max(self.scratch.numpy()[: self.n]))
+
+    def neighbour_stats(self) -> dict[str, float]:
+        total = self.nbrs.total.numpy()[: self.n]
+        return {"max_neighbours": float(total.max())}
+
+    # -- Solver interface --------------------------------------------------------
+    def acoustic_dt(self) -> float:
+        """Extra time-step limit of the method (none for incompressible solvers)."""
+        return math.inf
+
+    def max_stable_dt(self) -> float:
+        cfg = self.scene.solver
+        vmax = self.max_speed()
+        dt = cfg.max_dt
+        if vmax > 0:
+            dt = min(dt, cfg.cfl * self.spacing / vmax)
+        dt = min(dt, self.acoustic_dt())
+        return max(dt, cfg.min_dt)
+
+    @property
+    def blowup_distance(self) -> float:
+        return 5.0 * self.spacing
+
+    @property
+    def particle_radius(self) -> float:
+        return self.r
+
+    def num_particles(self) -> int:
+        return self.n
+
+    def max_speed(self) -> float:
+        v = self.v.numpy()[: self.n]
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+
+    def pressure_array(self) -> np.ndarray:
+        """Pressure (Pa) per particle in internal order."""
+        return np.zeros(self.n, dtype=np.float32)
+
+    def state(self) -> dict[str, np.ndarray]:
+        ids = self.pid.numpy()[: self.n]
+        inv = np.empty(self.n, dtype=np.int64)
+        inv[ids] = np.arange(self.n)
+        return {
+            "position": self.x.numpy()[: self.n][inv].astype(np.float32),
+            "velocity": self.v.numpy()[: self.n][inv].astype(np.float32),
+            "density": self.rho.numpy()[: self.n][inv].astype(np.float32),
+            "pressure": self.pressure_array()[inv].astype(np.float32),
+            "id": np.arange(self.n, dtype=np.int32),
+            "mass": self.mass.numpy()[: self.n][inv].astype(np.float32),
+            "kind": np.full(self.n, int(ParticleKind.FLUID), dtype=np.int32),
+        }
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        data = {name: a.numpy()[: self.n].copy() for name, a in self.carried.items()}
+        data["density"] = self.rho.numpy()[: self.n].copy()
+        data["time"] = np.array([self.time], dtype=np.float64)
+        return data
+
+    def restore(self, data: dict[str, np.ndarray]) -> None:
+        for name, a in self.carried.items():
+            if name not in data:
+                raise SolverError(f"checkpoint lacks '{name}' needed by solver '{self.name}'")
+            src = np.asarray(data[name])
+            if src.shape[0] != self.n:
+                raise SolverError(
+                    f"checkpoint '{name}' holds {src.shape[0]} particles, the scene has {self.n}"
+                )
+            a.assign(wp.array(src, dtype=a.dtype, device=self.device))
+        if "density" in data:
+            self.rho.assign(wp.array(np.asarray(data["density"]), dtype=float, device=self.device))
+        self.time = float(np.asarray(data.get("time", [0.0]))[0])

@@ -1,0 +1,108 @@
+"""Weakly compressible SPH (Becker & Teschner 2007) with Tait's equation of state.
+
+p_i = max(k ((rho_i / rho0)^gamma - 1), 0), k = rho0 c^2 / gamma, with the speed of
+sound c = 10 sqrt(2 g H_fluid) unless the scene gives the stiffness. Pressure
+acceleration in the symmetric form -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij,
+boundary particles mirroring p_i (Akinci 2012). Symplectic Euler; the time step
+obeys the acoustic limit cfl * 2r / c as well as the CFL condition.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.solver import register
+from embrun.sph.particles import SPHSolverBase
+
+
+@wp.kernel
+def _tait_pressure(
+    start: int,
+    rho: wp.array(dtype=float),
+    rho0: float,
+    stiffness: float,
+    gamma: float,
+    p_over_rho2: wp.array(dtype=float),
+):
+    # Tait equation, clamped at zero (no tension)
+    i = wp.tid() + start
+    r = rho[i]
+    p = wp.max(stiffness * (wp.pow(r / rho0, gamma) - 1.0), 0.0)
+    p_over_rho2[i] = p / (r * r)
+
+
+@wp.kernel
+def _pressure_accel(
+    start: int,
+    gb: wp.array(dtype=wp.vec3),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    p_over_rho2: wp.array(dtype=float),
+    accel: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + start
+    ki = p_over_rho2[i]
+    a = ki * gb[i]
+    base = i * capacity
+    for k in range(nbr_count[i]):
+        a += (ki + p_over_rho2[nbr_index[base + k]]) * nbr_mgrad[base + k]
+    accel[i] = accel[i] - a
+
+
+@register
+class WCSPH(SPHSolverBase):
+    name = "wcsph"
+
+    def __init__(self, scene, device, timer=None) -> None:
+        super().__init__(scene, device, timer)
+        cfg = scene.solver
+        self.gamma = float(cfg.exponent)
+        g = float(np.linalg.norm(scene.gravity))
+        if cfg.stiffness is not None:
+            self.stiffness = float(cfg.stiffness)
+            self.sound_speed = math.sqrt(self.stiffness * self.gamma / self.rho0)
+        else:
+            self.sound_speed = 10.0 * math.sqrt(2.0 * max(g, 1e-6) * self.fluid_extent)
+            self.stiffness = self.rho0 * self.sound_speed**2 / self.gamma
+        self.p_over_rho2 = wp.zeros(self.n, dtype=float, device=device)
+
+    def acoustic_dt(self) -> float:
+        return self.scene.solver.cfl * self.spacing / self.sound_speed
+
+    def step(self, dt: float) -> None:
+        with self.timer.phase("neighbour search"):
+            self.find_neighbours()
+        with self.timer.phase("density"):
+            self.add_boundary()
+            launch_gather(
+                _tait_pressure,
+                self.n,
+                [self.rho, self.rho0, self.stiffness, self.gamma, self.p_over_rho2],
+                self.device,
+            )
+        with self.timer.phase("non-pressure forces"):
+            self.compute_non_pressure()
+        with self.timer.phase("pressure forces"):
+            nb = self.nbrs
+            launch_gather(
+                _pressure_accel,
+                self.n,
+                [self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, self.p_over_rho2, self.accel],
+                self.device,
+            )
+        with self.timer.phase("integration"):
+            self.kick(dt)
+            self.drift(dt)
+        self.time += dt
+        avg, mx = self.density_excess_stats()
+        self.step_stats = {"density_error": avg, "max_density_error": mx}
+
+    def pressure_array(self) -> np.ndarray:
+        rho = self.rho.numpy()[: self.n]
+        return self.p_over_rho2.numpy()[: self.n] * rho * rho

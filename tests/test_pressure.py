@@ -1,0 +1,74 @@
+"""Pressure projection: divergence after the solve, MGPCG scaling, MGPCG vs Jacobi-PCG."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from embrun import backend
+from embrun.grid.mac import FLUID, SOLID, MACGrid
+from embrun.grid.pressure import PressureSolver
+
+
+def _random_problem(n: int, preconditioner: str, tol: float, seed: int = 0):
+    """A wavy free surface at y = 0.6, a solid sphere in the liquid, random face velocities."""
+    backend.init()
+    g = MACGrid((0.0, 0.0, 0.0), 1.0 / n, (n, n, n), True, "cpu")
+    rng = np.random.default_rng(seed)
+    c = (np.arange(n) + 0.5) / n
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")  # flat index x fastest
+    phi = (y - 0.6 - 0.05 * np.sin(6.0 * x) * np.cos(4.0 * z)).astype(np.float32)
+    flags = np.where(phi < 0, FLUID, 0)
+    flags[(x - 0.5) ** 2 + (y - 0.3) ** 2 + (z - 0.5) ** 2 < 0.15**2] = SOLID
+    g.flags.assign(flags.ravel().astype(np.int32))
+    g.phi.assign(phi.ravel())
+    for a in range(3):
+        g.vel[a].assign(rng.standard_normal(g.face_counts[a]).astype(np.float32))
+    g.enforce_solid()
+    return g, PressureSolver(g, preconditioner, tol, 1000), flags.ravel() == FLUID
+
+
+def _divergence(g: MACGrid) -> np.ndarray:
+    out = wp.zeros(g.num_cells, dtype=float, device="cpu")
+    g.divergence(out)
+    return out.numpy()
+
+
+@pytest.mark.parametrize("preconditioner", ["multigrid", "jacobi"])
+def test_projection_removes_divergence(preconditioner):
+    tol = 1e-4
+    g, ps, fluid = _random_problem(32, preconditioner, tol)
+    d0 = np.linalg.norm(_divergence(g)[fluid])
+    iterations, residual = ps.project()
+    d1 = np.linalg.norm(_divergence(g)[fluid])
+    assert residual <= tol
+    # ||div|| / ||div0|| equals the relative residual (b = -h^2 div); float32 round-off aside
+    assert d1 / d0 <= 1.05 * tol
+    assert 1 < iterations < 1000
+
+
+def test_mgpcg_iterations_independent_of_resolution_and_beat_jacobi():
+    tol = 1e-3
+    counts = {}
+    for n in (32, 64):
+        for pre in ("multigrid", "jacobi"):
+            _, ps, _ = _random_problem(n, pre, tol)
+            counts[n, pre] = ps.project()[0]
+    mg32, mg64 = counts[32, "multigrid"], counts[64, "multigrid"]
+    assert mg64 <= 1.5 * mg32, counts
+    # Jacobi-PCG grows like n; multigrid stays flat
+    assert counts[32, "jacobi"] >= 5 * mg32, counts
+    assert counts[64, "jacobi"] >= 8 * mg64, counts
+
+
+def test_jacobi_and_multigrid_give_the_same_pressure():
+    tol = 1e-6
+    pressures = []
+    for pre in ("multigrid", "jacobi"):
+        _, ps, fluid = _random_problem(32, pre, tol, seed=3)
+        ps.project()
+        pressures.append(ps.pressure.numpy()[fluid].astype(np.float64))
+    mg, jac = pressures
+    rel = np.linalg.norm(mg - jac) / np.linalg.norm(jac)
+    assert rel < 1e-4, rel
