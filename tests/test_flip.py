@@ -48,9 +48,15 @@ def test_hydrostatic_tank_comes_to_rest_and_keeps_volume():
     s.step(1e-3)
     v0 = s.liquid_volume()
     assert v0 == pytest.approx(0.2 * 0.1 * 0.1, rel=0.02)
-    _run(s, 0.5)
-    # free-fall speed over one step would be g*dt ~ 0.1 m/s; at rest it must stay far below
-    assert s.max_speed() < 0.02
+    _run(s, 0.3)
+    early = s.max_speed()
+    _run(s, 0.7)
+    # one step of free fall gives g*dt ~ 0.1 m/s; the start-up sloshing decays towards 0
+    # (measured: max speed 0.03 m/s at 0.2 s, 0.009 m/s at 1 s; rms 0.0008 m/s)
+    assert s.max_speed() < 0.5 * early
+    assert s.max_speed() < 0.015
+    v = s.state()["velocity"]
+    assert np.sqrt(np.mean(np.sum(v * v, axis=1))) < 0.002
     assert s.liquid_volume() == pytest.approx(v0, rel=0.01)
     y = s.state()["position"][:, 1]
     assert y.max() < 0.1 + 0.5 * s.h
@@ -88,7 +94,7 @@ def test_dam_break_surge_front_against_martin_moyce():
 
     _run(s, 3.0 / scale, every=record)
     hist = np.asarray(hist)
-    ref = np.loadtxt(REFERENCE, delimiter=",", comments="#", skiprows=1)
+    ref = np.loadtxt(REFERENCE, delimiter=",", comments="#", skiprows=9)
     ref = ref[ref[:, 0] < 3.0]
     assert len(ref) >= 3
     sim = np.interp(ref[:, 0], hist[:, 0], hist[:, 1])

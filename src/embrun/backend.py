@@ -28,7 +28,7 @@ class DeviceError(ValueError):
 
 def init() -> None:
     """Initialise Warp quietly (idempotent)."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_ERROR
     wp.init()
 
 
@@ -76,7 +76,6 @@ def _get_pool() -> ThreadPoolExecutor:
 
 # Below this many threads a split costs more than it gains.
 _MIN_CHUNK = 2048
-_loaded: set = set()
 
 
 def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
@@ -91,10 +90,8 @@ def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
     if threads == 1 or n < 2 * _MIN_CHUNK:
         wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
         return
-    # Compile/load once here: concurrent first launches would each compile the module.
-    if kernel.module not in _loaded:
-        wp.load_module(kernel.module, device=device)
-        _loaded.add(kernel.module)
+    # Load (compile if needed) here: concurrent first launches would each compile the module.
+    wp.load_module(kernel.module, device=device)
     chunk = (n + threads - 1) // threads
     starts = list(range(0, n, chunk))
 

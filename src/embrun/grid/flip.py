@@ -41,6 +41,8 @@ MIN_CELLS = 8
 MEMORY_SHARE = 0.75
 #: particle slots per seeded particle (room for reseeding)
 CAPACITY_FACTOR = 1.5
+#: largest particle displacement per advection sub-step, in cells
+ADVECT_CELLS = 0.5
 
 
 def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
@@ -201,7 +203,7 @@ class FLIPLiquid(Solver):
             inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, g.info, self.mode, self.flip_ratio]
             launch_gather(transfer.g2p, p.n, inputs, dev)
         with self.timer.phase("advection"):
-            inputs = [p.x, *g.vel, g.solid_phi, g.info, float(dt), 1.0, self.margin, self.lo, self.hi]
+            inputs = [p.x, *g.vel, g.solid_phi, g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
             launch_gather(advect_mod.advect, p.n, inputs, dev)
         self.steps += 1
         self.step_stats = {

@@ -36,7 +36,7 @@ def _boundary_volume(
     i = wp.tid() + start
     xi = xb[i]
     c = cell_coord(xi, grid)
-    s = float(0.0)
+    s = wp.float32(0.0)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
             for dx in range(-1, 2):
@@ -64,9 +64,9 @@ def _boundary_sums(
     i = wp.tid() + start
     xi = x[i]
     c = cell_coord(xi, grid)
-    d = float(0.0)
+    d = wp.float32(0.0)
     g = wp.vec3(0.0)
-    nb = int(0)
+    nb = wp.int32(0)
     H2 = H * H
     for dz in range(-1, 2):
         for dy in range(-1, 2):

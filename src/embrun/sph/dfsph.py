@@ -42,7 +42,7 @@ def _alpha_factor(
     i = wp.tid() + start
     g = grad_sum[i] + gb[i]
     den = wp.dot(g, g) + grad_sq[i]
-    f = float(0.0)
+    f = wp.float32(0.0)
     if den > 1.0e-12:
         f = 1.0 / den
     factor[i] = f
@@ -79,8 +79,8 @@ def _stiffness_update(
     if with_density != 0:
         d += rho[i] / rho0 - 1.0
     k_old = kappa[i]
-    k_new = float(0.0)
-    e = float(0.0)
+    k_new = wp.float32(0.0)
+    e = wp.float32(0.0)
     if total_count[i] >= min_neighbours:
         k_new = k_old + omega * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
         e = wp.max(d, 0.0)

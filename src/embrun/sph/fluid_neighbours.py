@@ -40,8 +40,8 @@ def _build_lists(
     c = cell_coord(xi, grid)
     d = mi * kernel_w(0.0, H, kind)  # density summation, self term
     gs = wp.vec3(0.0)
-    sq = float(0.0)
-    cnt = int(0)
+    sq = wp.float32(0.0)
+    cnt = wp.int32(0)
     base = i * capacity
     H2 = H * H
     for dz in range(-1, 2):

@@ -28,7 +28,7 @@ def kernel_w(r: float, H: float, kind: int) -> float:
         return 0.0
     q = r / H
     H3 = H * H * H
-    w = float(0.0)
+    w = wp.float32(0.0)
     if kind == 0:  # cubic spline
         s = 8.0 / (wp.pi * H3)
         if q <= 0.5:
@@ -55,7 +55,7 @@ def kernel_dw(r: float, H: float, kind: int) -> float:
         return 0.0
     q = r / H
     H3 = H * H * H
-    d = float(0.0)
+    d = wp.float32(0.0)
     if kind == 0:
         s = 48.0 / (wp.pi * H3 * H)
         if q <= 0.5:

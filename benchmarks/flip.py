@@ -1,0 +1,101 @@
+"""FLIP benchmark in mantaflow's setup; writes benchmarks/results/flip.json (not a test).
+
+Setup (mantaflow's flip example): unit-cube domain, liquid block x in [0, 0.25],
+y in [0, 0.5], full depth, 8 particles per cell, CFL 1.5 cells per step, FLIP ratio
+0.97, pressure tolerance 1e-3, 30 fps, 2 s, at 64^3 and 128^3. Reports wall time per
+simulated second, time per phase, CG iterations per step with the multigrid and the
+Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numbers.
+
+    uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
+    uv run python benchmarks/flip.py --res 64 --end 0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from embrun import backend
+from embrun.grid.flip import estimate_bytes
+from embrun.scene import scene_from_dict
+from embrun.solver import make_solver
+
+#: mantaflow, measured on a 2-core machine of this kind (numbers given in issue #3)
+MANTAFLOW = {
+    64: {"s_per_step": 0.122, "steps_per_frame": 5.5, "wall_per_sim_s": 20.1, "cg_iterations": 18.5},
+    128: {"s_per_step": 1.31, "wall_per_sim_s": 456.0, "cg_iterations": 32.8},
+}
+FPS = 30.0
+
+
+def scene(res: int, preconditioner: str):
+    return scene_from_dict({
+        "domain": {"min": [0, 0, 0], "max": [1, 1, 1]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.25, 0.5, 1.0]}],
+        "solver": {"type": "flip", "resolution": res, "transfer": "blend", "flip_ratio": 0.97,
+                   "particles_per_cell": 8, "cfl": 1.5, "pressure_tolerance": 1e-3,
+                   "preconditioner": preconditioner, "max_dt": 1.0 / FPS},
+        "output": {"fps": FPS},
+    }, check_geometry=False)
+
+
+def run(res: int, end: float, preconditioner: str, device: str) -> dict:
+    s = make_solver(scene(res, preconditioner), device)
+    s.step(1e-4)  # compile and warm up outside the timing
+    s.timer.reset()
+    t, steps, iters = 0.0, 0, []
+    frame = 1.0 / FPS
+    t0 = time.perf_counter()
+    while t < end - 1e-9:
+        next_frame = (int(t / frame + 1e-9) + 1) * frame
+        dt = min(s.max_stable_dt(), next_frame - t, end - t)
+        s.step(dt)
+        t += dt
+        steps += 1
+        iters.append(s.step_stats["pressure_iterations"])
+    wall = time.perf_counter() - t0
+    cells = res**3
+    return {
+        "resolution": res, "preconditioner": preconditioner, "particles": s.num_particles(),
+        "simulated_s": t, "steps": steps, "wall_s": wall, "s_per_step": wall / steps,
+        "steps_per_frame": steps / (t * FPS), "wall_per_sim_s": wall / t,
+        "cg_iterations_per_step": sum(iters) / len(iters),
+        "phase_s": dict(s.timer.totals),
+        "bytes_per_cell": estimate_bytes(cells, s.particles.capacity) / cells,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="32^3 for 0.2 s")
+    ap.add_argument("--res", type=int, nargs="*", default=[64, 128])
+    ap.add_argument("--end", type=float, default=2.0)
+    ap.add_argument("--device", default="auto")
+    args = ap.parse_args()
+    device = backend.resolve_device(args.device)
+    resolutions, end = ([32], 0.2) if args.quick else (args.res, args.end)
+    results = []
+    for res in resolutions:
+        mg = run(res, end, "multigrid", device)
+        jac = run(res, min(end, 0.2), "jacobi", device)
+        entry = {"multigrid": mg, "jacobi": jac}
+        ref = MANTAFLOW.get(res)
+        if ref:
+            entry["mantaflow"] = ref
+            entry["ratio_vs_mantaflow"] = {
+                "wall_per_sim_s": mg["wall_per_sim_s"] / ref["wall_per_sim_s"],
+                "s_per_step": mg["s_per_step"] / ref["s_per_step"],
+                "cg_iterations": mg["cg_iterations_per_step"] / ref["cg_iterations"],
+            }
+        results.append(entry)
+        print(json.dumps(entry, indent=1))
+    out = Path(__file__).parent / "results" / "flip.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"device": device, "quick": args.quick, "results": results}, indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
