@@ -76,6 +76,7 @@ def _get_pool() -> ThreadPoolExecutor:
 
 # Below this many threads a split costs more than it gains.
 _MIN_CHUNK = 2048
+_launched: set = set()
 
 
 def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
@@ -90,12 +91,16 @@ def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
     if threads == 1 or n < 2 * _MIN_CHUNK:
         wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
         return
-    # Load (compile if needed) here: concurrent first launches would each compile the module.
-    wp.load_module(kernel.module, device=device)
     chunk = (n + threads - 1) // threads
     starts = list(range(0, n, chunk))
 
     def run(start: int) -> None:
         wp.launch(kernel, dim=min(chunk, n - start), inputs=[start, *inputs], device=device)
 
+    # The first launch of a kernel with given argument types may build an overload and
+    # compile its module; run that one alone so concurrent chunks never race to do it.
+    key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in inputs))
+    if key not in _launched:
+        run(starts.pop(0))
+        _launched.add(key)
     list(_get_pool().map(run, starts))

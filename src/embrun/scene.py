@@ -99,6 +99,8 @@ class Material(_Model):
     rest_density: PositiveFloat = 1000.0
     #: kinematic viscosity in m^2/s used by the Laplacian viscosity term
     viscosity: Annotated[float, Field(ge=0)] = 0.001
+    #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
+    boundary_viscosity: Annotated[float, Field(ge=0)] = 0.0
 
 
 class _SPHSolver(_Model):

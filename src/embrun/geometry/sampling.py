@@ -288,3 +288,74 @@ def sample_fluids(scene: Scene, spacing: float, jitter: float = 0.0, seed: int =
     pos = np.ascontiguousarray(np.concatenate(pos_parts), dtype=np.float32)
     vel = np.ascontiguousarray(np.concatenate(vel_parts), dtype=np.float32)
     return pos, vel
+
+
+# --------------------------------------------------------------------------- solid shells
+
+
+def _axis_coords(lo: float, hi: float, spacing: float, layers: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """1D lattice filling [lo, hi] (step h ~ spacing, fitted to the length) continued by
+    ``layers`` points beyond each end; returns (coords, outside flags, h)."""
+    n = max(1, int(round((hi - lo) / spacing)))
+    h = (hi - lo) / n
+    inside = lo + h * (0.5 + np.arange(n))
+    below = lo - h * (0.5 + np.arange(layers))[::-1]
+    above = hi + h * (0.5 + np.arange(layers))
+    coords = np.concatenate([below, inside, above])
+    outside = np.concatenate([np.ones(layers, bool), np.zeros(n, bool), np.ones(layers, bool)])
+    return coords, outside, h
+
+
+def sample_wall_shell(domain: Domain, spacing: float, thickness: float) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary particles of the domain walls: the lattice that fills the domain, continued
+    outside it for ``thickness`` (faces, edges and corners), so a fluid particle at a wall
+    sees the same neighbourhood as in the bulk. Returns (points (N,3) float32, volumes (N,))."""
+    spacing = _check_spacing(spacing)
+    layers = max(1, int(math.ceil(thickness / spacing - 0.5 + _TOL)))
+    axes = [_axis_coords(domain.min[a], domain.max[a], spacing, layers) for a in range(3)]
+    g = np.meshgrid(*(c for c, _, _ in axes), indexing="ij")
+    out = np.meshgrid(*(o for _, o, _ in axes), indexing="ij")
+    keep = (out[0] | out[1] | out[2]).reshape(-1)
+    pts = np.stack([x.reshape(-1) for x in g], axis=1)[keep]
+    volume = float(np.prod([h for _, _, h in axes]))
+    return np.ascontiguousarray(pts, dtype=np.float32), np.full(len(pts), volume)
+
+
+def sample_obstacle_shell(shape, spacing: float, thickness: float, origin) -> np.ndarray:
+    """Boundary particles of an obstacle: the points of the lattice ``origin + spacing (k + 1/2)``
+    inside the solid no deeper than ``thickness`` (one spacing^3 of volume each)."""
+    spacing = _check_spacing(spacing)
+    lo, hi = shape_bounds(shape)
+    origin = np.asarray(origin, dtype=np.float64)
+    k0 = np.floor((lo - origin) / spacing - 0.5) - 1
+    k1 = np.ceil((hi - origin) / spacing - 0.5) + 1
+    axes = [origin[a] + spacing * (0.5 + np.arange(k0[a], k1[a] + 1)) for a in range(3)]
+    g = np.meshgrid(*axes, indexing="ij")
+    pts = np.stack([x.reshape(-1) for x in g], axis=1)
+    d = signed_distance(shape, pts)
+    return np.ascontiguousarray(pts[(d < 0.0) & (d >= -thickness)], dtype=np.float32)
+
+
+def sample_solid_shells(scene: Scene, spacing: float, thickness: float) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary particles of the walls (if any) and every obstacle, each a solid shell
+    ``thickness`` deep; obstacle points beyond the walls or inside an earlier obstacle are
+    dropped so no region is counted twice. Returns (points float32, volumes)."""
+    spacing = _check_spacing(spacing)
+    pts_parts, vol_parts = [], []
+    if scene.domain.walls:
+        p, v = sample_wall_shell(scene.domain, spacing, thickness)
+        pts_parts.append(p)
+        vol_parts.append(v)
+    for k, obs in enumerate(scene.obstacles):
+        p = sample_obstacle_shell(obs, spacing, thickness, scene.domain.min)
+        if scene.domain.walls and len(p):
+            p = p[signed_distance(scene.domain, p) > 0.0]
+        for earlier in scene.obstacles[:k]:
+            if len(p):
+                p = p[signed_distance(earlier, p) >= 0.0]
+        pts_parts.append(p)
+        vol_parts.append(np.full(len(p), spacing**3))
+    if not pts_parts:
+        return np.zeros((0, 3), dtype=np.float32), np.zeros(0)
+    return (np.ascontiguousarray(np.concatenate(pts_parts), dtype=np.float32),
+            np.concatenate(vol_parts))

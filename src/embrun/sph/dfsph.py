@@ -24,6 +24,7 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.solver import register
+from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.particles import SPHSolverBase
 
 #: below this many neighbours the divergence estimate is unreliable (free surface); skip them
@@ -38,14 +39,42 @@ def _alpha_factor(
     grad_sq: wp.array(dtype=float),
     factor: wp.array(dtype=float),
 ):
-    # DFSPH factor alpha_i / rho_i: 1 / (|sum m grad W|^2 + sum m_i m_j |grad W|^2)
+    # DFSPH factor alpha_i / rho_i: 1 / (|sum m grad W|^2 + sum m_i m_j |grad W|^2), the boundary
+    # part of the first sum weighted as in the pressure force (mirrored boundary pressure)
     i = wp.tid() + start
     g = grad_sum[i] + gb[i]
-    den = wp.dot(g, g) + grad_sq[i]
+    den = wp.dot(g, grad_sum[i] + BOUNDARY_PRESSURE_WEIGHT * gb[i]) + grad_sq[i]
     f = wp.float32(0.0)
     if den > 1.0e-12:
         f = 1.0 / den
     factor[i] = f
+
+
+@wp.func
+def predicted_error(
+    i: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    dt: float,
+    rho0: float,
+    with_density: int,
+) -> float:
+    """Predicted relative density error of particle i after dt: dt (Drho/Dt) / rho0 from the
+    continuity equation (boundary at rest), plus rho_i / rho0 - 1 for the density solve."""
+    vi = v[i]
+    s = wp.dot(gb[i], vi)
+    base = i * capacity
+    for k in range(nbr_count[i]):
+        s += wp.dot(nbr_mgrad[base + k], vi - v[nbr_index[base + k]])
+    d = dt * s / rho0
+    if with_density != 0:
+        d += rho[i] / rho0 - 1.0
+    return d
 
 
 @wp.kernel
@@ -69,17 +98,11 @@ def _stiffness_update(
     dkappa: wp.array(dtype=float),
     err: wp.array(dtype=float),
 ):
+    # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2
     i = wp.tid() + start
-    vi = v[i]
-    s = wp.dot(gb[i], vi)  # boundary at rest
-    base = i * capacity
-    for k in range(nbr_count[i]):
-        s += wp.dot(nbr_mgrad[base + k], vi - v[nbr_index[base + k]])
-    d = dt * s / rho0  # predicted relative density change over dt
-    if with_density != 0:
-        d += rho[i] / rho0 - 1.0
+    d = predicted_error(i, v, rho, gb, nbr_count, nbr_index, nbr_mgrad, capacity, dt, rho0, with_density)
     k_old = kappa[i]
-    k_new = wp.float32(0.0)
+    k_new = k_old
     e = wp.float32(0.0)
     if total_count[i] >= min_neighbours:
         k_new = k_old + omega * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
@@ -87,6 +110,34 @@ def _stiffness_update(
     kappa[i] = k_new
     dkappa[i] = k_new - k_old
     err[i] = e
+
+
+@wp.kernel
+def _warm_start(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    nbr_count: wp.array(dtype=wp.int32),
+    nbr_index: wp.array(dtype=wp.int32),
+    nbr_mgrad: wp.array(dtype=wp.vec3),
+    capacity: int,
+    total_count: wp.array(dtype=wp.int32),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_neighbours: int,
+    decay: float,
+    kappa: wp.array(dtype=float),
+):
+    # DFSPH warm start (Bender & Koschier 2017, Sec. 4.3): a damped share of last step's
+    # stiffness where the particle is predicted to compress, none elsewhere
+    i = wp.tid() + start
+    d = predicted_error(i, v, rho, gb, nbr_count, nbr_index, nbr_mgrad, capacity, dt, rho0, with_density)
+    k = wp.float32(0.0)
+    if d > 0.0 and total_count[i] >= min_neighbours:
+        k = decay * kappa[i]
+    kappa[i] = k
 
 
 @wp.kernel
@@ -104,7 +155,7 @@ def _apply_stiffness(
     # pressure acceleration -grad p / rho, symmetric form with kappa = p / rho^2
     i = wp.tid() + start
     ki = dkappa[i]
-    a = ki * gb[i]
+    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
     base = i * capacity
     for k in range(nbr_count[i]):
         a += (ki + dkappa[nbr_index[base + k]]) * nbr_mgrad[base + k]
@@ -124,10 +175,11 @@ class DFSPH(SPHSolverBase):
         self.carried["kappa_v"] = self.kappa_v
         self.factor = wp.zeros(n, dtype=float, device=device)
         self.dkappa = wp.zeros(n, dtype=float, device=device)
-        #: Jacobi relaxation of the stiffness update
-        self.omega = 1.0
-        #: warm start from last step (off: with increments clamped at >= 0 it lets kappa grow)
-        self.warm = False
+        #: Jacobi relaxation of the stiffness update. With the mirrored boundary pressure the
+        #: plain (1.0) iteration injects energy at walls; 0.5 keeps a tank at rest (tested).
+        self.omega = 0.5
+        #: warm start: this share of last step's stiffness starts the solve (0 disables it)
+        self.warm = 0.5
 
     def _apply(self, dkappa: wp.array, dt: float) -> None:
         nb = self.nbrs
@@ -142,14 +194,16 @@ class DFSPH(SPHSolverBase):
         """Warm start with last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
-        if self.warm:
+        common = [self.v, self.rho, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, nb.total]
+        if self.warm > 0.0:
+            launch_gather(_warm_start, self.n, [*common, float(dt), self.rho0, with_density, min_nb,
+                                                self.warm, kappa], self.device)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
         iterations = 0
-        inputs = [self.v, self.rho, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, nb.total,
-                  self.factor, float(dt), self.rho0, with_density, min_nb, self.omega, kappa, self.dkappa,
-                  self.scratch]
+        inputs = [*common, self.factor, float(dt), self.rho0, with_density, min_nb, self.omega, kappa,
+                  self.dkappa, self.scratch]
         while True:
             launch_gather(_stiffness_update, self.n, inputs, self.device)
             self.last_error = self.mean(self.scratch)

@@ -26,6 +26,7 @@ def non_pressure_accel(
     kind: int,
     rho0: float,
     nu: float,
+    nu_b: float,
     gravity: wp.vec3,
     accel: wp.array(dtype=wp.vec3),
 ):
@@ -39,12 +40,13 @@ def non_pressure_accel(
         vi = v[i]
         eps = 0.01 * 0.25 * H * H
         s = wp.vec3(0.0)
+        sb = wp.vec3(0.0)
         base = i * capacity
         for k in range(nbr_count[i]):
             j = nbr_index[base + k]
             xij = xi - x[j]
             s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * nbr_mgrad[base + k]
-        if nb > 0:
+        if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
             for dz in range(-1, 2):
                 for dy in range(-1, 2):
@@ -56,10 +58,10 @@ def non_pressure_accel(
                                 xib = xi - xb[b]
                                 r2 = wp.dot(xib, xib)
                                 if r2 < H * H:
-                                    s += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                                    sb += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
                                         xib, H, kind
                                     )
-        a += (10.0 * nu) * s
+        a += (10.0 * nu) * s + (10.0 * nu_b) * sb
     accel[i] = a
 
 

@@ -16,11 +16,11 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.geometry.sampling import sample_fluids
+from embrun.geometry.sampling import sample_fluids, sample_solid_shells
 from embrun.neighbors import CellGrid
 from embrun.scene import Scene
 from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
-from embrun.sph.boundary import Boundary, boundary_points, wall_offset
+from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
@@ -51,6 +51,7 @@ class SPHSolverBase(Solver):
         self.kind = KERNEL_IDS[cfg.kernel]
         self.rho0 = float(scene.material.rest_density)
         self.nu = float(scene.material.viscosity)
+        self.nu_boundary = float(scene.material.boundary_viscosity)
         self.gravity = wp.vec3(*scene.gravity)
         self.time = 0.0
 
@@ -68,9 +69,10 @@ class SPHSolverBase(Solver):
         self.grid = CellGrid(grid_lo, grid_hi, self.H, self.n, device)
         #: uniform mass that gives the rest density on an interior lattice
         self.particle_mass = self.rho0 / lattice_density_sum(self.spacing, self.H, cfg.kernel)
-        offset = wall_offset(self.spacing, self.H, cfg.kernel, self.particle_mass, self.rho0)
-        wall_points = boundary_points(scene, self.spacing, offset)
-        self.boundary = Boundary(wall_points, grid_lo, grid_hi, self.H, self.kind, self.rho0, device)
+        # boundary rest mass per volume matches the fluid's: psi_b = V_b m / spacing^3
+        wall_points, wall_volumes = sample_solid_shells(scene, self.spacing, self.H)
+        self.boundary = Boundary(wall_points, wall_volumes, grid_lo, grid_hi, self.H, self.kind,
+                                 self.particle_mass / self.spacing**3, device)
         self.fluid_extent = float(np.ptp(pos @ self._down_axis())) + self.spacing
 
         n = self.n
@@ -112,7 +114,7 @@ class SPHSolverBase(Solver):
             self.n,
             [self.x, self.v, self.rho, self.nbrs.count, self.nbrs.index, self.nbrs.mgrad,
              self.nbrs.capacity, b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.rho0,
-             self.nu, self.gravity, self.accel],
+             self.nu, self.nu_boundary, self.gravity, self.accel],
             self.device,
         )
 
@@ -148,8 +150,13 @@ class SPHSolverBase(Solver):
         dt = cfg.max_dt
         if vmax > 0:
             dt = min(dt, cfg.cfl * self.spacing / vmax)
-        dt = min(dt, self.acoustic_dt())
+        dt = min(dt, self.acoustic_dt(), self.viscous_dt())
         return max(dt, cfg.min_dt)
+
+    def viscous_dt(self) -> float:
+        """Stability limit of the explicit viscosity term: dt <= 0.125 h^2 / nu, h = H / 2."""
+        nu = max(self.nu, self.nu_boundary)
+        return 0.125 * (0.5 * self.H) ** 2 / nu if nu > 0 else math.inf
 
     @property
     def blowup_distance(self) -> float:

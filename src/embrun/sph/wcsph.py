@@ -16,6 +16,7 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.solver import register
+from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.particles import SPHSolverBase
 
 
@@ -48,7 +49,7 @@ def _pressure_accel(
 ):
     i = wp.tid() + start
     ki = p_over_rho2[i]
-    a = ki * gb[i]
+    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
     base = i * capacity
     for k in range(nbr_count[i]):
         a += (ki + p_over_rho2[nbr_index[base + k]]) * nbr_mgrad[base + k]
