@@ -106,3 +106,14 @@ def test_schema_command(tmp_path):
     assert r.exit_code == 0
     schema = json.loads((tmp_path / "s.json").read_text())
     assert "fluids" in schema["properties"] and "solver" in schema["properties"]
+
+
+def test_kinetic_energy_is_recorded_in_joules(full_run):
+    out, _ = full_run
+    seq = read_sequence(out)
+    diag = seq.diagnostics()
+    fr = seq[len(seq) - 1]
+    m = 1000.0 * (2 * seq.particle_radius) ** 3  # rest density x lattice volume
+    v2 = np.einsum("ij,ij->i", fr.velocity.astype(np.float64), fr.velocity.astype(np.float64))
+    assert diag["kinetic_energy"][0] == 0.0
+    assert diag["kinetic_energy"][-1] == pytest.approx(0.5 * m * v2.sum(), rel=0.01)

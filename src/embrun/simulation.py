@@ -72,6 +72,13 @@ class RunSummary:
         return d
 
 
+def _kinetic_energy(state: dict[str, np.ndarray]) -> float | None:
+    if "velocity" not in state or "mass" not in state:
+        return None
+    v = state["velocity"].astype(np.float64)
+    return 0.5 * float(np.sum(state["mass"].astype(np.float64) * np.einsum("ij,ij->i", v, v)))
+
+
 def _frame_dt_split(t: float, t_next: float, dt: float) -> float:
     """Clamp dt to land exactly on the next frame time without a sliver of a last step."""
     remaining = t_next - t
@@ -190,7 +197,8 @@ class Simulation:
         state = self.solver.state()
         attrs = {k: state[k] for k in self._attribute_names() if k in state}
         step_arrays = {k: np.asarray(v, dtype=np.float64) for k, v in steps.items()}
-        write_frame(self.out, Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step))
+        write_frame(self.out, Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step,
+                                    kinetic_energy=_kinetic_energy(state)))
 
     def _prepare_output(self) -> None:
         if self.force:

@@ -113,12 +113,6 @@ class Solver(ABC):
     def restore(self, data: dict[str, np.ndarray]) -> None:
         """Load a state written by :meth:`checkpoint`."""
 
-    def kinetic_energy(self) -> float:
-        s = self.state()
-        v = s["velocity"].astype(np.float64)
-        m = s["mass"].astype(np.float64) if "mass" in s else np.ones(len(v))
-        return float(0.5 * np.sum(m * np.einsum("ij,ij->i", v, v)))
-
 
 _REGISTRY: dict[str, type[Solver]] = {}
 

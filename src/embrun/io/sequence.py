@@ -63,6 +63,8 @@ class Frame:
     attributes: dict[str, np.ndarray]
     steps: dict[str, np.ndarray] = field(default_factory=dict)
     step: int = 0
+    #: total kinetic energy (J) as the solver knew it (its particle masses), when recorded
+    kinetic_energy: float | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.attributes[name]
@@ -104,6 +106,8 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
 
 def write_frame(root: Path, frame: Frame) -> Path:
     arrays: dict[str, Any] = {"time": np.float64(frame.time), "step": np.int64(frame.step)}
+    if frame.kinetic_energy is not None:
+        arrays["kinetic_energy"] = np.float64(frame.kinetic_energy)
     for k, v in frame.attributes.items():
         arrays[k] = v
     for k, v in frame.steps.items():
@@ -121,9 +125,11 @@ def read_frame_file(path: Path, index: int) -> Frame:
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise SequenceError(f"frame {index} '{path}' is corrupt: position has shape {pos.shape}")
     steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
-    attrs = {k: v for k, v in data.items() if k not in ("time", "step") and not k.startswith(STEP_PREFIX)}
+    scalars = ("time", "step", "kinetic_energy")
+    attrs = {k: v for k, v in data.items() if k not in scalars and not k.startswith(STEP_PREFIX)}
+    ke = float(data["kinetic_energy"]) if "kinetic_energy" in data else None
     return Frame(index=index, time=float(data["time"]), attributes=attrs, steps=steps,
-                 step=int(data.get("step", 0)))
+                 step=int(data.get("step", 0)), kinetic_energy=ke)
 
 
 class Sequence:
@@ -203,13 +209,14 @@ class Sequence:
             for k, v in fr.steps.items():
                 steps.setdefault(k, []).append(np.atleast_1d(v))
             frame_time.append(fr.time)
-            if "velocity" in fr:
+            if fr.kinetic_energy is not None:
+                energy.append(fr.kinetic_energy)
+            elif "velocity" in fr and "mass" in fr:
                 v = fr.velocity.astype(np.float64)
-                m = fr["mass"].astype(np.float64) if "mass" in fr else np.full(len(v), 1.0)
-                energy.append(0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v))))
+                energy.append(0.5 * float(np.sum(fr["mass"].astype(np.float64) * np.einsum("ij,ij->i", v, v))))
         out = {k: np.concatenate(v) for k, v in steps.items()}
         out["frame_time"] = np.asarray(frame_time)
-        if energy:
+        if energy and len(energy) == len(frame_time):
             out["kinetic_energy"] = np.asarray(energy)
         return out
 
