@@ -211,6 +211,12 @@ class CellGrid:
             _cell_ranges, n, [n, self.order, self.cell_of, self.cell_start, self.cell_end], self.device
         )
 
+    def release_sort_buffers(self) -> None:
+        """Free the sort and reorder buffers of a grid that is built once (static particles);
+        its order, cell_start and cell_end stay valid, build() may not be called again."""
+        self.keys = self.values = self.cell_of = self.order = None
+        self._scratch.clear()
+
     def reorder(self, *arrays: wp.array) -> None:
         """Permute each array (first ``n`` entries) in place into sorted order."""
         for a in arrays:

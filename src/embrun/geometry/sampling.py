@@ -313,12 +313,20 @@ def sample_wall_shell(domain: Domain, spacing: float, thickness: float) -> tuple
     spacing = _check_spacing(spacing)
     layers = max(1, int(math.ceil(thickness / spacing - 0.5 + _TOL)))
     axes = [_axis_coords(domain.min[a], domain.max[a], spacing, layers) for a in range(3)]
-    g = np.meshgrid(*(c for c, _, _ in axes), indexing="ij")
-    out = np.meshgrid(*(o for _, o, _ in axes), indexing="ij")
-    keep = (out[0] | out[1] | out[2]).reshape(-1)
-    pts = np.stack([x.reshape(-1) for x in g], axis=1)[keep]
+    coords = [c for c, _, _ in axes]
+    out = [o for _, o, _ in axes]
+    # three disjoint slabs (outside in x; inside x, outside y; inside x and y, outside z),
+    # so no full lattice of the domain is ever built
+    slabs = [(coords[0][out[0]], coords[1], coords[2]),
+             (coords[0][~out[0]], coords[1][out[1]], coords[2]),
+             (coords[0][~out[0]], coords[1][~out[1]], coords[2][out[2]])]
+    parts = []
+    for cx, cy, cz in slabs:
+        g = np.meshgrid(cx, cy, cz, indexing="ij")
+        parts.append(np.stack([x.reshape(-1) for x in g], axis=1).astype(np.float32))
+    pts = np.concatenate(parts)
     volume = float(np.prod([h for _, _, h in axes]))
-    return np.ascontiguousarray(pts, dtype=np.float32), np.full(len(pts), volume)
+    return np.ascontiguousarray(pts), np.full(len(pts), volume)
 
 
 def sample_obstacle_shell(shape, spacing: float, thickness: float, origin) -> np.ndarray:

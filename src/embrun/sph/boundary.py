@@ -96,6 +96,7 @@ class Boundary:
         if self.n:
             self.grid.build(self.x, self.n)
             self.grid.reorder(self.x, self.psi)
+        self.grid.release_sort_buffers()
 
     def add_sums(self, x: wp.array, n: int, rho: wp.array, gb: wp.array, count: wp.array) -> None:
         """rho_i += sum_b psi_b W_ib, gb_i = sum_b psi_b grad W_ib, count_i += #boundary neighbours."""

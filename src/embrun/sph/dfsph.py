@@ -105,7 +105,10 @@ def _stiffness_update(
     k_new = k_old
     e = wp.float32(0.0)
     if total_count[i] >= min_neighbours:
-        k_new = k_old + omega * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
+        w = wp.float32(1.0)
+        if total_count[i] > nbr_count[i]:  # relaxed next to solids (see DFSPH.omega_wall)
+            w = omega
+        k_new = k_old + w * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
         e = wp.max(d, 0.0)
     kappa[i] = k_new
     dkappa[i] = k_new - k_old
@@ -175,8 +178,9 @@ class DFSPH(SPHSolverBase):
         self.carried["kappa_v"] = self.kappa_v
         self.factor = wp.zeros(n, dtype=float, device=device)
         self.dkappa = wp.zeros(n, dtype=float, device=device)
-        #: Jacobi relaxation of the stiffness update. With the mirrored boundary pressure the
-        #: plain (1.0) iteration injects energy at walls; 0.5 keeps a tank at rest (tested).
+        #: Jacobi relaxation of the stiffness update of particles next to solids. With the
+        #: mirrored boundary pressure the plain (1.0) iteration injects energy there; 0.5 keeps a
+        #: tank at rest (tested). Particles away from solids take the plain iteration.
         self.omega = 0.5
         #: warm start: this share of last step's stiffness starts the solve (0 disables it)
         self.warm = 0.5
@@ -190,7 +194,8 @@ class DFSPH(SPHSolverBase):
             self.device,
         )
 
-    def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int) -> int:
+    def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int,
+               min_iterations: int) -> int:
         """Warm start with last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
@@ -207,7 +212,7 @@ class DFSPH(SPHSolverBase):
         while True:
             launch_gather(_stiffness_update, self.n, inputs, self.device)
             self.last_error = self.mean(self.scratch)
-            converged = self.last_error <= tol and iterations >= cfg.min_iterations
+            converged = self.last_error <= tol and iterations >= min_iterations
             if converged or iterations >= cfg.max_iterations:
                 break
             self._apply(self.dkappa, dt)
@@ -231,15 +236,17 @@ class DFSPH(SPHSolverBase):
             )
         if cfg.divergence_solve:
             with self.timer.phase("divergence solve"):
+                # at least one iteration, as SPlisHSPlasH
                 stats["divergence_iterations"] = self._solve(
-                    self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS
+                    self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS, 1
                 )
                 stats["divergence_error"] = self.last_error
         with self.timer.phase("non-pressure forces"):
             self.compute_non_pressure()
             self.kick(dt)
         with self.timer.phase("pressure solve"):
-            stats["pressure_iterations"] = self._solve(self.kappa, dt, 1, cfg.max_density_error, 0)
+            stats["pressure_iterations"] = self._solve(self.kappa, dt, 1, cfg.max_density_error, 0,
+                                                      cfg.min_iterations)
             stats["density_error"] = self.last_error
             stats["max_density_error"] = float(np.max(self.scratch.numpy()[: self.n]))
         with self.timer.phase("integration"):

@@ -27,8 +27,8 @@ from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
-    """List stride: twice the neighbours of a rest lattice (room for strong compression)."""
-    return int(2.0 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 16
+    """Initial list stride: the support sphere's lattice points plus 30 % (lists grow on demand)."""
+    return int(1.3 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 1
 
 
 @wp.kernel
