@@ -117,3 +117,12 @@ def test_kinetic_energy_is_recorded_in_joules(full_run):
     v2 = np.einsum("ij,ij->i", fr.velocity.astype(np.float64), fr.velocity.astype(np.float64))
     assert diag["kinetic_energy"][0] == 0.0
     assert diag["kinetic_energy"][-1] == pytest.approx(0.5 * m * v2.sum(), rel=0.01)
+
+
+def test_render_a_frame_range(full_run, tmp_path):
+    out, _ = full_run
+    r = runner.invoke(app, ["render", str(out), "--output", str(tmp_path / "r"), "--width", "64",
+                            "--height", "48", "--frames", "2:5", "--no-diagnostics"])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "r").glob("frame_*.png")) == [
+        "frame_00002.png", "frame_00003.png", "frame_00004.png"]

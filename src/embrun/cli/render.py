@@ -9,6 +9,7 @@ import typer
 
 from embrun.cli.common import UsageError, app, console, handles_bad_input
 from embrun.cli.progress import frame_progress
+from embrun.io.exporters import parse_frames
 from embrun.io.owned_outputs import claim_outputs
 from embrun.io.sequence import read_sequence
 from embrun.render.diagnostics import plot_diagnostics
@@ -31,9 +32,11 @@ def render(
         help='Panel labels for --side-by-side, "A,B".')] = None,
     diagnostics: Annotated[bool, typer.Option(
         help="Also plot dt, iterations, density error, energy to diagnostics.png.")] = True,
+    frames: Annotated[str | None, typer.Option(help="Frames a:b (b excluded).")] = None,
 ) -> None:
     """Render particles (coloured by speed) or surfaces to PNG frames and an MP4."""
     seq = read_sequence(out)
+    selected = parse_frames(frames, len(seq))
     out_dir = output if output is not None else seq.path / "render"
     with frame_progress("render") as update:
         if side_by_side is not None:
@@ -42,11 +45,11 @@ def render(
             if len(names) != 2:
                 raise UsageError(f'--labels "{labels}": expected two labels, "A,B"')
             pngs, mp4 = render_side_by_side(seq, other, out_dir, (names[0].strip(),
-                                            names[1].strip()), width, height, surface, update)
+                                            names[1].strip()), width, height, surface, update, selected)
         else:
             if labels is not None:
                 raise UsageError("--labels needs --side-by-side")
-            pngs, mp4 = render_sequence(seq, out_dir, width, height, surface, update)
+            pngs, mp4 = render_sequence(seq, out_dir, width, height, surface, update, selected)
     console.print(f"wrote {len(pngs)} frames and {mp4}")
     if diagnostics:
         (png,) = claim_outputs(out_dir, [Path(out_dir) / "diagnostics.png"])

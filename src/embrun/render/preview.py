@@ -78,15 +78,16 @@ def _save_png(path: Path, img: np.ndarray) -> None:
         iio.imwrite(tmp, img)
 
 
-def _write(out: Path, prefix: str, video: str, n: int, fps: float,
+def _write(out: Path, prefix: str, video: str, indices: list[int], fps: float,
            images: Callable[[int], np.ndarray], progress: Progress | None):
-    pngs = [out / f"{prefix}_{i:05d}.png" for i in range(n)]
+    pngs = [out / f"{prefix}_{i:05d}.png" for i in indices]
     mp4 = out / video
     claim_outputs(out, pngs + [mp4])
+    n = len(indices)
 
     def frames() -> Iterator[np.ndarray]:
-        for k, path in enumerate(pngs):
-            img = images(k)
+        for k, (i, path) in enumerate(zip(indices, pngs, strict=True)):
+            img = images(i)
             _save_png(path, img)
             if progress is not None:
                 progress(k + 1, n)
@@ -98,22 +99,24 @@ def _write(out: Path, prefix: str, video: str, n: int, fps: float,
 
 def render_sequence(seq: Sequence, out_dir: str | Path | None, width: int = 960,
                     height: int = 540, surface: bool = False,
-                    progress: Progress | None = None) -> tuple[list[Path], Path]:
-    """Render every frame of ``seq``; return (PNG paths, MP4 path)."""
+                    progress: Progress | None = None,
+                    frames: list[int] | None = None) -> tuple[list[Path], Path]:
+    """Render the frames of ``seq`` (all, or the indices ``frames``); return (PNG paths, MP4 path)."""
     check_size(width, height)
     if len(seq) == 0:
         raise SequenceError(f"'{seq.path}' has no frames to render")
     out = Path(out_dir) if out_dir is not None else seq.path / "render"
     view = make_view(seq, width, height, speed_scale([seq]))
     prefix, video = ("surface", "surface.mp4") if surface else ("frame", "preview.mp4")
-    return _write(out, prefix, video, len(seq), seq.fps,
-                  lambda i: _image(view, seq, i, surface), progress)
+    indices = list(range(len(seq))) if frames is None else list(frames)
+    return _write(out, prefix, video, indices, seq.fps, lambda i: _image(view, seq, i, surface), progress)
 
 
 def render_side_by_side(a: Sequence, b: Sequence, out_dir: str | Path | None,
                         labels: tuple[str, str], width: int = 960, height: int = 540,
                         surface: bool = False,
-                        progress: Progress | None = None) -> tuple[list[Path], Path]:
+                        progress: Progress | None = None,
+                        frames: list[int] | None = None) -> tuple[list[Path], Path]:
     """Two Sequences next to each other (a left, b right), same camera and colour scale,
     at ``a``'s frame times (``b``'s nearest frame in time); images are 2 x width wide."""
     check_size(width, height)
@@ -135,4 +138,5 @@ def render_side_by_side(a: Sequence, b: Sequence, out_dir: str | Path | None,
         left[:, -1] = right[:, 0] = 0  # a thin dark divider
         return np.concatenate([left, right], axis=1)
 
-    return _write(out, "compare", "compare.mp4", len(a), a.fps, image, progress)
+    indices = list(range(len(a))) if frames is None else list(frames)
+    return _write(out, "compare", "compare.mp4", indices, a.fps, image, progress)
