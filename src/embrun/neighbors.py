@@ -16,18 +16,14 @@ cell with ``wp.utils.radix_sort_pairs`` (stable, so deterministic), then fills
 particle k of those arrays is the one in sorted slot k, so a kernel loops the
 neighbours of a cell as ``for k in range(grid.cell_start[c], grid.cell_end[c])``.
 
-In kernels, take a :class:`GridInfo` (``CellGrid.info``) and use
-:func:`cell_coord` / :func:`cell_index`::
+In kernels, take a :class:`GridInfo` (``CellGrid.info``) and loop over the 27 cells
+around a point with :func:`neighbour_cell_range`::
 
     c = cell_coord(x, grid)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                cc = c + wp.vec3i(dx, dy, dz)
-                if cell_inside(cc, grid):
-                    ci = cell_index(cc, grid)
-                    for k in range(grid.cell_start[ci], grid.cell_end[ci]):
-                        ...
+    for n in range(27):
+        cells = neighbour_cell_range(c, n, grid)
+        for k in range(cells[0], cells[1]):
+            ...
 """
 
 from __future__ import annotations
@@ -78,6 +74,18 @@ def cell_inside(c: wp.vec3i, grid: GridInfo) -> bool:
 def cell_index(c: wp.vec3i, grid: GridInfo) -> int:
     """Dense linear cell index ``ix + nx * (iy + ny * iz)``."""
     return c[0] + grid.dims[0] * (c[1] + grid.dims[1] * c[2])
+
+
+@wp.func
+def neighbour_cell_range(c: wp.vec3i, n: int, grid: GridInfo) -> wp.vec2i:
+    """Sorted-slot range [start, end) of the n-th (0..26) cell of the 3x3x3 block around
+    cell c; empty for cells outside the grid."""
+    cc = c + wp.vec3i(n % 3 - 1, (n // 3) % 3 - 1, n // 9 - 1)
+    r = wp.vec2i(0, 0)
+    if cell_inside(cc, grid):
+        ci = cell_index(cc, grid)
+        r = wp.vec2i(grid.cell_start[ci], grid.cell_end[ci])
+    return r
 
 
 @wp.func

@@ -26,7 +26,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, cell_inside
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_cell_range
 from embrun.sph.kernels import kernel_grad, kernel_w
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
@@ -53,18 +53,14 @@ def _boundary_sums(
     g = wp.vec3(0.0)
     nb = wp.int32(0)
     H2 = H * H
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                cc = c + wp.vec3i(dx, dy, dz)
-                if cell_inside(cc, grid):
-                    ci = cell_index(cc, grid)
-                    for k in range(grid.cell_start[ci], grid.cell_end[ci]):
-                        xik = xi - xb[k]
-                        if wp.dot(xik, xik) < H2:
-                            d += psi[k] * kernel_w(wp.length(xik), H, kind)
-                            g += psi[k] * kernel_grad(xik, H, kind)
-                            nb += 1
+    for n in range(27):
+        cells = neighbour_cell_range(c, n, grid)
+        for k in range(cells[0], cells[1]):
+            xik = xi - xb[k]
+            if wp.dot(xik, xik) < H2:
+                d += psi[k] * kernel_w(wp.length(xik), H, kind)
+                g += psi[k] * kernel_grad(xik, H, kind)
+                nb += 1
     rho[i] = rho[i] + d
     gb[i] = g
     count[i] = count[i] + nb

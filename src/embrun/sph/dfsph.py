@@ -25,6 +25,7 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
+from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
 from embrun.sph.particles import SPHSolverBase
 
 #: below this many neighbours the divergence estimate is unreliable (free surface); skip them
@@ -56,10 +57,7 @@ def predicted_error(
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     dt: float,
     rho0: float,
     with_density: int,
@@ -68,9 +66,8 @@ def predicted_error(
     continuity equation (boundary at rest), plus rho_i / rho0 - 1 for the density solve."""
     vi = v[i]
     s = wp.dot(gb[i], vi)
-    base = i * capacity
-    for k in range(nbr_count[i]):
-        s += wp.dot(nbr_mgrad[base + k], vi - v[nbr_index[base + k]])
+    for k in range(nl.count[i]):
+        s += wp.dot(mass_grad(nl, i, k), vi - v[neighbour(nl, i, k)])
     d = dt * s / rho0
     if with_density != 0:
         d += rho[i] / rho0 - 1.0
@@ -83,10 +80,7 @@ def _stiffness_update(
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     total_count: wp.array(dtype=wp.int32),
     factor: wp.array(dtype=float),
     dt: float,
@@ -100,13 +94,13 @@ def _stiffness_update(
 ):
     # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2
     i = wp.tid() + start
-    d = predicted_error(i, v, rho, gb, nbr_count, nbr_index, nbr_mgrad, capacity, dt, rho0, with_density)
+    d = predicted_error(i, v, rho, gb, nl, dt, rho0, with_density)
     k_old = kappa[i]
     k_new = k_old
     e = wp.float32(0.0)
     if total_count[i] >= min_neighbours:
         w = wp.float32(1.0)
-        if total_count[i] > nbr_count[i]:  # relaxed next to solids (see DFSPH.omega_wall)
+        if total_count[i] > nl.count[i]:  # relaxed next to solids (see DFSPH.omega_wall)
             w = omega
         k_new = k_old + w * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
         e = wp.max(d, 0.0)
@@ -121,10 +115,7 @@ def _warm_start(
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     total_count: wp.array(dtype=wp.int32),
     dt: float,
     rho0: float,
@@ -136,7 +127,7 @@ def _warm_start(
     # DFSPH warm start (Bender & Koschier 2017, Sec. 4.3): a damped share of last step's
     # stiffness where the particle is predicted to compress, none elsewhere
     i = wp.tid() + start
-    d = predicted_error(i, v, rho, gb, nbr_count, nbr_index, nbr_mgrad, capacity, dt, rho0, with_density)
+    d = predicted_error(i, v, rho, gb, nl, dt, rho0, with_density)
     k = wp.float32(0.0)
     if d > 0.0 and total_count[i] >= min_neighbours:
         k = decay * kappa[i]
@@ -148,10 +139,7 @@ def _apply_stiffness(
     start: int,
     v: wp.array(dtype=wp.vec3),
     gb: wp.array(dtype=wp.vec3),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     dkappa: wp.array(dtype=float),
     dt: float,
 ):
@@ -159,9 +147,8 @@ def _apply_stiffness(
     i = wp.tid() + start
     ki = dkappa[i]
     a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
-    base = i * capacity
-    for k in range(nbr_count[i]):
-        a += (ki + dkappa[nbr_index[base + k]]) * nbr_mgrad[base + k]
+    for k in range(nl.count[i]):
+        a += (ki + dkappa[neighbour(nl, i, k)]) * mass_grad(nl, i, k)
     v[i] = v[i] - dt * a
 
 
@@ -190,7 +177,7 @@ class DFSPH(SPHSolverBase):
         launch_gather(
             _apply_stiffness,
             self.n,
-            [self.v, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, dkappa, float(dt)],
+            [self.v, self.gb, nb.view, dkappa, float(dt)],
             self.device,
         )
 
@@ -199,7 +186,7 @@ class DFSPH(SPHSolverBase):
         """Warm start with last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
-        common = [self.v, self.rho, self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, nb.total]
+        common = [self.v, self.rho, self.gb, nb.view, nb.total]
         if self.warm > 0.0:
             launch_gather(_warm_start, self.n, [*common, float(dt), self.rho0, with_density, min_nb,
                                                 self.warm, kappa], self.device)

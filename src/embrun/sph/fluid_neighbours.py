@@ -14,8 +14,30 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, cell_inside
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_cell_range
 from embrun.sph.kernels import kernel_dw, kernel_w
+
+
+@wp.struct
+class NeighbourList:
+    """What kernels need to loop over the fluid neighbours of a particle."""
+
+    count: wp.array(dtype=wp.int32)
+    index: wp.array(dtype=wp.int32)
+    mgrad: wp.array(dtype=wp.vec3)
+    capacity: int
+
+
+@wp.func
+def neighbour(nl: NeighbourList, i: int, k: int) -> int:
+    """Index j of the k-th fluid neighbour of particle i."""
+    return nl.index[i * nl.capacity + k]
+
+
+@wp.func
+def mass_grad(nl: NeighbourList, i: int, k: int) -> wp.vec3:
+    """m_j grad W_ij (gradient with respect to x_i) of the k-th fluid neighbour j of i."""
+    return nl.mgrad[i * nl.capacity + k]
 
 
 @wp.kernel
@@ -45,29 +67,25 @@ def _build_lists(
     cnt = wp.int32(0)
     base = i * capacity
     H2 = H * H
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                cc = c + wp.vec3i(dx, dy, dz)
-                if cell_inside(cc, grid):
-                    ci = cell_index(cc, grid)
-                    for j in range(grid.cell_start[ci], grid.cell_end[ci]):
-                        xij = xi - x[j]
-                        r2 = wp.dot(xij, xij)
-                        if r2 < H2 and j != i:
-                            r = wp.sqrt(r2)
-                            mj = mass[j]
-                            d += mj * kernel_w(r, H, kind)
-                            g = wp.vec3(0.0)
-                            if r > 1.0e-9 * H:
-                                g = xij * (kernel_dw(r, H, kind) / r)
-                            mg = mj * g
-                            gs += mg
-                            sq += mi * mj * wp.dot(g, g)
-                            if cnt < capacity:
-                                nbr_index[base + cnt] = j
-                                nbr_mgrad[base + cnt] = mg
-                            cnt += 1
+    for n in range(27):
+        cells = neighbour_cell_range(c, n, grid)
+        for j in range(cells[0], cells[1]):
+            xij = xi - x[j]
+            r2 = wp.dot(xij, xij)
+            if r2 < H2 and j != i:
+                r = wp.sqrt(r2)
+                mj = mass[j]
+                d += mj * kernel_w(r, H, kind)
+                g = wp.vec3(0.0)
+                if r > 1.0e-9 * H:
+                    g = xij * (kernel_dw(r, H, kind) / r)
+                mg = mj * g
+                gs += mg
+                sq += mi * mj * wp.dot(g, g)
+                if cnt < capacity:
+                    nbr_index[base + cnt] = j
+                    nbr_mgrad[base + cnt] = mg
+                cnt += 1
     nbr_count[i] = wp.min(cnt, capacity)
     total_count[i] = cnt
     rho[i] = d
@@ -94,6 +112,10 @@ class FluidNeighbours:
         self.capacity = int(capacity)
         self.index = wp.zeros(self.num * self.capacity, dtype=wp.int32, device=self.device)
         self.mgrad = wp.zeros(self.num * self.capacity, dtype=wp.vec3, device=self.device)
+        view = NeighbourList()
+        view.count, view.index, view.mgrad, view.capacity = self.count, self.index, self.mgrad, self.capacity
+        #: pass this to kernels that loop over the lists
+        self.view = view
 
     def build(
         self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.neighbors import GridInfo, cell_coord, cell_index, cell_inside
+from embrun.neighbors import GridInfo, cell_coord, neighbour_cell_range
+from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
 from embrun.sph.kernels import kernel_grad
 
 
@@ -14,10 +15,7 @@ def non_pressure_accel(
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     bgrid: GridInfo,
     xb: wp.array(dtype=wp.vec3),
     psi: wp.array(dtype=float),
@@ -41,26 +39,21 @@ def non_pressure_accel(
         eps = 0.01 * 0.25 * H * H
         s = wp.vec3(0.0)
         sb = wp.vec3(0.0)
-        base = i * capacity
-        for k in range(nbr_count[i]):
-            j = nbr_index[base + k]
+        for k in range(nl.count[i]):
+            j = neighbour(nl, i, k)
             xij = xi - x[j]
-            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * nbr_mgrad[base + k]
+            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mass_grad(nl, i, k)
         if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
-            for dz in range(-1, 2):
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        cc = c + wp.vec3i(dx, dy, dz)
-                        if cell_inside(cc, bgrid):
-                            ci = cell_index(cc, bgrid)
-                            for b in range(bgrid.cell_start[ci], bgrid.cell_end[ci]):
-                                xib = xi - xb[b]
-                                r2 = wp.dot(xib, xib)
-                                if r2 < H * H:
-                                    sb += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
-                                        xib, H, kind
-                                    )
+            for n in range(27):
+                cells = neighbour_cell_range(c, n, bgrid)
+                for b in range(cells[0], cells[1]):
+                    xib = xi - xb[b]
+                    r2 = wp.dot(xib, xib)
+                    if r2 < H * H:
+                        sb += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                            xib, H, kind
+                        )
         a += (10.0 * nu) * s + (10.0 * nu_b) * sb
     accel[i] = a
 

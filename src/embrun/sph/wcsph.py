@@ -17,6 +17,7 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
+from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
 from embrun.sph.particles import SPHSolverBase
 
 
@@ -40,19 +41,15 @@ def _tait_pressure(
 def _pressure_accel(
     start: int,
     gb: wp.array(dtype=wp.vec3),
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
-    capacity: int,
+    nl: NeighbourList,
     p_over_rho2: wp.array(dtype=float),
     accel: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + start
     ki = p_over_rho2[i]
     a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
-    base = i * capacity
-    for k in range(nbr_count[i]):
-        a += (ki + p_over_rho2[nbr_index[base + k]]) * nbr_mgrad[base + k]
+    for k in range(nl.count[i]):
+        a += (ki + p_over_rho2[neighbour(nl, i, k)]) * mass_grad(nl, i, k)
     accel[i] = accel[i] - a
 
 
@@ -94,7 +91,7 @@ class WCSPH(SPHSolverBase):
             launch_gather(
                 _pressure_accel,
                 self.n,
-                [self.gb, nb.count, nb.index, nb.mgrad, nb.capacity, self.p_over_rho2, self.accel],
+                [self.gb, nb.view, self.p_over_rho2, self.accel],
                 self.device,
             )
         with self.timer.phase("integration"):
