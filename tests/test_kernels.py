@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from embrun.sph.kernels import KERNEL_IDS, grad_numpy, kernel_grad, kernel_w, w_numpy
+from embrun.sph.kernels import KERNEL_IDS, dw_numpy, grad_numpy, kernel_grad, kernel_w, kernel_w_dwr, w_numpy
 
 KERNELS = list(KERNEL_IDS)
 H = 0.04
@@ -58,3 +58,21 @@ def test_warp_matches_numpy(kernel):
     np.testing.assert_allclose(w.numpy(), wn, rtol=2e-5, atol=1e-6 * wn.max())
     gn = grad_numpy(d.astype(np.float64), H, kernel)
     np.testing.assert_allclose(g.numpy(), gn, rtol=2e-4, atol=2e-5 * np.abs(gn).max())
+
+
+@pytest.mark.parametrize("name", sorted(KERNEL_IDS))
+def test_combined_value_and_derivative_match(name):
+    """kernel_w_dwr (used by the neighbour-list build) equals (W, W'/r) of the separate ones."""
+    @wp.kernel
+    def both(r: wp.array(dtype=float), H: float, kind: int, out: wp.array(dtype=wp.vec2)):
+        i = wp.tid()
+        out[i] = kernel_w_dwr(r[i], H, kind)
+
+    H = 0.04
+    r = np.linspace(1e-4, 0.999 * H, 500).astype(np.float32)
+    out = wp.zeros(len(r), dtype=wp.vec2, device="cpu")
+    wp.launch(both, len(r), [wp.array(r, device="cpu"), H, KERNEL_IDS[name], out], device="cpu")
+    out = out.numpy()
+    np.testing.assert_allclose(out[:, 0], w_numpy(r, H, name), rtol=1e-4, atol=1e-6 * w_numpy(0.0, H, name))
+    dwr = dw_numpy(r, H, name) / r
+    np.testing.assert_allclose(out[:, 1], dwr, rtol=1e-4, atol=1e-6 * np.abs(dwr).max())

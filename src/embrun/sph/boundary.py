@@ -26,7 +26,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_cell_range
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_row_range
 from embrun.sph.kernels import kernel_grad, kernel_w
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
@@ -53,9 +53,9 @@ def _boundary_sums(
     g = wp.vec3(0.0)
     nb = wp.int32(0)
     H2 = H * H
-    for n in range(27):
-        cells = neighbour_cell_range(c, n, grid)
-        for k in range(cells[0], cells[1]):
+    for row in range(9):
+        slots = neighbour_row_range(c, row, grid)
+        for k in range(slots[0], slots[1]):
             xik = xi - xb[k]
             if wp.dot(xik, xik) < H2:
                 d += psi[k] * kernel_w(wp.length(xik), H, kind)

@@ -14,8 +14,8 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_cell_range
-from embrun.sph.kernels import kernel_dw, kernel_w
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_row_range
+from embrun.sph.kernels import kernel_w, kernel_w_dwr
 
 
 @wp.struct
@@ -67,18 +67,20 @@ def _build_lists(
     cnt = wp.int32(0)
     base = i * capacity
     H2 = H * H
-    for n in range(27):
-        cells = neighbour_cell_range(c, n, grid)
-        for j in range(cells[0], cells[1]):
+    for row in range(9):
+        slots = neighbour_row_range(c, row, grid)
+        for j in range(slots[0], slots[1]):
             xij = xi - x[j]
             r2 = wp.dot(xij, xij)
             if r2 < H2 and j != i:
-                r = wp.sqrt(r2)
                 mj = mass[j]
-                d += mj * kernel_w(r, H, kind)
                 g = wp.vec3(0.0)
-                if r > 1.0e-9 * H:
-                    g = xij * (kernel_dw(r, H, kind) / r)
+                if r2 > 1.0e-18 * H2:
+                    wd = kernel_w_dwr(wp.sqrt(r2), H, kind)
+                    d += mj * wd[0]
+                    g = xij * wd[1]
+                else:
+                    d += mj * kernel_w(0.0, H, kind)
                 mg = mj * g
                 gs += mg
                 sq += mi * mj * wp.dot(g, g)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.neighbors import GridInfo, cell_coord, neighbour_cell_range
+from embrun.neighbors import GridInfo, cell_coord, neighbour_row_range
 from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
 from embrun.sph.kernels import kernel_grad
 
@@ -45,9 +45,9 @@ def non_pressure_accel(
             s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mass_grad(nl, i, k)
         if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
-            for n in range(27):
-                cells = neighbour_cell_range(c, n, bgrid)
-                for b in range(cells[0], cells[1]):
+            for row in range(9):
+                slots = neighbour_row_range(c, row, bgrid)
+                for b in range(slots[0], slots[1]):
                     xib = xi - xb[b]
                     r2 = wp.dot(xib, xib)
                     if r2 < H * H:

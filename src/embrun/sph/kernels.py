@@ -76,6 +76,29 @@ def kernel_dw(r: float, H: float, kind: int) -> float:
 
 
 @wp.func
+def kernel_w_dwr(r: float, H: float, kind: int) -> wp.vec2:
+    """(W(r), W'(r) / r) in one evaluation, for 0 < r < H (the neighbour-list build)."""
+    inv_h = 1.0 / H
+    q = r * inv_h
+    inv_h3 = inv_h * inv_h * inv_h
+    w = wp.float32(0.0)
+    dwr = wp.float32(0.0)
+    if kind == 0:  # cubic spline
+        s = 8.0 / wp.pi * inv_h3
+        if q <= 0.5:
+            w = s * (6.0 * q * q * q - 6.0 * q * q + 1.0)
+            dwr = 6.0 * s * inv_h * inv_h * (3.0 * q - 2.0)  # = s 6 q (3q - 2) / (H r)
+        else:
+            t = 1.0 - q
+            w = s * 2.0 * t * t * t
+            dwr = -6.0 * s * inv_h * t * t / r
+    else:
+        w = kernel_w(r, H, kind)
+        dwr = kernel_dw(r, H, kind) / r
+    return wp.vec2(w, dwr)
+
+
+@wp.func
 def kernel_grad(xij: wp.vec3, H: float, kind: int) -> wp.vec3:
     """Gradient of W(|xij|) with respect to x_i; zero at r = 0 and outside the support."""
     r = wp.length(xij)
