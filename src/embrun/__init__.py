@@ -13,7 +13,6 @@ import warp as _wp  # noqa: E402
 
 _wp.config.log_level = _wp.LOG_ERROR  # Warp banners and module-load lines stay out of embrun output
 _wp.config.enable_backward = False  # no autodiff in the solvers: faster builds
-_wp.config.optimization_level = 3
 
 from embrun.io.sequence import Frame, Sequence, read_sequence  # noqa: E402
 from embrun.scene import Scene, SceneError, load_scene  # noqa: E402

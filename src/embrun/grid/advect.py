@@ -19,10 +19,13 @@ def push_out(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: floa
         d = sample_cell(solid_phi, g, q)
         if d < margin:
             e = 0.25 * g.h
+            ex = wp.vec3(e, 0.0, 0.0)
+            ey = wp.vec3(0.0, e, 0.0)
+            ez = wp.vec3(0.0, 0.0, e)
             grad = wp.vec3(
-                sample_cell(solid_phi, g, q + wp.vec3(e, 0.0, 0.0)) - sample_cell(solid_phi, g, q - wp.vec3(e, 0.0, 0.0)),
-                sample_cell(solid_phi, g, q + wp.vec3(0.0, e, 0.0)) - sample_cell(solid_phi, g, q - wp.vec3(0.0, e, 0.0)),
-                sample_cell(solid_phi, g, q + wp.vec3(0.0, 0.0, e)) - sample_cell(solid_phi, g, q - wp.vec3(0.0, 0.0, e)),
+                sample_cell(solid_phi, g, q + ex) - sample_cell(solid_phi, g, q - ex),
+                sample_cell(solid_phi, g, q + ey) - sample_cell(solid_phi, g, q - ey),
+                sample_cell(solid_phi, g, q + ez) - sample_cell(solid_phi, g, q - ez),
             )
             n = wp.length(grad)
             if n > 0.0:

@@ -20,7 +20,7 @@ def _init_valid(
 ):
     t = wp.tid() + start
     f = unflat(t, face_dims(g, axis))
-    ok = int(0)
+    ok = wp.int32(0)
     if not face_solid(flags, g, axis, f):
         if cell_flag(flags, g, f - unit(axis)) == FLUID or cell_flag(flags, g, f) == FLUID:
             ok = 1
@@ -42,8 +42,8 @@ def _layer(
         valid_out[t] = 1
         return
     f = unflat(t, d)
-    s = float(0.0)
-    n = int(0)
+    s = wp.float32(0.0)
+    n = wp.int32(0)
     for a in range(3):
         e = unit(a)
         for side in range(2):

@@ -127,10 +127,17 @@ class FLIPLiquid(Solver):
         origin = np.asarray(self.grid.origin)
         self.cells = CellGrid(origin, origin + (np.asarray(dims) - 0.5) * h, h, capacity, device)
         assert self.cells.dims == dims
+        # create the generic reorder kernel's overloads in one (unsplit) launch: concurrent
+        # first launches of a generic kernel from launch_gather's threads race in Warp
+        self.cells.build(self.particles.x, 1)
+        self.cells.reorder(self.particles.x, self.particles.v, self.particles.c, self.particles.id)
         self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)
         self.extrapolator = Extrapolator(self.grid, int(math.ceil(cfg.cfl)) + 2)
         ppc = cfg.particles_per_cell
-        self.reseeder = Reseeder(capacity, num_cells, max(1, ppc // 2), 2 * ppc, device)
+        # refill only empty interior cells: a higher minimum adds particles to cells that are
+        # merely sparse and inflates the liquid (measured in the 6-cell dam break over 3 s:
+        # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
+        self.reseeder = Reseeder(capacity, num_cells, 1, 2 * ppc, device)
         self.reducer = Reducer(capacity, 2, device)
         self.lo = wp.vec3(*lo)
         self.hi = wp.vec3(*hi)

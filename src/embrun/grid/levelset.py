@@ -3,7 +3,8 @@
 Liquid: Zhu & Bridson (2005) "Animating sand as a fluid": phi(x) = |x - xbar| - r
 with xbar the kernel-weighted mean of the particles within R, k(s) = max(0, 1 - s^2)^3.
 With R = 2 spacings and r = 0.6 spacings a flat lattice surface lands on phi = 0
-where the particles' volume ends, and phi is about -r inside.
+where the particles' volume ends, and phi is about -r inside. Cells holding a
+particle always get phi < 0 (liquid; see :func:`liquid_phi`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from embrun.neighbors import GridInfo, cell_index
 #: Zhu-Bridson kernel radius and surface offset, in particle spacings
 KERNEL_RADIUS = 2.0
 SURFACE_OFFSET = 0.6
+#: liquid level set of a cell holding particles is at most -OCCUPIED_DEPTH * h
+OCCUPIED_DEPTH = wp.constant(0.01)
 
 
 @wp.kernel
@@ -30,11 +33,18 @@ def liquid_phi(
     offset: float,
     phi: wp.array(dtype=float),
 ):
-    """Zhu-Bridson level set at cell t, gathering particles of the 27 cells around it."""
+    """Zhu-Bridson level set at cell t, gathering particles of the 27 cells around it.
+
+    A cell that holds a particle is liquid whatever the kernel says: where the particles
+    in the kernel are unevenly spread (next to walls, where the kernel is cut off, and
+    wherever FLIP bunches them) |x - xbar| exceeds r and phi turns positive inside the
+    liquid. Such a cell would be AIR, a pressure-free hole inside the liquid that sucks
+    the liquid around it in (a sink), so that particles piled up in it without bound.
+    """
     t = wp.tid() + start
     c = unflat(t, g.dims)
     p = cell_center(g, c)
-    wsum = float(0.0)
+    wsum = wp.float32(0.0)
     xbar = wp.vec3(0.0)
     for dk in range(-1, 2):
         for dj in range(-1, 2):
@@ -48,10 +58,12 @@ def liquid_phi(
                             w = (1.0 - s2) * (1.0 - s2) * (1.0 - s2)
                             wsum += w
                             xbar += w * x[q]
+    val = g.h
     if wsum > 0.0:
-        phi[t] = wp.min(wp.length(p - xbar / wsum) - offset, g.h)
-    else:
-        phi[t] = g.h
+        val = wp.min(wp.length(p - xbar / wsum) - offset, g.h)
+    if cells.cell_end[t] > cells.cell_start[t]:
+        val = wp.min(val, -OCCUPIED_DEPTH * g.h)
+    phi[t] = val
 
 
 @wp.kernel

@@ -104,7 +104,7 @@ def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> flo
     fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
     fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
     fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
-    r = float(0.0)
+    r = wp.float32(0.0)
     for dk in range(2):
         wz = wp.where(dk == 0, 1.0 - fz, fz)
         for dj in range(2):
@@ -159,7 +159,7 @@ def sample_cell(a: wp.array(dtype=float), g: Grid, x: wp.vec3) -> float:
     fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
     fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
     fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
-    r = float(0.0)
+    r = wp.float32(0.0)
     for dk in range(2):
         wz = wp.where(dk == 0, 1.0 - fz, fz)
         for dj in range(2):

@@ -22,7 +22,20 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.grid.mac import AIR, FLUID, SOLID, Grid, MACGrid, cell_flag, face_dims, face_solid, flat, inside, unflat, unit
+from embrun.grid.mac import (
+    AIR,
+    FLUID,
+    SOLID,
+    Grid,
+    MACGrid,
+    cell_flag,
+    face_dims,
+    face_solid,
+    flat,
+    inside,
+    unflat,
+    unit,
+)
 from embrun.grid.reduce import Reducer
 
 #: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN)
@@ -42,7 +55,7 @@ _RZ, _DQ, _RZ_NEW, _RR, _BB = 0, 1, 2, 3, 4
 def ghost_theta(phi_in: float, phi_out: float) -> float:
     """Fraction of the fluid-air cell distance that lies inside the liquid."""
     den = phi_in - phi_out
-    th = float(1.0)
+    th = wp.float32(1.0)
     if den < 0.0:
         th = phi_in / den
     return wp.clamp(th, THETA_MIN, 1.0)
@@ -69,8 +82,8 @@ def _build_operator(
     """Diagonal and fluid-neighbour bit mask (bit 2a + side) of the 7-point operator."""
     t = wp.tid() + start
     c = unflat(t, g.dims)
-    dsum = float(0.0)
-    mask = int(0)
+    dsum = wp.float32(0.0)
+    mask = wp.int32(0)
     if flags[t] == FLUID:
         for a in range(3):
             e = unit(a)
@@ -96,7 +109,7 @@ def _build_operator(
 def stencil_sum(x: wp.array(dtype=float), nbr: wp.array(dtype=wp.int32), d: wp.vec3i, t: int, c: wp.vec3i) -> float:
     """Sum of x over the fluid neighbours of cell t."""
     m = nbr[t]
-    s = float(0.0)
+    s = wp.float32(0.0)
     if m != 0:
         for a in range(3):
             e = unit(a)
@@ -168,8 +181,8 @@ def _coarsen_flags(
 ):
     t = wp.tid() + start
     c = unflat(t, cd)
-    any_air = int(0)
-    any_fluid = int(0)
+    any_air = wp.int32(0)
+    any_fluid = wp.int32(0)
     for dk in range(2):
         for dj in range(2):
             for di in range(2):
@@ -209,7 +222,7 @@ def _restrict(
         bc[t] = 0.0
         return
     c = unflat(t, cd)
-    s = float(0.0)
+    s = wp.float32(0.0)
     for dk in range(-1, 3):
         for dj in range(-1, 3):
             for di in range(-1, 3):
@@ -235,7 +248,7 @@ def _prolong_add(
     f = unflat(t, fd)
     p = wp.vec3i(f[0] // 2, f[1] // 2, f[2] // 2)
     o = wp.vec3i(wp.where(f[0] % 2 == 0, -1, 1), wp.where(f[1] % 2 == 0, -1, 1), wp.where(f[2] % 2 == 0, -1, 1))
-    s = float(0.0)
+    s = wp.float32(0.0)
     for dk in range(2):
         for dj in range(2):
             for di in range(2):
@@ -256,7 +269,7 @@ def _update_x_r(
     s: wp.array(dtype=wp.float64),
 ):
     t = wp.tid() + start
-    alpha = float(0.0)
+    alpha = wp.float32(0.0)
     if s[_DQ] != wp.float64(0.0):
         alpha = float(s[_RZ] / s[_DQ])
     x[t] = x[t] + alpha * d[t]
@@ -266,7 +279,7 @@ def _update_x_r(
 @wp.kernel
 def _update_d(start: int, d: wp.array(dtype=float), z: wp.array(dtype=float), s: wp.array(dtype=wp.float64)):
     t = wp.tid() + start
-    beta = float(0.0)
+    beta = wp.float32(0.0)
     if s[_RZ] != wp.float64(0.0):
         beta = float(s[_RZ_NEW] / s[_RZ])
     d[t] = z[t] + beta * d[t]
@@ -303,8 +316,8 @@ def _project(
     fr = cell_flag(flags, g, f)
     if fl != FLUID and fr != FLUID:
         return
-    pl = float(0.0)
-    pr = float(0.0)
+    pl = wp.float32(0.0)
+    pr = wp.float32(0.0)
     if fl == FLUID:
         pl = p[flat(lo, g.dims)]
     if fr == FLUID:

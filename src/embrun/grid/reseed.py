@@ -12,20 +12,25 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.grid.mac import FLUID, Grid, cell_center, cell_flag, flat, sample_cell, sample_velocity, unflat, unit
+from embrun.grid.mac import FLUID, Grid, cell_center, cell_flag, sample_cell, sample_velocity, unflat, unit
 from embrun.grid.transfer import affine_from_grid
 from embrun.neighbors import GridInfo, cell_coord, cell_index
 
 
 @wp.kernel
 def _count_missing(
-    start: int, cells: GridInfo, flags: wp.array(dtype=wp.int32), g: Grid, min_count: int, n_add: wp.array(dtype=wp.int32)
+    start: int,
+    cells: GridInfo,
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    min_count: int,
+    n_add: wp.array(dtype=wp.int32),
 ):
     t = wp.tid() + start
     c = unflat(t, g.dims)
-    add = int(0)
+    add = wp.int32(0)
     if flags[t] == FLUID:
-        interior = int(1)
+        interior = wp.int32(1)
         for a in range(3):
             if cell_flag(flags, g, c - unit(a)) != FLUID or cell_flag(flags, g, c + unit(a)) != FLUID:
                 interior = 0
@@ -151,7 +156,8 @@ class Reseeder:
         launch_gather(_mark_keep, n, [particles.x, cells.info, self.max_count, self.keep], dev)
         wp.utils.array_scan(self.keep[:n], self.keep_scan[:n], inclusive=False)
         wp.utils.array_scan(self.n_add, self.add_scan, inclusive=False)
-        wp.launch(_totals, dim=1, inputs=[self.keep, self.keep_scan, n, self.n_add, self.add_scan, m, self.totals], device=dev)
+        totals_in = [self.keep, self.keep_scan, n, self.n_add, self.add_scan, m, self.totals]
+        wp.launch(_totals, dim=1, inputs=totals_in, device=dev)
         n_keep, n_new = (int(a) for a in self.totals.numpy())
         n_new = min(n_new, self.capacity - n_keep)
         if n_keep == n and n_new == 0:
@@ -165,5 +171,3 @@ class Reseeder:
         particles.next_id += n_new
         return n - n_keep, n_new
 
-
-__all__ = ["Reseeder", "flat"]

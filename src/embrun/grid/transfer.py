@@ -45,8 +45,8 @@ def p2g(
             top = f[d]
         hi[d] = wp.min(top, g.dims[d] - 1)
     inv_h = 1.0 / g.h
-    wsum = float(0.0)
-    s = float(0.0)
+    wsum = wp.float32(0.0)
+    s = wp.float32(0.0)
     for ck in range(lo[2], hi[2] + 1):
         for cj in range(lo[1], hi[1] + 1):
             for ci in range(lo[0], hi[0] + 1):
