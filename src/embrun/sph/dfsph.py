@@ -169,8 +169,9 @@ class DFSPH(SPHSolverBase):
         #: mirrored boundary pressure the plain (1.0) iteration injects energy there; 0.5 keeps a
         #: tank at rest (tested). Particles away from solids take the plain iteration.
         self.omega = 0.5
-        #: warm start: this share of last step's stiffness starts the solve (0 disables it)
+        #: warm starts: this share of last step's stiffness starts each solve (0 disables it)
         self.warm = 0.5
+        self.warm_divergence = 0.5
 
     def _apply(self, dkappa: wp.array, dt: float) -> None:
         nb = self.nbrs
@@ -182,14 +183,14 @@ class DFSPH(SPHSolverBase):
         )
 
     def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int,
-               min_iterations: int) -> int:
-        """Warm start with last step's kappa, then iterate until the mean error <= tol."""
+               min_iterations: int, warm: float) -> int:
+        """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
         common = [self.v, self.rho, self.gb, nb.view, nb.total]
-        if self.warm > 0.0:
+        if warm > 0.0:
             launch_gather(_warm_start, self.n, [*common, float(dt), self.rho0, with_density, min_nb,
-                                                self.warm, kappa], self.device)
+                                                warm, kappa], self.device)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
@@ -225,7 +226,8 @@ class DFSPH(SPHSolverBase):
             with self.timer.phase("divergence solve"):
                 # at least one iteration, as SPlisHSPlasH
                 stats["divergence_iterations"] = self._solve(
-                    self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS, 1
+                    self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS, 1,
+                    self.warm_divergence
                 )
                 stats["divergence_error"] = self.last_error
         with self.timer.phase("non-pressure forces"):
@@ -233,7 +235,7 @@ class DFSPH(SPHSolverBase):
             self.kick(dt)
         with self.timer.phase("pressure solve"):
             stats["pressure_iterations"] = self._solve(self.kappa, dt, 1, cfg.max_density_error, 0,
-                                                      cfg.min_iterations)
+                                                      cfg.min_iterations, self.warm)
             stats["density_error"] = self.last_error
             stats["max_density_error"] = float(np.max(self.scratch.numpy()[: self.n]))
         with self.timer.phase("integration"):
