@@ -103,7 +103,6 @@ def embrun_side(radius: float, duration: float, threads: int, device: str) -> di
         "frame_density_error": float(np.mean([density_error(f.density, REST_DENSITY) for f in frames[1:]])),
         "phase_times": s["phase_times"],
         "peak_rss_bytes": res["peak_rss"],
-        "bytes_per_particle": (res["peak_rss"] - res["baseline_rss"]) / n,
         "surge_front": front_curve([f.time for f in frames], [f.position for f in frames], radius),
     }
 
@@ -143,14 +142,18 @@ def scaling(radii: list[float], duration: float, threads: int, device: str) -> d
         rows.append({"radius": r, "particles": res["fluid_particles"], "steps": s["steps"],
                      "time_per_step_s": s["phase_times"]["step"] / s["steps"],
                      "mean_pressure_iterations": s["step_means"].get("pressure_iterations"),
-                     "peak_rss_bytes": res["peak_rss"],
-                     "bytes_per_particle": (res["peak_rss"] - res["baseline_rss"]) / res["fluid_particles"]})
+                     "peak_rss_bytes": res["peak_rss"]})
     n = np.log([r["particles"] for r in rows])
     t = np.log([r["time_per_step_s"] / max(r["mean_pressure_iterations"] or 1, 1) for r in rows])
     tt = np.log([r["time_per_step_s"] for r in rows])
+    counts = np.array([r["particles"] for r in rows], dtype=np.float64)
+    peaks = np.array([r["peak_rss_bytes"] for r in rows], dtype=np.float64)
     return {"runs": rows,
             "exponent_time_per_step": float(np.polyfit(n, tt, 1)[0]),
-            "exponent_time_per_iteration": float(np.polyfit(n, t, 1)[0])}
+            "exponent_time_per_iteration": float(np.polyfit(n, t, 1)[0]),
+            # peak RSS growth per added fluid particle (boundary included), between the two
+            # largest runs: what a particle costs, without the fixed Python/Warp runtime
+            "bytes_per_particle": float((peaks[-1] - peaks[-2]) / (counts[-1] - counts[-2]))}
 
 
 def main() -> None:
@@ -206,11 +209,13 @@ def main() -> None:
         sc = result["scaling"]
         for r in sc["runs"]:
             print(f"  scaling: {r['particles']:>9,} particles  {1e3 * r['time_per_step_s']:8.1f} ms/step  "
-                  f"{r['bytes_per_particle']:7.0f} B/particle")
+                  f"peak RSS {r['peak_rss_bytes'] / 2**20:6.0f} MiB")
         print(f"  time per step ~ N^{sc['exponent_time_per_step']:.2f} (per iteration ~ "
               f"N^{sc['exponent_time_per_iteration']:.2f})")
-    print(f"  bytes per particle (peak RSS growth): {emb['bytes_per_particle']:.0f}"
-          f"{'  OK' if emb['bytes_per_particle'] <= 1024 else '  OVER 1 KiB'}")
+        bpp = sc["bytes_per_particle"]
+        print(f"  memory: {bpp:.0f} bytes of peak RSS per added fluid particle"
+              f"{'  (within 1 KiB)' if bpp <= 1024 else '  (OVER 1 KiB)'}; peak RSS of the comparison run "
+              f"{emb['peak_rss_bytes'] / 2**20:.0f} MiB")
     print(f"wrote {path}")
     if math.isnan(emb["wall_per_simulated_second"]):
         raise SystemExit(1)
