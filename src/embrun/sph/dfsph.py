@@ -51,42 +51,40 @@ def _alpha_factor(
     factor[i] = f
 
 
+@wp.struct
+class SolveState:
+    """What the Jacobi kernels of one solve read: velocities, densities, neighbours, step."""
+
+    v: wp.array(dtype=wp.vec3)
+    rho: wp.array(dtype=float)
+    gb: wp.array(dtype=wp.vec3)
+    nl: NeighbourList
+    total_count: wp.array(dtype=wp.int32)
+    dt: float
+    rho0: float
+    with_density: int  # 1: constant-density solve, 0: divergence-free solve
+    min_neighbours: int  # particles with fewer (fluid + boundary) neighbours are left out
+
+
 @wp.func
-def predicted_error(
-    i: int,
-    v: wp.array(dtype=wp.vec3),
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    nl: NeighbourList,
-    dt: float,
-    rho0: float,
-    with_density: int,
-) -> float:
+def predicted_error(st: SolveState, i: int) -> float:
     """Predicted relative density error of particle i after dt: dt (Drho/Dt) / rho0 from the
     continuity equation (boundary at rest), plus rho_i / rho0 - 1 for the density solve."""
-    vi = v[i]
-    s = wp.dot(gb[i], vi)
-    for k in range(nl.count[i]):
-        s += wp.dot(mass_grad(nl, i, k), vi - v[neighbour(nl, i, k)])
-    d = dt * s / rho0
-    if with_density != 0:
-        d += rho[i] / rho0 - 1.0
+    vi = st.v[i]
+    s = wp.dot(st.gb[i], vi)
+    for k in range(st.nl.count[i]):
+        s += wp.dot(mass_grad(st.nl, i, k), vi - st.v[neighbour(st.nl, i, k)])
+    d = st.dt * s / st.rho0
+    if st.with_density != 0:
+        d += st.rho[i] / st.rho0 - 1.0
     return d
 
 
 @wp.kernel
 def _stiffness_update(
     start: int,
-    v: wp.array(dtype=wp.vec3),
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    nl: NeighbourList,
-    total_count: wp.array(dtype=wp.int32),
+    st: SolveState,
     factor: wp.array(dtype=float),
-    dt: float,
-    rho0: float,
-    with_density: int,
-    min_neighbours: int,
     omega: float,
     kappa: wp.array(dtype=float),
     dkappa: wp.array(dtype=float),
@@ -94,15 +92,15 @@ def _stiffness_update(
 ):
     # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2
     i = wp.tid() + start
-    d = predicted_error(i, v, rho, gb, nl, dt, rho0, with_density)
+    d = predicted_error(st, i)
     k_old = kappa[i]
     k_new = k_old
     e = wp.float32(0.0)
-    if total_count[i] >= min_neighbours:
+    if st.total_count[i] >= st.min_neighbours:
         w = wp.float32(1.0)
-        if total_count[i] > nl.count[i]:  # relaxed next to solids (see DFSPH.omega_wall)
+        if st.total_count[i] > st.nl.count[i]:  # relaxed next to solids (see DFSPH.omega)
             w = omega
-        k_new = k_old + w * wp.max(d, 0.0) * rho0 * factor[i] / (dt * dt)
+        k_new = k_old + w * wp.max(d, 0.0) * st.rho0 * factor[i] / (st.dt * st.dt)
         e = wp.max(d, 0.0)
     kappa[i] = k_new
     dkappa[i] = k_new - k_old
@@ -110,26 +108,12 @@ def _stiffness_update(
 
 
 @wp.kernel
-def _warm_start(
-    start: int,
-    v: wp.array(dtype=wp.vec3),
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    nl: NeighbourList,
-    total_count: wp.array(dtype=wp.int32),
-    dt: float,
-    rho0: float,
-    with_density: int,
-    min_neighbours: int,
-    decay: float,
-    kappa: wp.array(dtype=float),
-):
+def _warm_start(start: int, st: SolveState, decay: float, kappa: wp.array(dtype=float)):
     # DFSPH warm start (Bender & Koschier 2017, Sec. 4.3): a damped share of last step's
     # stiffness where the particle is predicted to compress, none elsewhere
     i = wp.tid() + start
-    d = predicted_error(i, v, rho, gb, nl, dt, rho0, with_density)
     k = wp.float32(0.0)
-    if d > 0.0 and total_count[i] >= min_neighbours:
+    if st.total_count[i] >= st.min_neighbours and predicted_error(st, i) > 0.0:
         k = decay * kappa[i]
     kappa[i] = k
 
@@ -187,16 +171,16 @@ class DFSPH(SPHSolverBase):
         """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
-        common = [self.v, self.rho, self.gb, nb.view, nb.total]
+        st = SolveState()
+        st.v, st.rho, st.gb, st.nl, st.total_count = self.v, self.rho, self.gb, nb.view, nb.total
+        st.dt, st.rho0, st.with_density, st.min_neighbours = float(dt), self.rho0, with_density, min_nb
         if warm > 0.0:
-            launch_gather(_warm_start, self.n, [*common, float(dt), self.rho0, with_density, min_nb,
-                                                warm, kappa], self.device)
+            launch_gather(_warm_start, self.n, [st, warm, kappa], self.device)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
         iterations = 0
-        inputs = [*common, self.factor, float(dt), self.rho0, with_density, min_nb, self.omega, kappa,
-                  self.dkappa, self.scratch]
+        inputs = [st, self.factor, self.omega, kappa, self.dkappa, self.scratch]
         while True:
             launch_gather(_stiffness_update, self.n, inputs, self.device)
             self.last_error = self.mean(self.scratch)
