@@ -104,3 +104,13 @@ def test_resume_of_nothing_refused(tmp_path):
 def test_info_on_a_folder_that_is_not_a_sequence(tmp_path):
     result = runner.invoke(app, ["info", str(tmp_path)])
     assert result.exit_code == 2 and "not an embrun Sequence" in result.output
+
+
+def test_cuda_asked_for_without_a_gpu(tmp_path):
+    from conftest import HAS_CUDA
+
+    if HAS_CUDA:
+        pytest.skip("this machine has a CUDA device")
+    result, out = run_cli(tmp_path, json.dumps(GOOD), extra=("--device", "cuda"))
+    assert result.exit_code == 2 and "no CUDA device" in result.output
+    assert not out.exists()
