@@ -34,6 +34,8 @@ def print_summary(summary: RunSummary) -> None:
     table.add_row("output", f"{summary.phase_times.get('output', 0.0):.2f}", "")
     console.print(table)
     stats = Table(show_header=False, box=None)
+    if summary.resumed_from_frame is not None:
+        stats.add_row("resumed from", f"frame {summary.resumed_from_frame} (checkpoint)")
     stats.add_row("particles", f"{summary.particles:,}")
     stats.add_row("frames written", str(summary.frames_written))
     stats.add_row("steps", str(summary.steps))
