@@ -1,15 +1,12 @@
 """SPH solvers: contracts (mass, domain, determinism, bitwise resume), the boundary's rest
 state, hydrostatics, and the Martin & Moyce dam break (../shared/reference/dam_break_front.csv)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import martin_moyce
 
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
-
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dam_break_front.csv"
 
 
 def _tank(kind: str, viscosity: float = 0.01, **solver):
@@ -125,12 +122,6 @@ def test_wcsph_tank_density_and_rest():
     assert np.linalg.norm(st["velocity"], axis=1).max() < 0.1
 
 
-def _martin_moyce():
-    rows = [ln.split(",") for ln in REFERENCE.read_text().splitlines()
-            if ln and not ln.startswith("#") and not ln.startswith("T")]
-    return np.asarray(rows, dtype=np.float64)
-
-
 @pytest.mark.parametrize("kind", ["dfsph", "wcsph"])
 def test_dam_break_front_matches_martin_moyce(kind):
     """Column of width a and height 2a (Martin & Moyce 1952, n^2 = 2) in a slab 4 particles
@@ -154,7 +145,7 @@ def test_dam_break_front_matches_martin_moyce(kind):
         Z.append(np.percentile(x[x[:, 1] < 4 * r][:, 0], 99) / a)
 
     _run_until(s, 3.0 / scale, each=front)
-    ref = _martin_moyce()
+    ref = martin_moyce()
     ref = ref[ref[:, 0] < 3.0]
     sim = np.interp(ref[:, 0], T, Z)
     rel = np.abs(sim - ref[:, 1]) / ref[:, 1]

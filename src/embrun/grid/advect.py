@@ -1,11 +1,14 @@
-"""Particle advection through the grid velocity: RK2 (midpoint) with CFL sub-steps,
-then projection out of solids along the solid level set gradient and into the domain."""
+"""Grid-to-particle transfer and particle advection in one pass (they share the grid
+velocity at the particle): RK2 (midpoint) with CFL sub-steps,
+plus the density correction's shift, then projection out of solids along the solid level
+set gradient and into the domain."""
 
 from __future__ import annotations
 
 import warp as wp
 
-from embrun.grid.mac import Grid, sample_cell, sample_velocity
+from embrun.grid.mac import Grid, flat, sample_cell, sample_velocity
+from embrun.grid.transfer import grid_to_particle
 
 #: most sub-steps one particle takes in one step
 MAX_SUBSTEPS = 16
@@ -15,8 +18,19 @@ MAX_SUBSTEPS = 16
 def push_out(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: float) -> wp.vec3:
     """Move p along grad(solid phi) until solid phi >= margin (two Newton steps)."""
     q = p
+    # far from solids (the nearest cell centre more than h + margin away; |grad phi| <= 1)
+    # the trilinear samples are skipped
+    c = wp.vec3i(
+        wp.clamp(int(wp.floor((p[0] - g.origin[0]) / g.h)), 0, g.dims[0] - 1),
+        wp.clamp(int(wp.floor((p[1] - g.origin[1]) / g.h)), 0, g.dims[1] - 1),
+        wp.clamp(int(wp.floor((p[2] - g.origin[2]) / g.h)), 0, g.dims[2] - 1),
+    )
+    if solid_phi[flat(c, g.dims)] > g.h + margin:
+        return q
     for _ in range(2):
         d = sample_cell(solid_phi, g, q)
+        if d >= margin:
+            break
         if d < margin:
             e = 0.25 * g.h
             ex = wp.vec3(e, 0.0, 0.0)
@@ -33,13 +47,35 @@ def push_out(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: floa
     return q
 
 
+@wp.func
+def keep_inside(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: float, lo: wp.vec3, hi: wp.vec3):
+    """p pushed out of solids and clamped into the domain, ``margin`` clear of both."""
+    q = push_out(p, solid_phi, g, margin)
+    return wp.vec3(
+        wp.clamp(q[0], lo[0] + margin, hi[0] - margin),
+        wp.clamp(q[1], lo[1] + margin, hi[1] - margin),
+        wp.clamp(q[2], lo[2] + margin, hi[2] - margin),
+    )
+
+
 @wp.kernel
-def advect(
+def transfer_and_advect(
     start: int,
     x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    c: wp.array(dtype=wp.mat33),
     u: wp.array(dtype=float),
-    v: wp.array(dtype=float),
-    w: wp.array(dtype=float),
+    uv: wp.array(dtype=float),
+    uw: wp.array(dtype=float),
+    u0: wp.array(dtype=float),
+    uv0: wp.array(dtype=float),
+    uw0: wp.array(dtype=float),
+    mode: int,
+    flip_ratio: float,
+    du: wp.array(dtype=float),
+    dv: wp.array(dtype=float),
+    dw: wp.array(dtype=float),
+    max_shift: float,
     solid_phi: wp.array(dtype=float),
     g: Grid,
     dt: float,
@@ -48,18 +84,23 @@ def advect(
     lo: wp.vec3,
     hi: wp.vec3,
 ):
+    """G2P, then RK2 through u, v, w (the first stage is G2P's grid velocity), plus the
+    density correction's shift (du, dv, dw) sampled at the start (at most ``max_shift``
+    metres; 0: none), then out of solids and into the domain."""
     i = wp.tid() + start
     p = x[i]
-    speed = wp.length(sample_velocity(u, v, w, g, p))
-    n = wp.clamp(int(wp.ceil(speed * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
+    shift = wp.vec3(0.0)
+    if max_shift > 0.0:
+        shift = sample_velocity(du, dv, dw, g, p)
+        length = wp.length(shift)
+        if length > max_shift:
+            shift = shift * (max_shift / length)
+    k1 = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, g, mode, flip_ratio)
+    n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
     ds = dt / float(n)
-    for _ in range(n):
-        k1 = sample_velocity(u, v, w, g, p)
-        k2 = sample_velocity(u, v, w, g, p + 0.5 * ds * k1)
+    for s in range(n):
+        if s > 0:
+            k1 = sample_velocity(u, uv, uw, g, p)
+        k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
         p = p + ds * k2
-    p = push_out(p, solid_phi, g, margin)
-    x[i] = wp.vec3(
-        wp.clamp(p[0], lo[0] + margin, hi[0] - margin),
-        wp.clamp(p[1], lo[1] + margin, hi[1] - margin),
-        wp.clamp(p[2], lo[2] + margin, hi[2] - margin),
-    )
+    x[i] = keep_inside(p + shift, solid_phi, g, margin, lo, hi)

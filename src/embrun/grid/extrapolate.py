@@ -1,9 +1,13 @@
 """Velocity extrapolation from faces next to the liquid into air and solid faces.
 
-Valid faces: not solid and next to a fluid cell. Each layer gives every invalid
-face next to a valid one the mean of its valid (same-axis) neighbours, so a band
-of ``layers`` faces around the liquid carries a velocity for advection and G2P.
-Solid normal velocities are re-imposed afterwards by the caller (free slip).
+Valid faces: not solid and next to a fluid cell (or, after P2G, faces that received
+particle weight). Each layer gives every invalid face next to a valid one the mean of
+its valid (same-axis) neighbours (in place: a face set in a layer counts from the next
+one on), so a band of ``layers`` faces around the liquid
+carries a velocity for advection and G2P. The kernels run over the nodes of the
+liquid's band (:mod:`embrun.grid.active`), each node doing its three faces; the valid
+flags outside the band are zero. Solid normal velocities are re-imposed afterwards by
+the caller (free slip).
 """
 
 from __future__ import annotations
@@ -11,79 +15,129 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.grid.mac import FLUID, Grid, MACGrid, cell_flag, face_dims, face_solid, flat, inside, unflat, unit
+from embrun.grid.mac import (
+    FLUID,
+    Grid,
+    MACGrid,
+    cell_flag,
+    face_dims,
+    face_exists,
+    face_solid,
+    flat,
+    inside,
+    node_dims,
+    unflat,
+    unit,
+)
+
+
+@wp.func
+def _init_face(valid: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i):
+    if face_exists(g, axis, f):
+        ok = wp.int32(0)
+        if not face_solid(flags, g, axis, f):
+            if cell_flag(flags, g, f - unit(axis)) == FLUID or cell_flag(flags, g, f) == FLUID:
+                ok = 1
+        valid[flat(f, face_dims(g, axis))] = ok
 
 
 @wp.kernel
 def _init_valid(
-    start: int, flags: wp.array(dtype=wp.int32), g: Grid, axis: int, valid: wp.array(dtype=wp.int32)
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    valid_u: wp.array(dtype=wp.int32),
+    valid_v: wp.array(dtype=wp.int32),
+    valid_w: wp.array(dtype=wp.int32),
 ):
-    t = wp.tid() + start
-    f = unflat(t, face_dims(g, axis))
-    ok = wp.int32(0)
-    if not face_solid(flags, g, axis, f):
-        if cell_flag(flags, g, f - unit(axis)) == FLUID or cell_flag(flags, g, f) == FLUID:
-            ok = 1
-    valid[t] = ok
+    f = unflat(ids[wp.tid() + start], node_dims(g))
+    _init_face(valid_u, flags, g, 0, f)
+    _init_face(valid_v, flags, g, 1, f)
+    _init_face(valid_w, flags, g, 2, f)
+
+
+@wp.func
+def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i,
+                layer: int):
+    """Layer ``layer`` (1, 2, ...) in place: an invalid face takes the mean of its neighbours
+    valid before this layer (0 < valid <= layer) and becomes valid = layer + 1. Faces set in
+    this layer are skipped whichever thread is first, so the result is deterministic."""
+    d = face_dims(g, axis)
+    if not inside(f, d):
+        return
+    t = flat(f, d)
+    if valid[t] != 0:
+        return
+    s = wp.float32(0.0)
+    n = wp.int32(0)
+    stride = 1
+    for a in range(3):
+        for side in range(2):
+            k = t - stride
+            ok = f[a] > 0
+            if side == 1:
+                k = t + stride
+                ok = f[a] < d[a] - 1
+            if ok:
+                vk = valid[k]
+                if vk > 0 and vk <= layer:
+                    s += u[k]
+                    n += 1
+        stride = stride * d[a]
+    if n > 0:
+        u[t] = s / float(n)
+        valid[t] = layer + 1
 
 
 @wp.kernel
 def _layer(
     start: int,
+    ids: wp.array(dtype=wp.int32),
+    g: Grid,
+    layer: int,
     u: wp.array(dtype=float),
-    valid: wp.array(dtype=wp.int32),
-    d: wp.vec3i,
-    u_out: wp.array(dtype=float),
-    valid_out: wp.array(dtype=wp.int32),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    valid_u: wp.array(dtype=wp.int32),
+    valid_v: wp.array(dtype=wp.int32),
+    valid_w: wp.array(dtype=wp.int32),
 ):
-    t = wp.tid() + start
-    if valid[t] != 0:
-        u_out[t] = u[t]
-        valid_out[t] = 1
-        return
-    f = unflat(t, d)
-    s = wp.float32(0.0)
-    n = wp.int32(0)
-    for a in range(3):
-        e = unit(a)
-        for side in range(2):
-            nb = f - e
-            if side == 1:
-                nb = f + e
-            if inside(nb, d):
-                k = flat(nb, d)
-                if valid[k] != 0:
-                    s += u[k]
-                    n += 1
-    if n > 0:
-        u_out[t] = s / float(n)
-        valid_out[t] = 1
-    else:
-        u_out[t] = u[t]
-        valid_out[t] = 0
+    f = unflat(ids[wp.tid() + start], node_dims(g))
+    _layer_face(u, valid_u, g, 0, f, layer)
+    _layer_face(v, valid_v, g, 1, f, layer)
+    _layer_face(w, valid_w, g, 2, f, layer)
 
 
 class Extrapolator:
-    """Preallocated buffers for ``layers`` (even) extrapolation layers on each axis."""
+    """Extrapolation over ``layers`` layers on each axis, in place in ``grid.vel``; the valid
+    flags (0: no velocity, 1: valid, k + 1: set by layer k) are kept for the caller."""
 
     def __init__(self, grid: MACGrid, layers: int) -> None:
         self.grid = grid
-        self.layers = layers + (layers % 2)
+        self.layers = int(layers)
         dev = grid.device
+        #: scratch face arrays for the caller (the density correction's displacement)
         self.tmp = [wp.zeros(n, dtype=float, device=dev) for n in grid.face_counts]
         self.valid = [wp.zeros(n, dtype=wp.int32, device=dev) for n in grid.face_counts]
-        self.valid_tmp = [wp.zeros(n, dtype=wp.int32, device=dev) for n in grid.face_counts]
 
-    def run(self, from_flags: bool = True) -> None:
-        """Extrapolate ``grid.vel``; valid faces from the cell flags, or as already in :attr:`valid`."""
+    def clear_valid(self) -> None:
+        """Zero the valid flags everywhere (the band kernels then write the band's)."""
+        for a in range(3):
+            self.valid[a].zero_()
+
+    def run(self, from_flags: bool = True, nodes=None, layers: int | None = None, valid_nodes=None) -> None:
+        """Extrapolate ``grid.vel`` by ``layers`` (default :attr:`layers`) over ``nodes`` (all
+        when None); valid faces from the cell flags (set on ``valid_nodes``, default
+        ``nodes``: it must hold every face next to a fluid cell), or as already in
+        :attr:`valid` (zero outside ``nodes``)."""
         g = self.grid
         dev = g.device
-        for a in range(3):
-            n = g.face_counts[a]
-            d = wp.vec3i(*(g.dims[b] + (a == b) for b in range(3)))
-            if from_flags:
-                launch_gather(_init_valid, n, [g.flags, g.info, a, self.valid[a]], dev)
-            src, dst = (g.vel[a], self.valid[a]), (self.tmp[a], self.valid_tmp[a])
-            for _ in range(self.layers):  # even count: the result ends in g.vel[a]
-                launch_gather(_layer, n, [src[0], src[1], d, dst[0], dst[1]], dev)
-                src, dst = dst, src
+        nodes = nodes or g.all_nodes
+        layers = self.layers if layers is None else int(layers)
+        if from_flags:
+            self.clear_valid()
+            vn = valid_nodes or nodes
+            launch_gather(_init_valid, vn.count, [vn.indices, g.flags, g.info, *self.valid], dev)
+        for layer in range(1, layers + 1):
+            launch_gather(_layer, nodes.count, [nodes.indices, g.info, layer, *g.vel, *self.valid], dev)

@@ -2,14 +2,25 @@
 Graphics"; Zhu & Bridson 2005; Jiang et al. 2015), registered as solver "flip".
 
 One step (Algorithm 2 of the thesis, completed):
-  1. bin particles by cell, liquid level set, mark cells fluid/air/solid
-  2. P2G (gather), extrapolate the weighted faces, keep u_old
-  3. density control (reseed / remove)
-  4. gravity, free-slip solid faces, pressure projection (ghost fluid, MGPCG)
-  5. velocity extrapolation, solid faces again
-  6. G2P (PIC/FLIP blend or APIC), 7. RK2 advection with CFL sub-steps, out of solids
+  1. bin particles by cell (row order), the liquid's band of grid nodes
+  2. P2G and the liquid level set in one gather over the band, mark cells
+     fluid/air/solid, extrapolate the weighted faces, keep u_old
+  3. density correction: solve A Phi = h^2 (n / n0 - 1) (n particles in a cell, n0 the
+     seeding count; only the over-full share at the free surface) with the pressure
+     operator; -grad Phi is a particle shift that takes over-full cells back to n0
+     (position-based density correction as in Kugelstadt et al. 2019, "Implicit density
+     projection for volume conserving liquids", a few loose MGPCG iterations per step)
+  4. density control (reseed empty interior cells / remove beyond 2 n0)
+  5. gravity, solid faces: zero normal velocity, no-slip friction with
+     material.boundary_viscosity > 0; pressure projection (ghost fluid, MGPCG, warm start)
+  6. velocity extrapolation, solid faces again
+  7. G2P (PIC/FLIP blend or APIC) and, in the same pass, RK2 advection with CFL sub-steps
+     plus the density shift, out of solids
+All grid kernels run over the band (nodes within a few cells of a particle) or over the
+fluid cells, not the whole grid (:mod:`embrun.grid.active`).
 Every grid quantity is rebuilt from the particles each step, so the particle arrays
-(with the id counter and step count) are the whole state.
+(with the id counter and step count) are the whole state, but for the last pressure and
+time step, the warm start of the next pressure solve (also in the checkpoint).
 """
 
 from __future__ import annotations
@@ -21,9 +32,10 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
-from embrun.grid import levelset, mac, pressure, reduce, reseed, transfer
+from embrun.grid.active import Band, FluidNodes
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
 from embrun.grid.particles import ParticleArrays
@@ -41,8 +53,20 @@ MIN_CELLS = 8
 MEMORY_SHARE = 0.75
 #: particle slots per seeded particle (room for reseeding)
 CAPACITY_FACTOR = 1.5
-#: largest particle displacement per advection sub-step, in cells
-ADVECT_CELLS = 0.5
+#: largest particle displacement per advection sub-step, in cells (RK2 midpoint): at the
+#: default CFL of 1.5 cells per step one RK2 step per time step, as mantaflow; sub-steps
+#: only where the grid is faster than the fastest particle was (measured at 64^3: 1.0 cell
+#: per sub-step cost 25 % more advection time)
+ADVECT_CELLS = 1.5
+#: extrapolation layers right after P2G, on the faces next to fluid cells only: they fill
+#: the faces of fluid cells that got no particle weight (those within two faces of a
+#: weighted one); the extrapolation after the projection reaches as far as advection samples
+P2G_LAYERS = 2
+#: density correction: CG tolerance and iterations per step
+DENSITY_TOLERANCE = 0.1
+DENSITY_ITERATIONS = 4
+#: largest density shift of a particle in one step, in cells
+DENSITY_MAX_CELLS = 0.5
 
 
 def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
@@ -117,7 +141,7 @@ class FLIPLiquid(Solver):
         capacity = int(CAPACITY_FACTOR * len(x0)) + 1024
         self._check_memory(num_cells, capacity, upper_bound=False)
 
-        for module in (mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed):
+        for module in (active, mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed):
             wp.load_module(module, device=device)
         self.grid = MACGrid(scene.domain.min, h, dims, scene.domain.walls, device)
         levelset.solid_level_set(scene, self.grid)
@@ -132,7 +156,19 @@ class FLIPLiquid(Solver):
         self.cells.build(self.particles.x, 1)
         self.cells.reorder(self.particles.x, self.particles.v, self.particles.c, self.particles.id)
         self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)
-        self.extrapolator = Extrapolator(self.grid, int(math.ceil(cfg.cfl)) + 2)
+        #: the density correction's potential Phi (see the module notes)
+        self.density_potential = wp.zeros(num_cells, dtype=float, device=device)
+        # a particle moves at most cfl cells in a step and samples the faces of its trilinear
+        # stencil: ceil(cfl) + 1 layers beyond the faces next to the liquid cover them (the
+        # dam-break tests give bitwise the same results with one layer more, not with one less)
+        self.extrapolator = Extrapolator(self.grid, int(math.ceil(cfg.cfl)) + 1)
+        # the band holds every face P2G weights (1 cell from a particle's cell), the
+        # projection sets (2) and advection samples (a particle moves at most cfl cells, plus
+        # the trilinear stencil); the extrapolation is cut off at its edge
+        self.band = Band(self.grid, int(math.ceil(cfg.cfl)) + 2)
+        self.fluid_nodes = FluidNodes(self.grid)
+        #: no-slip friction on solid walls (scene material.boundary_viscosity, m^2/s)
+        self.wall_viscosity = float(scene.material.boundary_viscosity)
         ppc = cfg.particles_per_cell
         # refill only empty interior cells: a higher minimum adds particles to cells that are
         # merely sparse and inflates the liquid (measured in the 6-cell dam break over 3 s:
@@ -144,6 +180,8 @@ class FLIPLiquid(Solver):
         self.mode = transfer.MODE_APIC if cfg.transfer == "apic" else transfer.MODE_BLEND
         self.flip_ratio = {"pic": 0.0, "flip": 1.0}.get(cfg.transfer, float(cfg.flip_ratio))
         self.steps = 0
+        #: the last step's dt (0: none yet); with the last pressure, the CG warm start
+        self.prev_dt = 0.0
         self.rest_density = float(scene.material.rest_density)
 
     def _check_memory(self, num_cells: int, capacity: int, upper_bound: bool) -> None:
@@ -182,40 +220,73 @@ class FLIPLiquid(Solver):
             return float(self.cfg.max_dt)
         return float(min(self.cfg.max_dt, self.cfg.cfl * self.h / vmax))
 
+    def rasterize(self) -> None:
+        """Steps 1-2: bin and sort the particles, find the liquid's band, then P2G with the
+        liquid level set in one gather, the cell flags, and the weighted faces extrapolated."""
+        p, g = self.particles, self.grid
+        self.cells.build(p.x, p.n)
+        if self.mode == transfer.MODE_APIC:
+            self.cells.reorder(p.x, p.v, p.c, p.id)
+        else:  # the affine matrices are unused (zero) outside APIC
+            self.cells.reorder(p.x, p.v, p.id)
+        band = self.band.build(self.cells)
+        # off the band the grid is empty: zero velocities, no valid faces, no liquid
+        for a in range(3):
+            g.vel[a].zero_()
+        self.extrapolator.clear_valid()
+        g.phi.fill_(g.h)
+        inputs = [band.indices, p.x, p.v, p.c, self.cells.info, g.info, int(self.mode == transfer.MODE_APIC),
+                  levelset.KERNEL_RADIUS * self.spacing, levelset.SURFACE_OFFSET * self.spacing,
+                  *g.vel, *self.extrapolator.valid, g.phi]
+        launch_gather(transfer.p2g, band.count, inputs, self.device)
+        levelset.mark(g)
+        self.fluid_nodes.build(band)
+
     def step(self, dt: float) -> None:
         p, g, dev = self.particles, self.grid, self.device
         apic = self.mode == transfer.MODE_APIC
+        band, wet = self.band.nodes, self.fluid_nodes.nodes
         with self.timer.phase("particle to grid"):
-            self.cells.build(p.x, p.n)
-            self.cells.reorder(p.x, p.v, p.c, p.id)
-            levelset.build_liquid(g, p.x, self.cells, self.spacing)
-            ex = self.extrapolator
-            for a in range(3):
-                inputs = [p.x, p.v, p.c, self.cells.info, g.info, a, int(apic), g.vel[a], ex.valid[a]]
-                launch_gather(transfer.p2g, g.face_counts[a], inputs, dev)
-            ex.run(from_flags=False)
+            self.rasterize()
+            self.extrapolator.run(from_flags=False, nodes=wet, layers=P2G_LAYERS)
             g.save_old()
         removed = added = 0
+        with self.timer.phase("density correction"):
+            self.pressure.build()
+            density_it, _ = self.pressure.density_potential(
+                self.cells.cell_start, self.cells.cell_end, self.cfg.particles_per_cell, DENSITY_TOLERANCE,
+                DENSITY_ITERATIONS)
+            wp.copy(self.density_potential, self.pressure.pressure)
         if self.cfg.reseed:
             with self.timer.phase("reseed"):
                 removed, added = self.reseeder.run(p, self.cells, g, self.margin, apic, self.steps + 1)
         with self.timer.phase("pressure solve"):
-            g.add_gravity(self.scene.gravity, dt)
-            g.enforce_solid()
-            iterations, residual = self.pressure.project()
+            g.apply_forces(self.scene.gravity, dt, self.wall_viscosity, wet)
+            warm = dt / self.prev_dt if self.prev_dt > 0.0 else None
+            iterations, residual = self.pressure.project(wet, warm, build=False)
+            self.prev_dt = float(dt)
         with self.timer.phase("extrapolation"):
-            self.extrapolator.run(from_flags=True)
-            g.enforce_solid()
-        with self.timer.phase("grid to particle"):
-            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, g.info, self.mode, self.flip_ratio]
-            launch_gather(transfer.g2p, p.n, inputs, dev)
-        with self.timer.phase("advection"):
-            inputs = [p.x, *g.vel, g.solid_phi, g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
-            launch_gather(advect_mod.advect, p.n, inputs, dev)
+            self.extrapolator.run(from_flags=True, nodes=band, valid_nodes=wet)
+            g.enforce_solid(band)
+        with self.timer.phase("grid to particle and advection"):
+            shift = self.extrapolator.tmp
+            max_shift = 0.0
+            if density_it > 0:
+                # the density shift -grad Phi on the liquid faces, sampled at the start
+                # (measured: as a velocity Phi / dt along the RK2 path instead, 1.6 % of the
+                # particles of the 6-cell dam break were removed from over-full cells in 3 s)
+                for a in range(3):
+                    shift[a].zero_()
+                self.pressure.subtract_gradient(self.density_potential, 1.0, shift, wet)
+                max_shift = DENSITY_MAX_CELLS * self.h
+            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift, g.solid_phi,
+                      g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
+            launch_gather(advect_mod.transfer_and_advect, p.n, inputs, dev)
         self.steps += 1
         self.step_stats = {
             "pressure_iterations": float(iterations),
             "pressure_residual": float(residual),
+            "density_iterations": float(density_it),
             "particles_added": float(added),
             "particles_removed": float(removed),
         }
@@ -232,6 +303,10 @@ class FLIPLiquid(Solver):
             "density": np.full(n, self.rest_density, dtype=np.float32),
         }
 
+    def particle_volume(self) -> float:
+        """Volume (m^3) of the particles at the seeding density: N h^3 / particles_per_cell."""
+        return self.particles.n * self.h**3 / self.cfg.particles_per_cell
+
     def liquid_volume(self) -> float:
         """Liquid volume (m^3) of the level set of the last step."""
         return levelset.liquid_volume(self.grid)
@@ -239,6 +314,9 @@ class FLIPLiquid(Solver):
     def checkpoint(self) -> dict[str, np.ndarray]:
         h = self.particles.host()
         h["counters"] = np.array([self.particles.next_id, self.steps], dtype=np.int64)
+        # the CG warm start of the next step
+        h["pressure"] = self.pressure.previous.numpy().copy()
+        h["prev_dt"] = np.array([self.prev_dt], dtype=np.float64)
         return h
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -247,3 +325,9 @@ class FLIPLiquid(Solver):
             raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
         self.particles.load(x, data["v"], data["c"], data["id"])
         self.particles.next_id, self.steps = (int(a) for a in data["counters"])
+        if "pressure" in data and len(data["pressure"]) == self.grid.num_cells:
+            self.pressure.previous.assign(np.asarray(data["pressure"], dtype=np.float32))
+            self.prev_dt = float(data["prev_dt"][0])
+        else:  # a checkpoint without the warm start: start the next solve from zero
+            self.pressure.previous.zero_()
+            self.prev_dt = 0.0

@@ -4,7 +4,8 @@ Liquid: Zhu & Bridson (2005) "Animating sand as a fluid": phi(x) = |x - xbar| - 
 with xbar the kernel-weighted mean of the particles within R, k(s) = max(0, 1 - s^2)^3.
 With R = 2 spacings and r = 0.6 spacings a flat lattice surface lands on phi = 0
 where the particles' volume ends, and phi is about -r inside. Cells holding a
-particle always get phi < 0 (liquid; see :func:`liquid_phi`).
+particle always get phi < 0 (liquid; see :func:`zhu_bridson_phi`). The sums are
+gathered in the particle-to-grid pass (:func:`embrun.grid.transfer.p2g`).
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.grid.mac import AIR, FLUID, SOLID, Grid, MACGrid, cell_center, inside, unflat
-from embrun.neighbors import GridInfo, cell_index
+from embrun.grid.mac import AIR, FLUID, SOLID, MACGrid
 
 #: Zhu-Bridson kernel radius and surface offset, in particle spacings
 KERNEL_RADIUS = 2.0
@@ -23,47 +23,27 @@ SURFACE_OFFSET = 0.6
 OCCUPIED_DEPTH = wp.constant(0.01)
 
 
-@wp.kernel
-def liquid_phi(
-    start: int,
-    x: wp.array(dtype=wp.vec3),
-    cells: GridInfo,
-    g: Grid,
-    radius: float,
-    offset: float,
-    phi: wp.array(dtype=float),
-):
-    """Zhu-Bridson level set at cell t, gathering particles of the 27 cells around it.
+@wp.func
+def zhu_bridson_weight(s2: float) -> float:
+    """k(s) = max(0, 1 - s^2)^3 of the squared normalised distance s^2."""
+    a = wp.max(1.0 - s2, 0.0)
+    return a * a * a
 
-    A cell that holds a particle is liquid whatever the kernel says: where the particles
-    in the kernel are unevenly spread (next to walls, where the kernel is cut off, and
-    wherever FLIP bunches them) |x - xbar| exceeds r and phi turns positive inside the
-    liquid. Such a cell would be AIR, a pressure-free hole inside the liquid that sucks
-    the liquid around it in (a sink), so that particles piled up in it without bound.
+
+@wp.func
+def zhu_bridson_phi(p: wp.vec3, weighted_x: wp.vec3, wsum: float, offset: float, h: float) -> float:
+    """phi(p) = |p - xbar| - r from the kernel sums at p, clamped to h (h without particles).
+
+    The caller makes every cell that holds a particle liquid whatever the kernel says:
+    where the particles in the kernel are unevenly spread (next to walls, where the kernel
+    is cut off, and wherever FLIP bunches them) |x - xbar| exceeds r and phi turns positive
+    inside the liquid. Such a cell would be AIR, a pressure-free hole inside the liquid
+    that sucks the liquid around it in (a sink), so that particles piled up in it.
     """
-    t = wp.tid() + start
-    c = unflat(t, g.dims)
-    p = cell_center(g, c)
-    wsum = wp.float32(0.0)
-    xbar = wp.vec3(0.0)
-    for dk in range(-1, 2):
-        for dj in range(-1, 2):
-            for di in range(-1, 2):
-                cc = c + wp.vec3i(di, dj, dk)
-                if inside(cc, g.dims):
-                    ci = cell_index(cc, cells)
-                    for q in range(cells.cell_start[ci], cells.cell_end[ci]):
-                        s2 = wp.length_sq(x[q] - p) / (radius * radius)
-                        if s2 < 1.0:
-                            w = (1.0 - s2) * (1.0 - s2) * (1.0 - s2)
-                            wsum += w
-                            xbar += w * x[q]
-    val = g.h
+    val = h
     if wsum > 0.0:
-        val = wp.min(wp.length(p - xbar / wsum) - offset, g.h)
-    if cells.cell_end[t] > cells.cell_start[t]:
-        val = wp.min(val, -OCCUPIED_DEPTH * g.h)
-    phi[t] = val
+        val = wp.min(wp.length(p - weighted_x / wsum) - offset, h)
+    return val
 
 
 @wp.kernel
@@ -88,14 +68,8 @@ def solid_level_set(scene, grid: MACGrid) -> None:
     grid.solid_phi.assign(np.ascontiguousarray(a))
 
 
-def build_liquid(grid: MACGrid, x: wp.array, cells, spacing: float) -> None:
-    """Liquid level set from the binned particles, then the cell flags."""
-    launch_gather(
-        liquid_phi,
-        grid.num_cells,
-        [x, cells.info, grid.info, KERNEL_RADIUS * spacing, SURFACE_OFFSET * spacing, grid.phi],
-        grid.device,
-    )
+def mark(grid: MACGrid) -> None:
+    """Cell flags from the liquid and solid level sets (every cell)."""
     launch_gather(mark_cells, grid.num_cells, [grid.phi, grid.solid_phi, grid.flags], grid.device)
 
 

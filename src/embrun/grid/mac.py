@@ -12,6 +12,7 @@ is the solid's (static solids: 0, free slip).
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
@@ -94,32 +95,36 @@ def face_solid(flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i)
 
 
 @wp.func
+def trilinear(
+    a: wp.array(dtype=float), base: int, sx: int, sy: int, sz: int, fx: float, fy: float, fz: float
+) -> float:
+    """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz)."""
+    c00 = wp.lerp(a[base], a[base + sx], fx)
+    c10 = wp.lerp(a[base + sy], a[base + sy + sx], fx)
+    c01 = wp.lerp(a[base + sz], a[base + sz + sx], fx)
+    c11 = wp.lerp(a[base + sy + sz], a[base + sy + sz + sx], fx)
+    return wp.lerp(wp.lerp(c00, c10, fy), wp.lerp(c01, c11, fy), fz)
+
+
+@wp.func
 def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> float:
     """Trilinear interpolation of the face field of ``axis`` at ``x`` (clamped to the grid)."""
     d = face_dims(g, axis)
-    s = (x - g.origin) / g.h - face_offset(axis)
+    s = (x - g.origin) * (1.0 / g.h) - face_offset(axis)
     i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
     j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
     k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
     fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
     fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
     fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
-    r = wp.float32(0.0)
-    for dk in range(2):
-        wz = wp.where(dk == 0, 1.0 - fz, fz)
-        for dj in range(2):
-            wy = wp.where(dj == 0, 1.0 - fy, fy)
-            for di in range(2):
-                wx = wp.where(di == 0, 1.0 - fx, fx)
-                r += wx * wy * wz * u[flat(wp.vec3i(i0 + di, j0 + dj, k0 + dk), d)]
-    return r
+    return trilinear(u, flat(wp.vec3i(i0, j0, k0), d), 1, d[0], d[0] * d[1], fx, fy, fz)
 
 
 @wp.func
 def sample_face_gradient(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> wp.vec3:
     """sum_f u_f grad w_f(x) for the trilinear weights (APIC affine row, Jiang et al. 2015)."""
     d = face_dims(g, axis)
-    s = (x - g.origin) / g.h - face_offset(axis)
+    s = (x - g.origin) * (1.0 / g.h) - face_offset(axis)
     i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
     j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
     k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
@@ -152,42 +157,99 @@ def sample_velocity(
 def sample_cell(a: wp.array(dtype=float), g: Grid, x: wp.vec3) -> float:
     """Trilinear interpolation of a cell-centred field at ``x`` (clamped to the grid)."""
     d = g.dims
-    s = (x - g.origin) / g.h - wp.vec3(0.5)
+    s = (x - g.origin) * (1.0 / g.h) - wp.vec3(0.5)
     i0 = wp.clamp(int(wp.floor(s[0])), 0, wp.max(d[0] - 2, 0))
     j0 = wp.clamp(int(wp.floor(s[1])), 0, wp.max(d[1] - 2, 0))
     k0 = wp.clamp(int(wp.floor(s[2])), 0, wp.max(d[2] - 2, 0))
     fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
     fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
     fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
-    r = wp.float32(0.0)
-    for dk in range(2):
-        wz = wp.where(dk == 0, 1.0 - fz, fz)
-        for dj in range(2):
-            wy = wp.where(dj == 0, 1.0 - fy, fy)
-            for di in range(2):
-                wx = wp.where(di == 0, 1.0 - fx, fx)
-                c = wp.vec3i(wp.min(i0 + di, d[0] - 1), wp.min(j0 + dj, d[1] - 1), wp.min(k0 + dk, d[2] - 1))
-                r += wx * wy * wz * a[flat(c, d)]
-    return r
+    # a single cell along an axis: stride 0 (both samples the same cell)
+    sx = wp.where(d[0] > 1, 1, 0)
+    sy = wp.where(d[1] > 1, d[0], 0)
+    sz = wp.where(d[2] > 1, d[0] * d[1], 0)
+    return trilinear(a, flat(wp.vec3i(i0, j0, k0), d), sx, sy, sz, fx, fy, fz)
 
 
 # --------------------------------------------------------------------------- kernels
 
 
-@wp.kernel
-def add_gravity(start: int, u: wp.array(dtype=float), accel: float):
-    """Explicit body force on every face of one axis (non-fluid faces are overwritten later)."""
-    t = wp.tid() + start
-    u[t] = u[t] + accel
+@wp.func
+def node_dims(g: Grid) -> wp.vec3i:
+    """Grid nodes: one per cell plus one layer on the high sides; node (i, j, k) owns cell
+    (i, j, k) and the faces (i, j, k) of the three axes, where they exist."""
+    return g.dims + wp.vec3i(1)
+
+
+@wp.func
+def face_exists(g: Grid, axis: int, f: wp.vec3i) -> bool:
+    return inside(f, face_dims(g, axis))
+
+
+@wp.func
+def wall_sides(flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i) -> float:
+    """Number of solid faces beside face ``f`` across the other two axes: the walls its
+    tangential velocity slides along (a floor under a u face, say)."""
+    n = wp.float32(0.0)
+    for b in range(3):
+        if b != axis:
+            e = unit(b)
+            if face_solid(flags, g, axis, f - e):
+                n += 1.0
+            if face_solid(flags, g, axis, f + e):
+                n += 1.0
+    return n
+
+
+@wp.func
+def face_forces(
+    u: wp.array(dtype=float),
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    axis: int,
+    f: wp.vec3i,
+    accel: float,
+    friction: float,
+):
+    """Body force, then the solid boundary: zero normal velocity on solid faces, and wall
+    friction on the faces beside a wall (implicit; see :meth:`MACGrid.apply_forces`)."""
+    if face_exists(g, axis, f):
+        t = flat(f, face_dims(g, axis))
+        if face_solid(flags, g, axis, f):
+            u[t] = 0.0
+        elif friction > 0.0:
+            u[t] = (u[t] + accel) / (1.0 + friction * wall_sides(flags, g, axis, f))
+        else:
+            u[t] = u[t] + accel
 
 
 @wp.kernel
-def enforce_solid(start: int, u: wp.array(dtype=float), flags: wp.array(dtype=wp.int32), g: Grid, axis: int):
-    """Free slip on static solids: zero normal velocity on solid faces."""
-    t = wp.tid() + start
-    f = unflat(t, face_dims(g, axis))
-    if face_solid(flags, g, axis, f):
-        u[t] = 0.0
+def apply_forces(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    u: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    accel: wp.vec3,
+    friction: float,
+):
+    f = unflat(ids[wp.tid() + start], node_dims(g))
+    face_forces(u, flags, g, 0, f, accel[0], friction)
+    face_forces(v, flags, g, 1, f, accel[1], friction)
+    face_forces(w, flags, g, 2, f, accel[2], friction)
+
+
+@wp.func
+def cell_divergence(
+    u: wp.array(dtype=float), v: wp.array(dtype=float), w: wp.array(dtype=float), g: Grid, c: wp.vec3i
+) -> float:
+    """Discrete divergence (1/h) sum of the face differences of cell c."""
+    du = u[flat(c + unit(0), face_dims(g, 0))] - u[flat(c, face_dims(g, 0))]
+    dv = v[flat(c + unit(1), face_dims(g, 1))] - v[flat(c, face_dims(g, 1))]
+    dw = w[flat(c + unit(2), face_dims(g, 2))] - w[flat(c, face_dims(g, 2))]
+    return (du + dv + dw) / g.h
 
 
 @wp.kernel
@@ -200,16 +262,20 @@ def divergence(
     g: Grid,
     out: wp.array(dtype=float),
 ):
-    """Discrete divergence (1/h) sum of face differences on fluid cells, 0 elsewhere."""
+    """Divergence on fluid cells, 0 elsewhere."""
     t = wp.tid() + start
-    c = unflat(t, g.dims)
     if flags[t] != FLUID:
         out[t] = 0.0
         return
-    du = u[flat(c + unit(0), face_dims(g, 0))] - u[flat(c, face_dims(g, 0))]
-    dv = v[flat(c + unit(1), face_dims(g, 1))] - v[flat(c, face_dims(g, 1))]
-    dw = w[flat(c + unit(2), face_dims(g, 2))] - w[flat(c, face_dims(g, 2))]
-    out[t] = (du + dv + dw) / g.h
+    out[t] = cell_divergence(u, v, w, g, unflat(t, g.dims))
+
+
+class NodeList:
+    """Indices of the grid nodes a kernel runs over (all of them, or the liquid's band)."""
+
+    def __init__(self, indices: wp.array, count: int | None = None) -> None:
+        self.indices = indices
+        self.count = len(indices) if count is None else int(count)
 
 
 class MACGrid:
@@ -231,6 +297,10 @@ class MACGrid:
         self.face_counts = tuple(
             (nx + (a == 0)) * (ny + (a == 1)) * (nz + (a == 2)) for a in range(3)
         )
+        self.node_dims = (nx + 1, ny + 1, nz + 1)
+        self.num_nodes = (nx + 1) * (ny + 1) * (nz + 1)
+        #: every node, for callers without a band (tests, one-off projections)
+        self.all_nodes = NodeList(wp.array(np.arange(self.num_nodes, dtype=np.int32), device=device))
         z = wp.zeros
         self.vel = [z(n, dtype=float, device=device) for n in self.face_counts]
         #: velocities right after particle-to-grid (FLIP's "old" grid velocity)
@@ -245,17 +315,28 @@ class MACGrid:
     def bytes_per_cell() -> int:
         """Estimated device bytes per cell, pressure solver and multigrid included."""
         # 6 face arrays + 2 extrapolation buffers, flags, phi, solid phi, cell ranges (2),
-        # pressure solve: x, r, z, d, q, b, diag, neighbour mask, MG levels (~1/7 of 6 arrays)
-        return 4 * (6 + 2 + 3 + 2 + 8 + 1) + 64
+        # pressure solve: x, r, z, d, q, b, diag, neighbour mask, MG levels (~1/7 of 6 arrays),
+        # work lists: all nodes, band nodes, the unknowns' mask, scan and indices; the last
+        # pressure (warm start) and the density potential
+        return 4 * (6 + 2 + 3 + 2 + 8 + 1 + 7) + 64
 
-    def add_gravity(self, gravity, dt: float) -> None:
-        for a in range(3):
-            if gravity[a] != 0.0:
-                launch_gather(add_gravity, self.face_counts[a], [self.vel[a], float(gravity[a] * dt)], self.device)
+    def apply_forces(self, gravity, dt: float, wall_viscosity: float = 0.0, nodes=None) -> None:
+        """u += g dt on every face, then the solid boundary on the faces of ``nodes`` (a
+        :class:`NodeList`; all nodes when None): zero normal velocity on solid faces and,
+        with a wall viscosity nu_w > 0, no-slip friction on the faces beside a wall.
 
-    def enforce_solid(self) -> None:
-        for a in range(3):
-            launch_gather(enforce_solid, self.face_counts[a], [self.vel[a], self.flags, self.info, a], self.device)
+        Friction: the viscous term nu_w Laplacian(u) with the no-slip ghost value -u behind
+        each wall h/2 away, implicit in time: u /= 1 + 2 nu_w dt / h^2 per wall side.
+        """
+        nodes = nodes or self.all_nodes
+        accel = wp.vec3(*(float(gravity[a] * dt) for a in range(3)))
+        friction = 2.0 * float(wall_viscosity) * float(dt) / (self.h * self.h)
+        inputs = [nodes.indices, *self.vel, self.flags, self.info, accel, friction]
+        launch_gather(apply_forces, nodes.count, inputs, self.device)
+
+    def enforce_solid(self, nodes=None) -> None:
+        """Free slip on static solids: zero normal velocity on the solid faces of ``nodes``."""
+        self.apply_forces((0.0, 0.0, 0.0), 0.0, 0.0, nodes)
 
     def divergence(self, out: wp.array) -> None:
         launch_gather(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device)

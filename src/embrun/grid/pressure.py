@@ -15,6 +15,8 @@ Solve: conjugate gradients with a geometric multigrid V-cycle preconditioner
 a coarse cell is air if any child is air, else fluid if any child is fluid, else
 solid), or a Jacobi preconditioner. Stops at ||r||_2 <= tol ||b||_2. All scalars
 stay on the device; the only host read per iteration is the convergence check.
+All kernels of the iteration run over lists of the unknowns of each level (the fluid
+cells, :class:`embrun.grid.active.ActiveList`); the entries off the list stay zero.
 """
 
 from __future__ import annotations
@@ -22,17 +24,21 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.grid.active import ActiveList
 from embrun.grid.mac import (
     AIR,
     FLUID,
     SOLID,
     Grid,
     MACGrid,
+    cell_divergence,
     cell_flag,
     face_dims,
+    face_exists,
     face_solid,
     flat,
     inside,
+    node_dims,
     unflat,
     unit,
 )
@@ -42,10 +48,11 @@ from embrun.grid.reduce import Reducer
 THETA_MIN = wp.constant(0.01)
 #: damped Jacobi weight of the multigrid smoother
 SMOOTH_OMEGA = 0.8
-SMOOTH_SWEEPS = 2
-COARSEST_SWEEPS = 24
+SMOOTH_SWEEPS = 4
+#: Jacobi sweeps on the coarsest level (even)
+COARSEST_SWEEPS = 48
 #: stop coarsening at this many cells along the longest axis
-COARSEST_DIM = 8
+COARSEST_DIM = 16
 
 # device scalar slots
 _RZ, _DQ, _RZ_NEW, _RR, _BB = 0, 1, 2, 3, 4
@@ -78,13 +85,15 @@ def _build_operator(
     ghost: int,
     diag: wp.array(dtype=float),
     nbr: wp.array(dtype=wp.int32),
+    active: wp.array(dtype=wp.int32),
 ):
-    """Diagonal and fluid-neighbour bit mask (bit 2a + side) of the 7-point operator."""
+    """Diagonal and fluid-neighbour bit mask (bit 2a + side) of the 7-point operator;
+    active = 1 on the cells with unknowns (fluid with an open face)."""
     t = wp.tid() + start
-    c = unflat(t, g.dims)
     dsum = wp.float32(0.0)
     mask = wp.int32(0)
     if flags[t] == FLUID:
+        c = unflat(t, g.dims)
         for a in range(3):
             e = unit(a)
             for side in range(2):
@@ -103,76 +112,132 @@ def _build_operator(
                         dsum += 1.0
     diag[t] = dsum
     nbr[t] = mask
+    active[t] = wp.where(dsum > 0.0, 1, 0)
 
 
 @wp.func
-def stencil_sum(x: wp.array(dtype=float), nbr: wp.array(dtype=wp.int32), d: wp.vec3i, t: int, c: wp.vec3i) -> float:
-    """Sum of x over the fluid neighbours of cell t."""
+def stencil_sum(x: wp.array(dtype=float), nbr: wp.array(dtype=wp.int32), strides: wp.vec3i, t: int) -> float:
+    """Sum of x over the fluid neighbours of cell t (neighbour of axis a: t -+ strides[a])."""
     m = nbr[t]
     s = wp.float32(0.0)
     if m != 0:
         for a in range(3):
-            e = unit(a)
             if (m >> (2 * a)) & 1 != 0:
-                s += x[flat(c - e, d)]
+                s += x[t - strides[a]]
             if (m >> (2 * a + 1)) & 1 != 0:
-                s += x[flat(c + e, d)]
+                s += x[t + strides[a]]
     return s
 
 
 @wp.kernel
 def _apply(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     x: wp.array(dtype=float),
     diag: wp.array(dtype=float),
     nbr: wp.array(dtype=wp.int32),
-    d: wp.vec3i,
+    strides: wp.vec3i,
     out: wp.array(dtype=float),
 ):
-    t = wp.tid() + start
-    out[t] = diag[t] * x[t] - stencil_sum(x, nbr, d, t, unflat(t, d))
+    t = ids[wp.tid() + start]
+    out[t] = diag[t] * x[t] - stencil_sum(x, nbr, strides, t)
 
 
 @wp.kernel
 def _residual(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     x: wp.array(dtype=float),
     b: wp.array(dtype=float),
     diag: wp.array(dtype=float),
     nbr: wp.array(dtype=wp.int32),
-    d: wp.vec3i,
+    strides: wp.vec3i,
     out: wp.array(dtype=float),
 ):
-    t = wp.tid() + start
-    out[t] = b[t] - (diag[t] * x[t] - stencil_sum(x, nbr, d, t, unflat(t, d)))
+    t = ids[wp.tid() + start]
+    out[t] = b[t] - (diag[t] * x[t] - stencil_sum(x, nbr, strides, t))
+
+
+@wp.func
+def jacobi_update(
+    x: wp.array(dtype=float),
+    b: wp.array(dtype=float),
+    diag: wp.array(dtype=float),
+    nbr: wp.array(dtype=wp.int32),
+    strides: wp.vec3i,
+    omega: float,
+    t: int,
+) -> float:
+    """Damped Jacobi x + omega D^-1 (b - A x) at an unknown t."""
+    dg = diag[t]
+    return x[t] + omega * (b[t] - (dg * x[t] - stencil_sum(x, nbr, strides, t))) / dg
 
 
 @wp.kernel
 def _jacobi(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     x: wp.array(dtype=float),
     b: wp.array(dtype=float),
     diag: wp.array(dtype=float),
     nbr: wp.array(dtype=wp.int32),
-    d: wp.vec3i,
+    strides: wp.vec3i,
     omega: float,
     out: wp.array(dtype=float),
 ):
-    """Damped Jacobi sweep x <- x + omega D^-1 (b - A x); zero off the fluid."""
-    t = wp.tid() + start
-    dg = diag[t]
-    if dg > 0.0:
-        ax = dg * x[t] - stencil_sum(x, nbr, d, t, unflat(t, d))
-        out[t] = x[t] + omega * (b[t] - ax) / dg
-    else:
-        out[t] = 0.0
+    """One damped Jacobi sweep on the unknowns."""
+    t = ids[wp.tid() + start]
+    out[t] = jacobi_update(x, b, diag, nbr, strides, omega, t)
 
 
 @wp.kernel
-def _jacobi_precondition(start: int, r: wp.array(dtype=float), diag: wp.array(dtype=float), z: wp.array(dtype=float)):
-    t = wp.tid() + start
-    dg = diag[t]
-    z[t] = wp.where(dg > 0.0, r[t] / dg, 0.0)
+def _jacobi_from_zero(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    b: wp.array(dtype=float),
+    diag: wp.array(dtype=float),
+    omega: float,
+    out: wp.array(dtype=float),
+):
+    """The first sweep from x = 0: omega D^-1 b."""
+    t = ids[wp.tid() + start]
+    out[t] = omega * b[t] / diag[t]
+
+
+@wp.kernel
+def _jacobi_sweeps(
+    ids: wp.array(dtype=wp.int32),
+    count: int,
+    x: wp.array(dtype=float),
+    b: wp.array(dtype=float),
+    diag: wp.array(dtype=float),
+    nbr: wp.array(dtype=wp.int32),
+    strides: wp.vec3i,
+    omega: float,
+    sweeps: int,
+    tmp: wp.array(dtype=float),
+):
+    """``sweeps`` (even) damped Jacobi sweeps from x = 0 in one thread: the coarsest level,
+    a few hundred cells at most, where a launch per sweep would cost more than the sweep."""
+    for k in range(count):
+        t = ids[k]
+        x[t] = 0.0
+    for _ in range(sweeps // 2):
+        for k in range(count):
+            t = ids[k]
+            tmp[t] = jacobi_update(x, b, diag, nbr, strides, omega, t)
+        for k in range(count):
+            t = ids[k]
+            x[t] = jacobi_update(tmp, b, diag, nbr, strides, omega, t)
+
+
+@wp.kernel
+def _jacobi_precondition(
+    start: int, ids: wp.array(dtype=wp.int32), r: wp.array(dtype=float), diag: wp.array(dtype=float),
+    z: wp.array(dtype=float)
+):
+    t = ids[wp.tid() + start]
+    z[t] = r[t] / diag[t]
 
 
 @wp.kernel
@@ -203,72 +268,90 @@ def _coarsen_flags(
 
 @wp.func
 def restrict_weight(o: int) -> float:
-    # fine offset o = f - 2c in -1..2: weights 1/4, 3/4, 3/4, 1/4 (transpose of trilinear)
-    return wp.where(o == -1 or o == 2, 0.25, 0.75)
+    # fine offset o = f - 2c + 1 in 0..3: weights 1/4, 3/4, 3/4, 1/4 (transpose of trilinear)
+    return wp.where(o == 0 or o == 3, 0.25, 0.75)
 
 
 @wp.kernel
 def _restrict(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     r: wp.array(dtype=float),
     fd: wp.vec3i,
-    cflags: wp.array(dtype=wp.int32),
     cd: wp.vec3i,
     bc: wp.array(dtype=float),
 ):
-    """b_coarse = (1/2) P^T r: the h^2-scaled residual seen on the 2h grid."""
-    t = wp.tid() + start
-    if cflags[t] != FLUID:
-        bc[t] = 0.0
-        return
-    c = unflat(t, cd)
+    """b_coarse = (1/2) P^T r: the h^2-scaled residual seen on the 2h grid (r is zero off
+    the fine unknowns), summed row by row over the 4 x 4 x 4 fine cells."""
+    t = ids[wp.tid() + start]
+    f0 = 2 * unflat(t, cd) - wp.vec3i(1)
     s = wp.float32(0.0)
-    for dk in range(-1, 3):
-        for dj in range(-1, 3):
-            for di in range(-1, 3):
-                f = 2 * c + wp.vec3i(di, dj, dk)
-                if inside(f, fd):
-                    s += restrict_weight(di) * restrict_weight(dj) * restrict_weight(dk) * r[flat(f, fd)]
+    for dk in range(4):
+        z = f0[2] + dk
+        if z >= 0 and z < fd[2]:
+            sz = wp.float32(0.0)
+            for dj in range(4):
+                y = f0[1] + dj
+                if y >= 0 and y < fd[1]:
+                    row = fd[0] * (y + fd[1] * z)
+                    sy = wp.float32(0.0)
+                    for di in range(4):
+                        xx = f0[0] + di
+                        if xx >= 0 and xx < fd[0]:
+                            sy += restrict_weight(di) * r[row + xx]
+                    sz += restrict_weight(dj) * sy
+            s += restrict_weight(dk) * sz
     bc[t] = 0.5 * s
+
+
+@wp.func
+def _prolong_side(f: int, n: int, stride: int) -> wp.vec2f:
+    """(weight, index offset) of the second coarse cell along one axis for fine index f:
+    1/4 from the coarse neighbour on f's side of its parent, none beyond the grid."""
+    o = wp.where(f % 2 == 0, -1, 1)
+    c = f // 2 + o
+    r = wp.vec2f(0.0, 0.0)
+    if c >= 0 and c < n:
+        r = wp.vec2f(0.25, float(o * stride))
+    return r
 
 
 @wp.kernel
 def _prolong_add(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     xc: wp.array(dtype=float),
     cd: wp.vec3i,
-    fdiag: wp.array(dtype=float),
     fd: wp.vec3i,
     x: wp.array(dtype=float),
 ):
     """x_fine += P x_coarse (trilinear: 3/4 from the parent, 1/4 from the next coarse cell)."""
-    t = wp.tid() + start
-    if fdiag[t] <= 0.0:
-        return
+    t = ids[wp.tid() + start]
     f = unflat(t, fd)
-    p = wp.vec3i(f[0] // 2, f[1] // 2, f[2] // 2)
-    o = wp.vec3i(wp.where(f[0] % 2 == 0, -1, 1), wp.where(f[1] % 2 == 0, -1, 1), wp.where(f[2] % 2 == 0, -1, 1))
-    s = wp.float32(0.0)
-    for dk in range(2):
-        for dj in range(2):
-            for di in range(2):
-                c = p + wp.vec3i(di * o[0], dj * o[1], dk * o[2])
-                if inside(c, cd):
-                    w = wp.where(di == 0, 0.75, 0.25) * wp.where(dj == 0, 0.75, 0.25) * wp.where(dk == 0, 0.75, 0.25)
-                    s += w * xc[flat(c, cd)]
-    x[t] = x[t] + s
+    b = flat(wp.vec3i(f[0] // 2, f[1] // 2, f[2] // 2), cd)
+    px = _prolong_side(f[0], cd[0], 1)
+    py = _prolong_side(f[1], cd[1], cd[0])
+    pz = _prolong_side(f[2], cd[2], cd[0] * cd[1])
+    ox = int(px[1])
+    oy = int(py[1])
+    oz = int(pz[1])
+    lo = 0.75 * (0.75 * xc[b] + px[0] * xc[b + ox]) + py[0] * (0.75 * xc[b + oy] + px[0] * xc[b + oy + ox])
+    b = b + oz
+    hi = 0.75 * (0.75 * xc[b] + px[0] * xc[b + ox]) + py[0] * (0.75 * xc[b + oy] + px[0] * xc[b + oy + ox])
+    x[t] = x[t] + 0.75 * lo + pz[0] * hi
 
 
 @wp.kernel
 def _update_x_r(
     start: int,
+    ids: wp.array(dtype=wp.int32),
     x: wp.array(dtype=float),
     r: wp.array(dtype=float),
     d: wp.array(dtype=float),
     q: wp.array(dtype=float),
     s: wp.array(dtype=wp.float64),
 ):
-    t = wp.tid() + start
+    t = ids[wp.tid() + start]
     alpha = wp.float32(0.0)
     if s[_DQ] != wp.float64(0.0):
         alpha = float(s[_RZ] / s[_DQ])
@@ -277,8 +360,11 @@ def _update_x_r(
 
 
 @wp.kernel
-def _update_d(start: int, d: wp.array(dtype=float), z: wp.array(dtype=float), s: wp.array(dtype=wp.float64)):
-    t = wp.tid() + start
+def _update_d(
+    start: int, ids: wp.array(dtype=wp.int32), d: wp.array(dtype=float), z: wp.array(dtype=float),
+    s: wp.array(dtype=wp.float64)
+):
+    t = ids[wp.tid() + start]
     beta = wp.float32(0.0)
     if s[_RZ] != wp.float64(0.0):
         beta = float(s[_RZ_NEW] / s[_RZ])
@@ -291,25 +377,67 @@ def _shift_rz(s: wp.array(dtype=wp.float64)):
 
 
 @wp.kernel
-def _scale(start: int, a: wp.array(dtype=float), factor: float):
-    t = wp.tid() + start
-    a[t] = a[t] * factor
+def _scaled_copy(
+    start: int, ids: wp.array(dtype=wp.int32), a: wp.array(dtype=float), factor: float, out: wp.array(dtype=float)
+):
+    t = ids[wp.tid() + start]
+    out[t] = factor * a[t]
 
 
 @wp.kernel
-def _project(
+def _density_rhs(
     start: int,
+    ids: wp.array(dtype=wp.int32),
+    cell_start: wp.array(dtype=wp.int32),
+    cell_end: wp.array(dtype=wp.int32),
+    diag: wp.array(dtype=float),
+    nbr: wp.array(dtype=wp.int32),
+    inv_n0: float,
+    h2: float,
+    b: wp.array(dtype=float),
+):
+    """b = h^2 (n / n0 - 1): the over-full (or missing) share of a cell's particles; cells
+    at the free surface (an air neighbour: a diagonal above the count of fluid neighbours)
+    are partly filled by nature, there only the over-full share counts."""
+    t = ids[wp.tid() + start]
+    e = float(cell_end[t] - cell_start[t]) * inv_n0 - 1.0
+    m = nbr[t]
+    fluid = wp.float32(0.0)
+    for k in range(6):
+        fluid += float((m >> k) & 1)
+    if diag[t] > fluid + 0.5:
+        e = wp.max(e, 0.0)
+    b[t] = h2 * e
+
+
+@wp.kernel
+def _rhs(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    u: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    g: Grid,
+    b: wp.array(dtype=float),
+):
+    """b = -h^2 div u on the unknowns."""
+    t = ids[wp.tid() + start]
+    b[t] = -g.h * g.h * cell_divergence(u, v, w, g, unflat(t, g.dims))
+
+
+@wp.func
+def _project_face(
     u: wp.array(dtype=float),
     p: wp.array(dtype=float),
     flags: wp.array(dtype=wp.int32),
     phi: wp.array(dtype=float),
     g: Grid,
     axis: int,
+    f: wp.vec3i,
+    scale: float,
 ):
-    """u -= grad P on faces next to fluid, with ghost-fluid pressures on the air side."""
-    t = wp.tid() + start
-    f = unflat(t, face_dims(g, axis))
-    if face_solid(flags, g, axis, f):
+    """u -= scale grad P on a face next to fluid, with the ghost-fluid pressure on the air side."""
+    if not face_exists(g, axis, f) or face_solid(flags, g, axis, f):
         return
     lo = f - unit(axis)
     fl = cell_flag(flags, g, lo)
@@ -326,13 +454,34 @@ def _project(
         pl = pr * (1.0 - 1.0 / ghost_theta(phi[flat(f, g.dims)], neighbor_phi(phi, g, lo)))
     if fr != FLUID:
         pr = pl * (1.0 - 1.0 / ghost_theta(phi[flat(lo, g.dims)], neighbor_phi(phi, g, f)))
-    u[t] = u[t] - (pr - pl) / g.h
+    t = flat(f, face_dims(g, axis))
+    u[t] = u[t] - scale * (pr - pl) / g.h
+
+
+@wp.kernel
+def _project(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    u: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    p: wp.array(dtype=float),
+    flags: wp.array(dtype=wp.int32),
+    phi: wp.array(dtype=float),
+    g: Grid,
+    scale: float,
+):
+    f = unflat(ids[wp.tid() + start], node_dims(g))
+    _project_face(u, p, flags, phi, g, 0, f, scale)
+    _project_face(v, p, flags, phi, g, 1, f, scale)
+    _project_face(w, p, flags, phi, g, 2, f, scale)
 
 
 class _Level:
     def __init__(self, dims, walls: int, device: str) -> None:
         self.dims = tuple(int(d) for d in dims)
         self.vdims = wp.vec3i(*self.dims)
+        self.strides = wp.vec3i(1, self.dims[0], self.dims[0] * self.dims[1])
         self.n = self.dims[0] * self.dims[1] * self.dims[2]
         g = Grid()
         g.origin = wp.vec3(0.0)
@@ -348,6 +497,14 @@ class _Level:
         self.tmp = z(self.n, dtype=float, device=device)
         self.b = z(self.n, dtype=float, device=device)
         self.r = z(self.n, dtype=float, device=device)
+        self.mask = z(self.n, dtype=wp.int32, device=device)
+        #: the unknowns: cells with diag > 0
+        self.active = ActiveList(self.n, device)
+
+    def clear(self) -> None:
+        """Zero the vectors, so that entries off the unknowns read as zero."""
+        for a in (self.x, self.tmp, self.b, self.r):
+            a.zero_()
 
 
 class PressureSolver:
@@ -375,6 +532,8 @@ class PressureSolver:
                 self.levels.append(_Level(dims, walls, dev))
         z = wp.zeros
         self.pressure = z(n, dtype=float, device=dev)
+        #: P of the last projection (the warm start of the next)
+        self.previous = z(n, dtype=float, device=dev)
         self.r = z(n, dtype=float, device=dev)
         self.d = z(n, dtype=float, device=dev)
         self.q = z(n, dtype=float, device=dev)
@@ -388,35 +547,47 @@ class PressureSolver:
         g = self.grid
         lv0 = self.levels[0]
         wp.copy(lv0.flags, g.flags)
-        launch_gather(_build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr], self.device)
+        launch_gather(
+            _build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr, lv0.mask], self.device
+        )
         for fine, coarse in zip(self.levels[:-1], self.levels[1:], strict=True):
             launch_gather(_coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device)
-            launch_gather(
-                _build_operator, coarse.n, [coarse.flags, g.phi, coarse.info, 0, coarse.diag, coarse.nbr], self.device
-            )
+            inputs = [coarse.flags, g.phi, coarse.info, 0, coarse.diag, coarse.nbr, coarse.mask]
+            launch_gather(_build_operator, coarse.n, inputs, self.device)
+        for lv in self.levels:
+            lv.active.build(lv.mask, lv.n)
+            lv.clear()
+
+    def _launch(self, kernel, lv: _Level, inputs: list) -> None:
+        """Launch a kernel over the unknowns of one level."""
+        launch_gather(kernel, lv.active.count, [lv.active.indices, *inputs], self.device)
 
     def apply(self, x: wp.array, out: wp.array) -> None:
         lv = self.levels[0]
-        launch_gather(_apply, lv.n, [x, lv.diag, lv.nbr, lv.vdims, out], self.device)
+        self._launch(_apply, lv, [x, lv.diag, lv.nbr, lv.strides, out])
 
     # -- preconditioners -------------------------------------------------------
-    def _smooth(self, lv: _Level, b: wp.array, sweeps: int) -> None:
-        for _ in range(sweeps):
-            launch_gather(_jacobi, lv.n, [lv.x, b, lv.diag, lv.nbr, lv.vdims, SMOOTH_OMEGA, lv.tmp], self.device)
+    def _smooth(self, lv: _Level, b: wp.array, sweeps: int, from_zero: bool = False) -> None:
+        for k in range(sweeps):
+            if k == 0 and from_zero:
+                self._launch(_jacobi_from_zero, lv, [b, lv.diag, SMOOTH_OMEGA, lv.tmp])
+            else:
+                self._launch(_jacobi, lv, [lv.x, b, lv.diag, lv.nbr, lv.strides, SMOOTH_OMEGA, lv.tmp])
             lv.x, lv.tmp = lv.tmp, lv.x
 
     def _vcycle(self, k: int, b: wp.array) -> None:
         lv = self.levels[k]
-        lv.x.zero_()
         if k == len(self.levels) - 1:
-            self._smooth(lv, b, COARSEST_SWEEPS)
+            inputs = [lv.active.indices, lv.active.count, lv.x, b, lv.diag, lv.nbr, lv.strides, SMOOTH_OMEGA,
+                      COARSEST_SWEEPS, lv.tmp]
+            wp.launch(_jacobi_sweeps, dim=1, inputs=inputs, device=self.device)
             return
-        self._smooth(lv, b, SMOOTH_SWEEPS)
+        self._smooth(lv, b, SMOOTH_SWEEPS, from_zero=True)
         coarse = self.levels[k + 1]
-        launch_gather(_residual, lv.n, [lv.x, b, lv.diag, lv.nbr, lv.vdims, lv.r], self.device)
-        launch_gather(_restrict, coarse.n, [lv.r, lv.vdims, coarse.flags, coarse.vdims, coarse.b], self.device)
+        self._launch(_residual, lv, [lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r])
+        self._launch(_restrict, coarse, [lv.r, lv.vdims, coarse.vdims, coarse.b])
         self._vcycle(k + 1, coarse.b)
-        launch_gather(_prolong_add, lv.n, [coarse.x, coarse.vdims, lv.diag, lv.vdims, lv.x], self.device)
+        self._launch(_prolong_add, lv, [coarse.x, coarse.vdims, lv.vdims, lv.x])
         self._smooth(lv, b, SMOOTH_SWEEPS)
 
     def _precondition(self, r: wp.array) -> wp.array:
@@ -424,49 +595,116 @@ class PressureSolver:
         if self.preconditioner == "multigrid":
             self._vcycle(0, r)
         else:
-            launch_gather(_jacobi_precondition, lv.n, [r, lv.diag, lv.x], self.device)
+            self._launch(_jacobi_precondition, lv, [r, lv.diag, lv.x])
         return lv.x
 
     # -- solve -----------------------------------------------------------------
-    def solve(self, b: wp.array) -> tuple[int, float]:
-        """Solve A P = b into :attr:`pressure` (zero start); returns (iterations, relative residual)."""
-        n = self.grid.num_cells
+    def _dot(self, a: wp.array, b: wp.array, slot: int) -> None:
+        act = self.levels[0].active
+        self.reducer.dot(a, b, act.count, slot, act.indices)
+
+    def solve(self, b: wp.array, build: bool = True, guess: wp.array | None = None,
+              guess_scale: float = 1.0, tolerance: float | None = None,
+              max_iterations: int | None = None) -> tuple[int, float]:
+        """Solve A P = b on the unknowns into :attr:`pressure`, from zero or from
+        ``guess_scale * guess``; returns (iterations, relative residual ||r|| / ||b||).
+        ``build=False`` reuses the operator of the last :meth:`build`, :meth:`project` or
+        :meth:`solve`. Tolerance and iteration limit default to the solver's."""
+        tol = self.tolerance if tolerance is None else float(tolerance)
+        max_it = self.max_iterations if max_iterations is None else int(max_iterations)
+        if build:
+            self._build()
+        lv0 = self.levels[0]
+        n = lv0.active.count
         dev, red = self.device, self.reducer
-        self._build()
         x = self.pressure
         x.zero_()
-        wp.copy(self.r, b)
-        red.dot(b, b, n, _BB)
+        self.iterations, self.residual = 0, 0.0
+        if n == 0:
+            return 0, 0.0
+        self.r.zero_()
+        self.d.zero_()
+        self._dot(b, b, _BB)
         bnorm = red.read(_BB) ** 0.5
         if bnorm == 0.0:
-            self.iterations, self.residual = 0, 0.0
             return 0, 0.0
+        if guess is None:
+            wp.copy(self.r, b)
+        else:
+            self._launch(_scaled_copy, lv0, [guess, float(guess_scale), x])
+            self._launch(_residual, lv0, [x, b, lv0.diag, lv0.nbr, lv0.strides, self.r])
+            self._dot(self.r, self.r, _RR)
+            rel = red.read(_RR) ** 0.5 / bnorm
+            if rel <= tol:
+                self.residual = rel
+                return 0, rel
         z = self._precondition(self.r)
         wp.copy(self.d, z)
-        red.dot(self.r, z, n, _RZ)
+        self._dot(self.r, z, _RZ)
         it, rel = 0, 1.0
-        while it < self.max_iterations:
+        while it < max_it:
             self.apply(self.d, self.q)
-            red.dot(self.d, self.q, n, _DQ)
-            launch_gather(_update_x_r, n, [x, self.r, self.d, self.q, red.scalars], dev)
+            self._dot(self.d, self.q, _DQ)
+            self._launch(_update_x_r, lv0, [x, self.r, self.d, self.q, red.scalars])
             it += 1
-            red.dot(self.r, self.r, n, _RR)
+            self._dot(self.r, self.r, _RR)
             rel = red.read(_RR) ** 0.5 / bnorm  # the convergence check: the one host read
-            if rel <= self.tolerance:
+            if rel <= tol:
                 break
             z = self._precondition(self.r)
-            red.dot(self.r, z, n, _RZ_NEW)
-            launch_gather(_update_d, n, [self.d, z, red.scalars], dev)
+            self._dot(self.r, z, _RZ_NEW)
+            self._launch(_update_d, lv0, [self.d, z, red.scalars])
             wp.launch(_shift_rz, dim=1, inputs=[red.scalars], device=dev)
         self.iterations, self.residual = it, rel
         return it, rel
 
-    def project(self) -> tuple[int, float]:
-        """Make the grid velocity divergence-free on the fluid cells (velocities set, BCs applied)."""
+    def build(self) -> None:
+        """Build the operator (all levels) from the grid's flags and liquid level set."""
+        self._build()
+
+    def density_potential(
+        self, cell_start: wp.array, cell_end: wp.array, particles_per_cell: int, tolerance: float, max_iterations: int
+    ) -> tuple[int, float]:
+        """Solve A Phi = h^2 (n / n0 - 1) into :attr:`pressure` (operator as built; only
+        the over-full share at the free surface), n the particles of a cell and n0 the
+        seeding count: -grad Phi is the particle displacement whose divergence takes the
+        cells back to n0 (see :mod:`embrun.grid.flip`)."""
+        lv0 = self.levels[0]
+        self.b.zero_()
+        h2 = self.grid.h * self.grid.h
+        inputs = [cell_start, cell_end, lv0.diag, lv0.nbr, 1.0 / float(particles_per_cell), h2, self.b]
+        self._launch(_density_rhs, lv0, inputs)
+        return self.solve(self.b, build=False, tolerance=tolerance, max_iterations=max_iterations)
+
+    def subtract_gradient(self, potential: wp.array, scale: float, out=None, nodes=None) -> None:
+        """out -= scale grad potential on the faces of ``nodes`` next to fluid (ghost fluid
+        at the surface, solid faces untouched); ``out`` three face arrays (default the grid
+        velocity), ``nodes`` all nodes when None."""
         g = self.grid
-        g.divergence(self.b)
-        launch_gather(_scale, g.num_cells, [self.b, -g.h * g.h], self.device)
-        result = self.solve(self.b)
-        for a in range(3):
-            launch_gather(_project, g.face_counts[a], [g.vel[a], self.pressure, g.flags, g.phi, g.info, a], self.device)
+        nodes = nodes or g.all_nodes
+        out = out or g.vel
+        inputs = [nodes.indices, *out, potential, g.flags, g.phi, g.info, float(scale)]
+        launch_gather(_project, nodes.count, inputs, self.device)
+
+    def project(self, nodes=None, warm_scale: float | None = None, build: bool = True) -> tuple[int, float]:
+        """Make the grid velocity divergence-free on the fluid cells (velocities set, BCs
+        applied); the faces updated are those of ``nodes`` (all grid nodes when None),
+        which must hold every face next to a fluid cell.
+
+        ``warm_scale``: start CG from the last projection's P times this factor (the ratio
+        of the time steps, as P = dt p / rho), where that cell is fluid again. The liquid
+        changes little in one step, so the start residual is small and the same tolerance
+        takes fewer iterations. None: start from zero. ``build=False``: the operator of
+        the last :meth:`build` (same flags).
+        """
+        g = self.grid
+        if build:
+            self._build()
+        lv0 = self.levels[0]
+        self.b.zero_()
+        self._launch(_rhs, lv0, [*g.vel, g.info, self.b])
+        guess = self.previous if warm_scale is not None else None
+        result = self.solve(self.b, build=False, guess=guess, guess_scale=warm_scale or 1.0)
+        wp.copy(self.previous, self.pressure)
+        self.subtract_gradient(self.pressure, 1.0, nodes=nodes)
         return result

@@ -26,6 +26,23 @@ def _dot_partial(
 
 
 @wp.kernel
+def _dot_partial_ids(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    a: wp.array(dtype=float),
+    b: wp.array(dtype=float),
+    n: int,
+    partial: wp.array(dtype=wp.float64),
+):
+    blk = wp.tid() + start
+    s = wp.float64(0.0)
+    for i in range(blk * _CHUNK, wp.min(n, blk * _CHUNK + _CHUNK)):
+        t = ids[i]
+        s += wp.float64(a[t]) * wp.float64(b[t])
+    partial[blk] = s
+
+
+@wp.kernel
 def _max_norm_partial(start: int, v: wp.array(dtype=wp.vec3), n: int, partial: wp.array(dtype=wp.float64)):
     """Largest |v| of a block; NaN propagates (a NaN speed makes the block NaN)."""
     blk = wp.tid() + start
@@ -63,9 +80,13 @@ class Reducer:
         self.partial = wp.zeros(max(1, (capacity + _CHUNK - 1) // _CHUNK), dtype=wp.float64, device=device)
         self.scalars = wp.zeros(num_slots, dtype=wp.float64, device=device)
 
-    def dot(self, a: wp.array, b: wp.array, n: int, slot: int) -> None:
+    def dot(self, a: wp.array, b: wp.array, n: int, slot: int, ids: wp.array | None = None) -> None:
+        """sum a[i] b[i] over i < n, or over i = ids[k], k < n."""
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
-        launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device)
+        if ids is None:
+            launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device)
+        else:
+            launch_gather(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device)
         wp.launch(_finish_sum, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
 
     def max_norm(self, v: wp.array, n: int, slot: int) -> None:
