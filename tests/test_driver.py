@@ -171,3 +171,12 @@ def test_bad_end_time_writes_nothing(tmp_path, ballistic):
     with pytest.raises(simulation.SceneError, match="end-time"):
         simulation.simulate(small_scene(), out, device="cpu", end_time=-1.0)
     assert not out.exists()
+
+
+def test_resuming_a_complete_run_changes_nothing(tmp_path, ballistic):
+    out = tmp_path / "run"
+    simulation.simulate(small_scene(end_time=0.3), out, device="cpu")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    s = simulation.simulate(small_scene(end_time=0.3), out, device="cpu", resume=True)
+    assert s.steps == 0
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before

@@ -280,6 +280,12 @@ class Simulation:
             bar.close()
 
         wall = time.perf_counter() - wall0
+        if run_steps == 0 and self.resume_from is not None:
+            # a complete run resumed: nothing was simulated, keep its summary.json as it is
+            return RunSummary(output=str(self.out), solver=scene.solver.type, device=self.device,
+                              particles=solver.num_particles(), frames_written=0, steps=0,
+                              simulated_time=0.0, wall_time=wall, mean_dt=math.nan,
+                              resumed_from_frame=self.resume_from)
         summary = RunSummary(
             output=str(self.out),
             solver=scene.solver.type,

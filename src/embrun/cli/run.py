@@ -20,6 +20,10 @@ EXIT_BLOWUP = 3
 
 
 def print_summary(summary: RunSummary) -> None:
+    if summary.steps == 0:
+        console.print(f"{summary.output}: already complete (resumed at frame {summary.resumed_from_frame}); "
+                      "nothing to simulate — give a later --end-time to extend it")
+        return
     table = Table(title=f"{summary.solver} on {summary.device}: {summary.output}", show_header=True)
     table.add_column("phase")
     table.add_column("time (s)", justify="right")
