@@ -103,4 +103,9 @@ def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
     if key not in _launched:
         run(starts.pop(0))
         _launched.add(key)
-    list(_get_pool().map(run, starts))
+    # the calling thread takes the first chunk itself: one hand-off fewer per launch
+    pending = [_get_pool().submit(run, st) for st in starts[1:]]
+    if starts:
+        run(starts[0])
+    for f in pending:
+        f.result()
