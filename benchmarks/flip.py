@@ -8,6 +8,7 @@ Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numb
 
     uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
     uv run python benchmarks/flip.py --res 64 --end 0.5
+    uv run python benchmarks/flip.py --res 64 128 --ends 2 0.1
 """
 
 from __future__ import annotations
@@ -72,12 +73,17 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="32^3 for 0.2 s")
     ap.add_argument("--res", type=int, nargs="*", default=[64, 128])
     ap.add_argument("--end", type=float, default=2.0)
+    ap.add_argument("--ends", type=float, nargs="*", default=None,
+                    help="simulated seconds per resolution, one per --res (default: --end for all)")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args()
     device = backend.resolve_device(args.device)
     resolutions, end = ([32], 0.2) if args.quick else (args.res, args.end)
+    ends = [end] * len(resolutions) if args.quick or args.ends is None else args.ends
+    if len(ends) != len(resolutions):
+        ap.error(f"--ends: give one time per resolution ({len(resolutions)}), got {len(ends)}")
     results = []
-    for res in resolutions:
+    for res, end in zip(resolutions, ends, strict=True):
         mg = run(res, end, "multigrid", device)
         jac = run(res, min(end, 0.2), "jacobi", device)
         entry = {"multigrid": mg, "jacobi": jac}

@@ -330,12 +330,52 @@ def test_checkpoint_restore_is_bitwise():
         s.step(dts[-1])
     a = s.state()
     s.restore(ck)
+    # the time step comes from the grid velocity of the step before the checkpoint
+    assert s.max_stable_dt() == dts[0]
     for dt in dts:
         s.step(dt)
     b = s.state()
     for key in ("position", "velocity", "id"):
         assert np.array_equal(a[key], b[key]), key
     assert np.all(np.diff(a["id"]) > 0)
+
+
+def _liquid_face_speed(s) -> float:
+    """max over grid nodes of |(u, v, w)| on the node's faces next to a fluid cell (numpy)."""
+    g = s.grid
+    nx, ny, nz = g.dims
+    fluid = g.flags.numpy().reshape(nz, ny, nx) == 1
+    comps = []
+    for a in range(3):
+        shape = [nz + (a == 2), ny + (a == 1), nx + (a == 0)]
+        u = np.abs(g.vel[a].numpy().reshape(shape))
+        pad = [(1, 1) if k == 2 - a else (0, 0) for k in range(3)]
+        f = np.pad(fluid, pad)
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[2 - a], hi[2 - a] = slice(0, -1), slice(1, None)
+        wet = f[tuple(lo)] | f[tuple(hi)]
+        full = np.zeros((nz + 1, ny + 1, nx + 1))
+        full[: shape[0], : shape[1], : shape[2]] = np.where(wet, u, 0.0)
+        comps.append(full)
+    return float(np.sqrt(sum(c * c for c in comps)).max())
+
+
+def test_time_step_follows_the_liquid_faces_and_bounds_particle_motion():
+    from embrun.grid.flip import PARTICLE_CELLS
+
+    s = _solver(_dam(0.1, 6, max_dt=0.05))
+    assert s.grid_speed() is None
+    _run(s, 0.15)
+    vg = s.grid_speed()
+    assert vg == pytest.approx(_liquid_face_speed(s), rel=1e-5)
+    # the dam has broken: a fast grid, so a CFL bound (not max_dt) sets dt
+    assert vg > 0.5
+    dt = s.max_stable_dt()
+    assert dt <= s.cfg.cfl * s.h / vg * (1 + 1e-6)
+    assert dt == pytest.approx(min(s.cfg.cfl * s.h / vg, PARTICLE_CELLS * s.h / s.max_speed()), rel=1e-6)
+    # the driver's blow-up guard never fires on a healthy step
+    assert s.max_speed() * dt <= 0.5 * s.blowup_distance * (1 + 1e-6)
 
 
 @pytest.mark.parametrize(

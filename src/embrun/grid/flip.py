@@ -16,6 +16,10 @@ One step (Algorithm 2 of the thesis, completed):
   6. velocity extrapolation, solid faces again
   7. G2P (PIC/FLIP blend or APIC) and, in the same pass, RK2 advection with CFL sub-steps
      plus the density shift, out of solids
+The time step (max_stable_dt): cfl cells per step of the largest liquid face velocity
+after the last projection (mantaflow's adaptTimestep on the MAC grid's max velocity;
+before the first step the fastest particle's), and at most PARTICLE_CELLS cells per step
+of the fastest particle, which advection sub-steps.
 All grid kernels run over the band (nodes within a few cells of a particle) or over the
 fluid cells, not the whole grid (:mod:`embrun.grid.active`).
 Every grid quantity is rebuilt from the particles each step, so the particle arrays
@@ -67,6 +71,13 @@ DENSITY_TOLERANCE = 0.1
 DENSITY_ITERATIONS = 4
 #: largest density shift of a particle in one step, in cells
 DENSITY_MAX_CELLS = 0.5
+#: the time step: cfl cells per step of the grid's fastest liquid face after the last
+#: projection (as mantaflow), and at most this many cells per step of the fastest particle,
+#: half the blow-up distance (a FLIP spray particle may be faster than the grid; advection
+#: sub-steps it; in the 64^3 benchmark the grid's bound always set dt, the fastest particle
+#: was 1.02 times as fast as the fastest face on average): measured in the 64^3 benchmark
+#: over 2 s, 6.5 instead of 7.1 steps per frame
+PARTICLE_CELLS = 2.5
 
 
 def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
@@ -175,6 +186,10 @@ class FLIPLiquid(Solver):
         # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
         self.reseeder = Reseeder(capacity, num_cells, 1, 2 * ppc, device)
         self.reducer = Reducer(capacity, 2, device)
+        #: the largest liquid face speed, over the fluid nodes (see :meth:`grid_speed`)
+        self.grid_reducer = Reducer(self.grid.num_nodes, 1, device)
+        self._grid_speed: float | None = None
+        self._grid_speed_pending = False
         self.lo = wp.vec3(*lo)
         self.hi = wp.vec3(*hi)
         self.mode = transfer.MODE_APIC if cfg.transfer == "apic" else transfer.MODE_BLEND
@@ -212,13 +227,29 @@ class FLIPLiquid(Solver):
         self.reducer.max_norm(self.particles.v, self.particles.n, 0)
         return self.reducer.read(0)
 
+    def grid_speed(self) -> float | None:
+        """Largest |u| over the liquid faces after the last projection (None before the
+        first step)."""
+        if self._grid_speed_pending:
+            self._grid_speed = self.grid_reducer.read(0)
+            self._grid_speed_pending = False
+        return self._grid_speed
+
     def max_stable_dt(self) -> float:
-        vmax = self.max_speed()
-        if not math.isfinite(vmax):
-            return self.cfg.max_dt
-        if vmax <= 0.0:
+        """cfl cells per step of the grid velocity (of the particles before the first step),
+        at most PARTICLE_CELLS cells per step of the fastest particle."""
+        vp = self.max_speed()
+        vg = self.grid_speed()
+        if vg is None:
+            vg = vp
+        if not (math.isfinite(vp) and math.isfinite(vg)):
             return float(self.cfg.max_dt)
-        return float(min(self.cfg.max_dt, self.cfg.cfl * self.h / vmax))
+        dt = float(self.cfg.max_dt)
+        if vg > 0.0:
+            dt = min(dt, self.cfg.cfl * self.h / vg)
+        if vp > 0.0:
+            dt = min(dt, PARTICLE_CELLS * self.h / vp)
+        return float(dt)
 
     def rasterize(self) -> None:
         """Steps 1-2: bin and sort the particles, find the liquid's band, then P2G with the
@@ -268,6 +299,9 @@ class FLIPLiquid(Solver):
         with self.timer.phase("extrapolation"):
             self.extrapolator.run(from_flags=True, nodes=band, valid_nodes=wet)
             g.enforce_solid(band)
+            self.grid_reducer.max_blocks(
+                mac.max_face_speed_partial, [wet.indices, *g.vel, g.flags, g.info], wet.count, 0)
+            self._grid_speed_pending = True
         with self.timer.phase("grid to particle and advection"):
             shift = self.extrapolator.tmp
             max_shift = 0.0
@@ -317,6 +351,8 @@ class FLIPLiquid(Solver):
         # the CG warm start of the next step
         h["pressure"] = self.pressure.previous.numpy().copy()
         h["prev_dt"] = np.array([self.prev_dt], dtype=np.float64)
+        speed = self.grid_speed()
+        h["grid_speed"] = np.array([np.nan if speed is None else speed], dtype=np.float64)
         return h
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -331,3 +367,7 @@ class FLIPLiquid(Solver):
         else:  # a checkpoint without the warm start: start the next solve from zero
             self.pressure.previous.zero_()
             self.prev_dt = 0.0
+        # the time step of the next step (none saved: from the particles, as at the start)
+        speed = float(data["grid_speed"][0]) if "grid_speed" in data else math.nan
+        self._grid_speed = speed if math.isfinite(speed) else None
+        self._grid_speed_pending = False

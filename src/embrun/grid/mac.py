@@ -270,6 +270,45 @@ def divergence(
     out[t] = cell_divergence(u, v, w, g, unflat(t, g.dims))
 
 
+@wp.func
+def liquid_face_speed(u: wp.array(dtype=float), flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i):
+    """|u| on face f of ``axis`` where it exists and borders a fluid cell, else 0."""
+    if not face_exists(g, axis, f):
+        return 0.0
+    if cell_flag(flags, g, f) != FLUID and cell_flag(flags, g, f - unit(axis)) != FLUID:
+        return 0.0
+    return wp.abs(u[flat(f, face_dims(g, axis))])
+
+
+@wp.kernel
+def max_face_speed_partial(
+    start: int,
+    ids: wp.array(dtype=wp.int32),
+    u: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    w: wp.array(dtype=float),
+    flags: wp.array(dtype=wp.int32),
+    g: Grid,
+    chunk: int,
+    n: int,
+    partial: wp.array(dtype=wp.float64),
+):
+    """Largest |(u, v, w)| of the liquid faces owned by a node, over a block of ``chunk``
+    nodes of ``ids`` (the faces of one node: as mantaflow's MAC getMaxAbs); NaN propagates."""
+    blk = wp.tid() + start
+    s = wp.float64(0.0)
+    for k in range(blk * chunk, wp.min(n, blk * chunk + chunk)):
+        f = unflat(ids[k], node_dims(g))
+        vel = wp.vec3(
+            liquid_face_speed(u, flags, g, 0, f), liquid_face_speed(v, flags, g, 1, f),
+            liquid_face_speed(w, flags, g, 2, f),
+        )
+        m = wp.float64(wp.length(vel))
+        if m > s or m != m:
+            s = m
+    partial[blk] = s
+
+
 class NodeList:
     """Indices of the grid nodes a kernel runs over (all of them, or the liquid's band)."""
 

@@ -94,6 +94,15 @@ class Reducer:
         launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device)
         wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
 
+    def max_blocks(self, partial_kernel, inputs: list, n: int, slot: int) -> None:
+        """Largest of the per-block values of ``partial_kernel(start, *inputs, chunk, n,
+        partial)`` over n entries (blocks of :data:`_CHUNK`; NaN propagates), into ``scalars[slot]``."""
+        nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
+        if nblk > len(self.partial):
+            raise ValueError(f"{n} entries exceed the reducer's capacity of {len(self.partial) * _CHUNK}")
+        launch_gather(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device)
+        wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+
     def read(self, slot: int) -> float:
         """Host copy of one scalar (a device sync)."""
         return float(self.scalars[slot : slot + 1].numpy()[0])

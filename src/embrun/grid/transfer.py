@@ -82,6 +82,9 @@ def p2g(
     f = unflat(ids[wp.tid() + start], node_dims(g))
     nf = wp.vec3(float(f[0]), float(f[1]), float(f[2]))
     inv_h = 1.0 / g.h
+    # d = x / h - (origin / h + f), e = d - 1/2: a multiply-add per axis
+    base = wp.cw_mul(g.origin, wp.vec3(inv_h)) + nf
+    base_e = base + wp.vec3(0.5)
     k_scale = g.h * g.h / (radius * radius)
     ws = wp.vec3(0.0)  # weight sums of the u, v, w faces
     ss = wp.vec3(0.0)  # weighted velocity sums
@@ -98,8 +101,9 @@ def p2g(
             for q in range(q0, q1):
                 # branch-free: measured slower with skips of the zero weights (mispredictions)
                 xq = x[q]
-                d = (xq - g.origin) * inv_h - nf
-                e = d - wp.vec3(0.5)  # from the cell centre
+                xs = xq * inv_h
+                d = xs - base
+                e = xs - base_e  # from the cell centre
                 n = wp.vec3(hat(d[0]), hat(d[1]), hat(d[2]))
                 m = wp.vec3(hat(e[0]), hat(e[1]), hat(e[2]))
                 w = wp.vec3(n[0] * m[1] * m[2], m[0] * n[1] * m[2], m[0] * m[1] * n[2])
