@@ -165,6 +165,9 @@ def main() -> None:
     ap.add_argument("--scaling-radii", type=float, nargs="*", default=[0.027, 0.0125, 0.0058])
     ap.add_argument("--scaling-duration", type=float, default=0.05)
     ap.add_argument("--skip-peer", action="store_true")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="alternate the two sides this many times and keep each side's fastest run "
+                         "(these machines are noisy: single runs varied by 15 %%)")
     ap.add_argument("--quick", action="store_true", help="radius 0.025, 0.2 s, small scaling run")
     args = ap.parse_args()
     if args.quick:
@@ -173,11 +176,22 @@ def main() -> None:
 
     result: dict = {"setup": {"radius": args.radius, "duration": args.duration, "threads": args.threads,
                               "device": args.device}}
-    print(f"embrun DFSPH, r = {args.radius}, {args.duration} s, {args.threads} threads on {args.device} ...")
-    result["embrun"] = emb = embrun_side(args.radius, args.duration, args.threads, args.device)
+    runs: dict[str, list[dict]] = {"embrun": [], "splishsplash": []}
+    for k in range(max(1, args.repeats)):
+        print(f"[{k + 1}/{args.repeats}] embrun DFSPH, r = {args.radius}, {args.duration} s, "
+              f"{args.threads} threads on {args.device} ...")
+        runs["embrun"].append(embrun_side(args.radius, args.duration, args.threads, args.device))
+        if not args.skip_peer:
+            print(f"[{k + 1}/{args.repeats}] SPlisHSPlasH DFSPH, r = {args.radius}, {args.duration} s, "
+                  f"{args.threads} OpenMP threads ...")
+            runs["splishsplash"].append(peer_side(args.radius, args.duration, args.threads))
+    for side, rs in runs.items():
+        if rs:
+            result[side] = min(rs, key=lambda r: r["wall_per_simulated_second"])
+            result[side]["all_runs_wall_per_simulated_second"] = [r["wall_per_simulated_second"] for r in rs]
+    emb = result["embrun"]
     if not args.skip_peer:
-        print(f"SPlisHSPlasH DFSPH, r = {args.radius}, {args.duration} s, {args.threads} OpenMP threads ...")
-        result["splishsplash"] = peer = peer_side(args.radius, args.duration, args.threads)
+        peer = result["splishsplash"]
         result["speedup_wall_per_simulated_second"] = (
             peer["wall_per_simulated_second"] / emb["wall_per_simulated_second"])
         result["speedup_particle_steps_per_second"] = (
@@ -204,7 +218,10 @@ def main() -> None:
         print(f"  surge front, embrun vs SPlisHSPlasH: max {100 * e['max_relative_difference']:.1f} %, "
               f"mean {100 * e['mean_relative_difference']:.1f} % over {e['frames_compared']} frames")
     if "speedup_wall_per_simulated_second" in result:
-        print(f"  speed-up (SPlisHSPlasH time / embrun time): {result['speedup_wall_per_simulated_second']:.2f}x")
+        print(f"  speed-up (SPlisHSPlasH time / embrun time): {result['speedup_wall_per_simulated_second']:.2f}x "
+              f"(fastest of {args.repeats} alternating runs each; all runs: embrun "
+              f"{', '.join(f'{v:.1f}' for v in emb['all_runs_wall_per_simulated_second'])} s, SPlisHSPlasH "
+              f"{', '.join(f'{v:.1f}' for v in peer['all_runs_wall_per_simulated_second'])} s)")
     if "scaling" in result:
         sc = result["scaling"]
         for r in sc["runs"]:
