@@ -107,16 +107,30 @@ def trilinear(
 
 
 @wp.func
+def stencil_corner(s: wp.vec3, d: wp.vec3i) -> wp.vec3i:
+    """Lower corner of the 2x2x2 trilinear stencil at grid coordinate s (clamped into d)."""
+    return wp.vec3i(wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2),
+                    wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2),
+                    wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2))
+
+
+@wp.func
+def stencil_fractions(s: wp.vec3, c0: wp.vec3i) -> wp.vec3:
+    """Trilinear fractions of s within the stencil at c0, clamped to [0, 1]."""
+    return wp.vec3(wp.clamp(s[0] - float(c0[0]), 0.0, 1.0),
+                   wp.clamp(s[1] - float(c0[1]), 0.0, 1.0),
+                   wp.clamp(s[2] - float(c0[2]), 0.0, 1.0))
+
+
+@wp.func
 def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> float:
     """Trilinear interpolation of the face field of ``axis`` at ``x`` (clamped to the grid)."""
     d = face_dims(g, axis)
     s = (x - g.origin) * (1.0 / g.h) - face_offset(axis)
-    i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
-    j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
-    k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
-    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
-    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
-    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    c0 = stencil_corner(s, d)
+    f = stencil_fractions(s, c0)
+    i0, j0, k0 = c0[0], c0[1], c0[2]
+    fx, fy, fz = f[0], f[1], f[2]
     return trilinear(u, flat(wp.vec3i(i0, j0, k0), d), 1, d[0], d[0] * d[1], fx, fy, fz)
 
 
@@ -125,12 +139,10 @@ def sample_face_gradient(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec
     """sum_f u_f grad w_f(x) for the trilinear weights (APIC affine row, Jiang et al. 2015)."""
     d = face_dims(g, axis)
     s = (x - g.origin) * (1.0 / g.h) - face_offset(axis)
-    i0 = wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2)
-    j0 = wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2)
-    k0 = wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2)
-    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
-    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
-    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    c0 = stencil_corner(s, d)
+    f = stencil_fractions(s, c0)
+    i0, j0, k0 = c0[0], c0[1], c0[2]
+    fx, fy, fz = f[0], f[1], f[2]
     r = wp.vec3(0.0)
     for dk in range(2):
         wz = wp.where(dk == 0, 1.0 - fz, fz)
