@@ -109,9 +109,9 @@ def trilinear(
 @wp.func
 def stencil_corner(s: wp.vec3, d: wp.vec3i) -> wp.vec3i:
     """Lower corner of the 2x2x2 trilinear stencil at grid coordinate s (clamped into d)."""
-    return wp.vec3i(wp.clamp(int(wp.floor(s[0])), 0, d[0] - 2),
-                    wp.clamp(int(wp.floor(s[1])), 0, d[1] - 2),
-                    wp.clamp(int(wp.floor(s[2])), 0, d[2] - 2))
+    return wp.vec3i(wp.clamp(int(wp.floor(s[0])), 0, wp.max(d[0] - 2, 0)),
+                    wp.clamp(int(wp.floor(s[1])), 0, wp.max(d[1] - 2, 0)),
+                    wp.clamp(int(wp.floor(s[2])), 0, wp.max(d[2] - 2, 0)))
 
 
 @wp.func
@@ -170,17 +170,13 @@ def sample_cell(a: wp.array(dtype=float), g: Grid, x: wp.vec3) -> float:
     """Trilinear interpolation of a cell-centred field at ``x`` (clamped to the grid)."""
     d = g.dims
     s = (x - g.origin) * (1.0 / g.h) - wp.vec3(0.5)
-    i0 = wp.clamp(int(wp.floor(s[0])), 0, wp.max(d[0] - 2, 0))
-    j0 = wp.clamp(int(wp.floor(s[1])), 0, wp.max(d[1] - 2, 0))
-    k0 = wp.clamp(int(wp.floor(s[2])), 0, wp.max(d[2] - 2, 0))
-    fx = wp.clamp(s[0] - float(i0), 0.0, 1.0)
-    fy = wp.clamp(s[1] - float(j0), 0.0, 1.0)
-    fz = wp.clamp(s[2] - float(k0), 0.0, 1.0)
+    c0 = stencil_corner(s, d)
+    f = stencil_fractions(s, c0)
     # a single cell along an axis: stride 0 (both samples the same cell)
     sx = wp.where(d[0] > 1, 1, 0)
     sy = wp.where(d[1] > 1, d[0], 0)
     sz = wp.where(d[2] > 1, d[0] * d[1], 0)
-    return trilinear(a, flat(wp.vec3i(i0, j0, k0), d), sx, sy, sz, fx, fy, fz)
+    return trilinear(a, flat(c0, d), sx, sy, sz, f[0], f[1], f[2])
 
 
 # --------------------------------------------------------------------------- kernels
