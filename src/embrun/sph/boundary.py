@@ -27,7 +27,7 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_row_range
-from embrun.sph.kernels import kernel_grad, kernel_w
+from embrun.sph.kernels import kernel_w_dwr
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
 BOUNDARY_PRESSURE_WEIGHT = wp.constant(2.0)
@@ -55,12 +55,17 @@ def _boundary_sums(
     H2 = H * H
     for row in range(9):
         slots = neighbour_row_range(c, row, grid)
-        for k in range(slots[0], slots[1]):
+        k = slots[0]
+        while k < slots[1]:
             xik = xi - xb[k]
-            if wp.dot(xik, xik) < H2:
-                d += psi[k] * kernel_w(wp.length(xik), H, kind)
-                g += psi[k] * kernel_grad(xik, H, kind)
+            r2 = wp.dot(xik, xik)
+            if r2 < H2:
+                wd = kernel_w_dwr(wp.sqrt(r2), H, kind)
+                d += psi[k] * wd[0]
+                if r2 > 1.0e-18 * H2:  # grad W = x_ik W'(r) / r, zero at r = 0
+                    g += psi[k] * wd[1] * xik
                 nb += 1
+            k += 1
     rho[i] = rho[i] + d
     gb[i] = g
     count[i] = count[i] + nb

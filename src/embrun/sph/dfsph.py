@@ -25,7 +25,7 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
-from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
+from embrun.sph.fluid_neighbours import list_sum_divergence, list_sum_pressure
 from embrun.sph.particles import SPHSolverBase
 
 #: below this many neighbours the divergence estimate is unreliable (free surface); skip them
@@ -51,39 +51,49 @@ def _alpha_factor(
     factor[i] = f
 
 
-@wp.struct
-class SolveState:
-    """What the Jacobi kernels of one solve read: velocities, densities, neighbours, step."""
-
-    v: wp.array(dtype=wp.vec3)
-    rho: wp.array(dtype=float)
-    gb: wp.array(dtype=wp.vec3)
-    nl: NeighbourList
-    total_count: wp.array(dtype=wp.int32)
-    dt: float
-    rho0: float
-    with_density: int  # 1: constant-density solve, 0: divergence-free solve
-    min_neighbours: int  # particles with fewer (fluid + boundary) neighbours are left out
-
-
 @wp.func
-def predicted_error(st: SolveState, i: int) -> float:
+def predicted_error(
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    i: int,
+    dt: float,
+    rho0: float,
+    with_density: int,
+) -> float:
     """Predicted relative density error of particle i after dt: dt (Drho/Dt) / rho0 from the
-    continuity equation (boundary at rest), plus rho_i / rho0 - 1 for the density solve."""
-    vi = st.v[i]
-    s = wp.dot(st.gb[i], vi)
-    for k in range(st.nl.count[i]):
-        s += wp.dot(mass_grad(st.nl, i, k), vi - st.v[neighbour(st.nl, i, k)])
-    d = st.dt * s / st.rho0
-    if st.with_density != 0:
-        d += st.rho[i] / st.rho0 - 1.0
+    continuity equation, plus rho_i / rho0 - 1 for the constant-density solve (with_density 1)."""
+    d = dt * list_sum_divergence(count, index, mgrad, cap, v, gb, i) / rho0
+    if with_density != 0:
+        d += rho[i] / rho0 - 1.0
     return d
+
+
+# The solve kernels share their leading parameters (after ``start``): v, rho, gb, the lists
+# (count, index, mgrad, cap), total (fluid + boundary neighbour count), dt, rho0,
+# with_density (1: constant-density solve, 0: divergence-free solve) and min_nb (particles
+# with fewer neighbours are left out). DFSPH._solve builds that argument list once.
 
 
 @wp.kernel
 def _stiffness_update(
     start: int,
-    st: SolveState,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    total: wp.array(dtype=wp.int32),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_nb: int,
     factor: wp.array(dtype=float),
     omega: float,
     kappa: wp.array(dtype=float),
@@ -92,29 +102,46 @@ def _stiffness_update(
 ):
     # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2
     i = wp.tid() + start
-    d = predicted_error(st, i)
     k_old = kappa[i]
     k_new = k_old
     e = wp.float32(0.0)
-    if st.total_count[i] >= st.min_neighbours:
+    if total[i] >= min_nb:
+        d = wp.max(predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density), 0.0)
         w = wp.float32(1.0)
-        if st.total_count[i] > st.nl.count[i]:  # relaxed next to solids (see DFSPH.omega)
+        if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
             w = omega
-        k_new = k_old + w * wp.max(d, 0.0) * st.rho0 * factor[i] / (st.dt * st.dt)
-        e = wp.max(d, 0.0)
+        k_new = k_old + w * d * rho0 * factor[i] / (dt * dt)
+        e = d
     kappa[i] = k_new
     dkappa[i] = k_new - k_old
     err[i] = e
 
 
 @wp.kernel
-def _warm_start(start: int, st: SolveState, decay: float, kappa: wp.array(dtype=float)):
+def _warm_start(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    total: wp.array(dtype=wp.int32),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_nb: int,
+    decay: float,
+    kappa: wp.array(dtype=float),
+):
     # DFSPH warm start (Bender & Koschier 2017, Sec. 4.3): a damped share of last step's
     # stiffness where the particle is predicted to compress, none elsewhere
     i = wp.tid() + start
     k = wp.float32(0.0)
-    if st.total_count[i] >= st.min_neighbours and predicted_error(st, i) > 0.0:
-        k = decay * kappa[i]
+    if total[i] >= min_nb and kappa[i] > 0.0:
+        if predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density) > 0.0:
+            k = decay * kappa[i]
     kappa[i] = k
 
 
@@ -123,17 +150,16 @@ def _apply_stiffness(
     start: int,
     v: wp.array(dtype=wp.vec3),
     gb: wp.array(dtype=wp.vec3),
-    nl: NeighbourList,
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
     dkappa: wp.array(dtype=float),
     dt: float,
 ):
     # pressure acceleration -grad p / rho, symmetric form with kappa = p / rho^2
     i = wp.tid() + start
-    ki = dkappa[i]
-    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
-    for k in range(nl.count[i]):
-        a += (ki + dkappa[neighbour(nl, i, k)]) * mass_grad(nl, i, k)
-    v[i] = v[i] - dt * a
+    v[i] = v[i] - dt * list_sum_pressure(count, index, mgrad, cap, dkappa, gb, i)
 
 
 @register
@@ -162,7 +188,7 @@ class DFSPH(SPHSolverBase):
         launch_gather(
             _apply_stiffness,
             self.n,
-            [self.v, self.gb, nb.view, dkappa, float(dt)],
+            [self.v, self.gb, *nb.args, dkappa, float(dt)],
             self.device,
         )
 
@@ -171,16 +197,14 @@ class DFSPH(SPHSolverBase):
         """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol."""
         cfg = self.scene.solver
         nb = self.nbrs
-        st = SolveState()
-        st.v, st.rho, st.gb, st.nl, st.total_count = self.v, self.rho, self.gb, nb.view, nb.total
-        st.dt, st.rho0, st.with_density, st.min_neighbours = float(dt), self.rho0, with_density, min_nb
+        state = [self.v, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
         if warm > 0.0:
-            launch_gather(_warm_start, self.n, [st, warm, kappa], self.device)
+            launch_gather(_warm_start, self.n, [*state, warm, kappa], self.device)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
         iterations = 0
-        inputs = [st, self.factor, self.omega, kappa, self.dkappa, self.scratch]
+        inputs = [*state, self.factor, self.omega, kappa, self.dkappa, self.scratch]
         while True:
             launch_gather(_stiffness_update, self.n, inputs, self.device)
             self.last_error = self.mean(self.scratch)

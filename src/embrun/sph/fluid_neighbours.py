@@ -7,6 +7,14 @@ iterations only stream the list; measured 2.5x faster per solver iteration than
 recomputing it). Lists have a fixed stride ``capacity``, a little above the neighbour
 count of the rest lattice; when a particle has more, the lists grow and are rebuilt, so
 no neighbour is ever dropped.
+
+Kernels take the lists as four plain parameters ``count, index, mgrad, cap``
+(``FluidNeighbours.args``): the entries of particle i are ``i * cap .. i * cap + count[i]``.
+Plain array parameters, not a struct, and ``while`` loops over a running offset rather
+than ``range``: Warp specialises contiguous top-level arrays to constant strides, not
+arrays inside structs, and its ``range`` iterator adds work per entry. Measured on the
+59k-particle dam break (one core): 29 % less time per pressure-apply pass, 36 % less per
+stiffness-update pass.
 """
 
 from __future__ import annotations
@@ -15,29 +23,52 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_row_range
+from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.kernels import kernel_w, kernel_w_dwr
 
 
-@wp.struct
-class NeighbourList:
-    """What kernels need to loop over the fluid neighbours of a particle."""
-
-    count: wp.array(dtype=wp.int32)
-    index: wp.array(dtype=wp.int32)
-    mgrad: wp.array(dtype=wp.vec3)
-    capacity: int
+@wp.func
+def list_sum_pressure(
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    kappa: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    i: int,
+) -> wp.vec3:
+    """Symmetric SPH pressure gradient with kappa = p / rho^2 (acceleration = -result):
+    sum_j m_j (kappa_i + kappa_j) grad W_ij, plus the boundary mirroring kappa_i (Akinci 2012)."""
+    ki = kappa[i]
+    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
+    p = i * cap
+    end = p + count[i]
+    while p < end:
+        a += (ki + kappa[index[p]]) * mgrad[p]
+        p += 1
+    return a
 
 
 @wp.func
-def neighbour(nl: NeighbourList, i: int, k: int) -> int:
-    """Index j of the k-th fluid neighbour of particle i."""
-    return nl.index[i * nl.capacity + k]
-
-
-@wp.func
-def mass_grad(nl: NeighbourList, i: int, k: int) -> wp.vec3:
-    """m_j grad W_ij (gradient with respect to x_i) of the k-th fluid neighbour j of i."""
-    return nl.mgrad[i * nl.capacity + k]
+def list_sum_divergence(
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    v: wp.array(dtype=wp.vec3),
+    gb: wp.array(dtype=wp.vec3),
+    i: int,
+) -> float:
+    """Continuity equation: Drho_i/Dt = sum_j m_j (v_i - v_j) . grad W_ij + gb_i . v_i
+    (boundary at rest)."""
+    vi = v[i]
+    s = wp.dot(gb[i], vi)
+    p = i * cap
+    end = p + count[i]
+    while p < end:
+        s += wp.dot(mgrad[p], vi - v[index[p]])
+        p += 1
+    return s
 
 
 @wp.kernel
@@ -69,7 +100,8 @@ def _build_lists(
     H2 = H * H
     for row in range(9):
         slots = neighbour_row_range(c, row, grid)
-        for j in range(slots[0], slots[1]):
+        j = slots[0]
+        while j < slots[1]:
             xij = xi - x[j]
             r2 = wp.dot(xij, xij)
             if r2 < H2 and j != i:
@@ -88,6 +120,7 @@ def _build_lists(
                     nbr_index[base + cnt] = j
                     nbr_mgrad[base + cnt] = mg
                 cnt += 1
+            j += 1
     nbr_count[i] = wp.min(cnt, capacity)
     total_count[i] = cnt
     rho[i] = d
@@ -114,10 +147,11 @@ class FluidNeighbours:
         self.capacity = int(capacity)
         self.index = wp.zeros(self.num * self.capacity, dtype=wp.int32, device=self.device)
         self.mgrad = wp.zeros(self.num * self.capacity, dtype=wp.vec3, device=self.device)
-        view = NeighbourList()
-        view.count, view.index, view.mgrad, view.capacity = self.count, self.index, self.mgrad, self.capacity
-        #: pass this to kernels that loop over the lists
-        self.view = view
+
+    @property
+    def args(self) -> list:
+        """``count, index, mgrad, cap``: the launch arguments of kernels that loop over the lists."""
+        return [self.count, self.index, self.mgrad, self.capacity]
 
     def build(
         self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array

@@ -5,7 +5,6 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.neighbors import GridInfo, cell_coord, neighbour_row_range
-from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
 from embrun.sph.kernels import kernel_grad
 
 
@@ -15,7 +14,10 @@ def non_pressure_accel(
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
-    nl: NeighbourList,
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
     bgrid: GridInfo,
     xb: wp.array(dtype=wp.vec3),
     psi: wp.array(dtype=float),
@@ -39,21 +41,26 @@ def non_pressure_accel(
         eps = 0.01 * 0.25 * H * H
         s = wp.vec3(0.0)
         sb = wp.vec3(0.0)
-        for k in range(nl.count[i]):
-            j = neighbour(nl, i, k)
+        p = i * cap
+        end = p + count[i]
+        while p < end:
+            j = index[p]
             xij = xi - x[j]
-            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mass_grad(nl, i, k)
+            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mgrad[p]
+            p += 1
         if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
             for row in range(9):
                 slots = neighbour_row_range(c, row, bgrid)
-                for b in range(slots[0], slots[1]):
+                b = slots[0]
+                while b < slots[1]:
                     xib = xi - xb[b]
                     r2 = wp.dot(xib, xib)
                     if r2 < H * H:
                         sb += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
                             xib, H, kind
                         )
+                    b += 1
         a += (10.0 * nu) * s + (10.0 * nu_b) * sb
     accel[i] = a
 

@@ -112,7 +112,7 @@ class SPHSolverBase(Solver):
         launch_gather(
             non_pressure_accel,
             self.n,
-            [self.x, self.v, self.rho, self.nbrs.view, b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.rho0,
+            [self.x, self.v, self.rho, *self.nbrs.args, b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.rho0,
              self.nu, self.nu_boundary, self.gravity, self.accel],
             self.device,
         )

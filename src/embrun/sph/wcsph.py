@@ -16,8 +16,7 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.solver import register
-from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
-from embrun.sph.fluid_neighbours import NeighbourList, mass_grad, neighbour
+from embrun.sph.fluid_neighbours import list_sum_pressure
 from embrun.sph.particles import SPHSolverBase
 
 
@@ -41,16 +40,16 @@ def _tait_pressure(
 def _pressure_accel(
     start: int,
     gb: wp.array(dtype=wp.vec3),
-    nl: NeighbourList,
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
     p_over_rho2: wp.array(dtype=float),
     accel: wp.array(dtype=wp.vec3),
 ):
+    # symmetric pressure acceleration -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij
     i = wp.tid() + start
-    ki = p_over_rho2[i]
-    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
-    for k in range(nl.count[i]):
-        a += (ki + p_over_rho2[neighbour(nl, i, k)]) * mass_grad(nl, i, k)
-    accel[i] = accel[i] - a
+    accel[i] = accel[i] - list_sum_pressure(count, index, mgrad, cap, p_over_rho2, gb, i)
 
 
 @register
@@ -91,7 +90,7 @@ class WCSPH(SPHSolverBase):
             launch_gather(
                 _pressure_accel,
                 self.n,
-                [self.gb, nb.view, self.p_over_rho2, self.accel],
+                [self.gb, *nb.args, self.p_over_rho2, self.accel],
                 self.device,
             )
         with self.timer.phase("integration"):
