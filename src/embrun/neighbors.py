@@ -94,6 +94,49 @@ def neighbour_row_range(c: wp.vec3i, row: int, grid: GridInfo) -> wp.vec2i:
     return r
 
 
+@wp.func
+def _gap(f: float, side: int) -> float:
+    """Distance, in cells, from a point at fraction f of its cell to the neighbour cell on
+    ``side`` (-1, 0, +1) along one axis (0 for its own cell)."""
+    g = wp.float32(0.0)
+    if side < 0:
+        g = wp.max(f, 0.0)
+    elif side > 0:
+        g = wp.max(1.0 - f, 0.0)
+    return g
+
+
+@wp.func
+def support_row_range(p: wp.vec3, c: wp.vec3i, row: int, grid: GridInfo, radius: float) -> wp.vec2i:
+    """:func:`neighbour_row_range` trimmed to the cells that a ball of ``radius`` around p
+    (p in cell c, radius <= cell size) can reach: a row whose y/z gap exceeds the radius is
+    empty, and its first or last cell is dropped when the x gap to it does. On the SPH grid
+    (cells of one support) this skips about a quarter of the candidate cells."""
+    cell = 1.0 / grid.inv_cell_size
+    f = (p - grid.origin) * grid.inv_cell_size - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
+    oy = row % 3 - 1
+    oz = row // 3 - 1
+    y = c[1] + oy
+    z = c[2] + oz
+    r = wp.vec2i(0, 0)
+    gy = _gap(f[1], oy) * cell
+    gz = _gap(f[2], oz) * cell
+    reach = radius * 1.0001  # a margin for rounding: never lose a pair at distance ~radius
+    rem = reach * reach - gy * gy - gz * gz
+    if rem > 0.0 and y >= 0 and z >= 0 and y < grid.dims[1] and z < grid.dims[2]:
+        x0 = c[0]
+        x1 = c[0]
+        g_lo = f[0] * cell
+        g_hi = (1.0 - f[0]) * cell
+        if x0 > 0 and g_lo * g_lo < rem:
+            x0 = x0 - 1
+        if x1 < grid.dims[0] - 1 and g_hi * g_hi < rem:
+            x1 = x1 + 1
+        r = wp.vec2i(grid.cell_start[cell_index(wp.vec3i(x0, y, z), grid)],
+                     grid.cell_end[cell_index(wp.vec3i(x1, y, z), grid)])
+    return r
+
+
 @wp.kernel
 def _cell_keys(
     start: int,

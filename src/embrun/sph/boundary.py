@@ -26,7 +26,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, neighbour_row_range
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
 from embrun.sph.kernels import kernel_w_dwr
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
@@ -54,7 +54,7 @@ def _boundary_sums(
     nb = wp.int32(0)
     H2 = H * H
     for row in range(9):
-        slots = neighbour_row_range(c, row, grid)
+        slots = support_row_range(xi, c, row, grid, H)
         k = slots[0]
         while k < slots[1]:
             xik = xi - xb[k]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.neighbors import GridInfo, cell_coord, neighbour_row_range
+from embrun.neighbors import GridInfo, cell_coord, support_row_range
 from embrun.sph.kernels import kernel_grad
 
 
@@ -51,7 +51,7 @@ def non_pressure_accel(
         if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
             for row in range(9):
-                slots = neighbour_row_range(c, row, bgrid)
+                slots = support_row_range(xi, c, row, bgrid, H)
                 b = slots[0]
                 while b < slots[1]:
                     xib = xi - xb[b]
