@@ -23,9 +23,11 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.neighbors import GridInfo
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.fluid_neighbours import list_sum_divergence, list_sum_pressure
+from embrun.sph.forces import non_pressure
 from embrun.sph.particles import SPHSolverBase
 
 #: below this many neighbours the divergence estimate is unreliable (free surface); skip them
@@ -79,6 +81,44 @@ def predicted_error(
 # with fewer neighbours are left out). DFSPH._solve builds that argument list once.
 
 
+@wp.func
+def stiffness_step(
+    i: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    total: wp.array(dtype=wp.int32),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_nb: int,
+    factor: wp.array(dtype=float),
+    omega: float,
+    kappa: wp.array(dtype=float),
+    dkappa: wp.array(dtype=float),
+    err: wp.array(dtype=float),
+):
+    """DFSPH Jacobi step of particle i: kappa_i += max(d_i, 0) rho0 factor_i / dt^2; writes the
+    increment to dkappa and max(d_i, 0) to err."""
+    k_old = kappa[i]
+    k_new = k_old
+    e = wp.float32(0.0)
+    if total[i] >= min_nb:
+        d = wp.max(predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density), 0.0)
+        w = wp.float32(1.0)
+        if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
+            w = omega
+        k_new = k_old + w * d * rho0 * factor[i] / (dt * dt)
+        e = d
+    kappa[i] = k_new
+    dkappa[i] = k_new - k_old
+    err[i] = e
+
+
 @wp.kernel
 def _stiffness_update(
     start: int,
@@ -100,21 +140,51 @@ def _stiffness_update(
     dkappa: wp.array(dtype=float),
     err: wp.array(dtype=float),
 ):
-    # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2
     i = wp.tid() + start
-    k_old = kappa[i]
-    k_new = k_old
-    e = wp.float32(0.0)
-    if total[i] >= min_nb:
-        d = wp.max(predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density), 0.0)
-        w = wp.float32(1.0)
-        if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
-            w = omega
-        k_new = k_old + w * d * rho0 * factor[i] / (dt * dt)
-        e = d
-    kappa[i] = k_new
-    dkappa[i] = k_new - k_old
-    err[i] = e
+    stiffness_step(i, v, rho, gb, count, index, mgrad, cap, total, dt, rho0, with_density, min_nb, factor, omega,
+                   kappa, dkappa, err)
+
+
+@wp.kernel
+def _stiffness_update_non_pressure(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    total: wp.array(dtype=wp.int32),
+    dt: float,
+    rho0: float,
+    with_density: int,
+    min_nb: int,
+    factor: wp.array(dtype=float),
+    omega: float,
+    kappa: wp.array(dtype=float),
+    dkappa: wp.array(dtype=float),
+    err: wp.array(dtype=float),
+    x: wp.array(dtype=wp.vec3),
+    bgrid: GridInfo,
+    xb: wp.array(dtype=wp.vec3),
+    psi: wp.array(dtype=float),
+    nb: int,
+    H: float,
+    kind: int,
+    nu: float,
+    nu_b: float,
+    gravity: wp.vec3,
+    accel: wp.array(dtype=wp.vec3),
+):
+    # A divergence-solve check that may be the last one: the Jacobi step, and the non-pressure
+    # acceleration from the same velocities. If the solve stops here, that acceleration is the
+    # one the step needs next; its pass over the lists then runs while they are still in cache.
+    i = wp.tid() + start
+    stiffness_step(i, v, rho, gb, count, index, mgrad, cap, total, dt, rho0, with_density, min_nb, factor, omega,
+                   kappa, dkappa, err)
+    accel[i] = non_pressure(i, x, v, rho, count, index, mgrad, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
+                            gravity)
 
 
 @wp.kernel
@@ -193,8 +263,10 @@ class DFSPH(SPHSolverBase):
         )
 
     def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int,
-               min_iterations: int, warm: float) -> int:
-        """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol."""
+               min_iterations: int, warm: float, with_non_pressure: bool = False) -> int:
+        """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol.
+        ``with_non_pressure``: every check that may end the solve also computes the non-pressure
+        acceleration of the final velocities into self.accel (one pass over the lists fewer)."""
         cfg = self.scene.solver
         nb = self.nbrs
         state = [self.v, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
@@ -205,8 +277,12 @@ class DFSPH(SPHSolverBase):
             kappa.zero_()
         iterations = 0
         inputs = [*state, self.factor, self.omega, kappa, self.dkappa, self.scratch]
+        fused = [*inputs, self.x, *self.viscosity_args(), self.accel]
         while True:
-            launch_gather(_stiffness_update, self.n, inputs, self.device)
+            if with_non_pressure and iterations >= min(min_iterations, cfg.max_iterations):
+                launch_gather(_stiffness_update_non_pressure, self.n, fused, self.device)
+            else:
+                launch_gather(_stiffness_update, self.n, inputs, self.device)
             self.last_error = self.mean(self.scratch)
             converged = self.last_error <= tol and iterations >= min_iterations
             if converged or iterations >= cfg.max_iterations:
@@ -235,11 +311,12 @@ class DFSPH(SPHSolverBase):
                 # at least one iteration, as SPlisHSPlasH
                 stats["divergence_iterations"] = self._solve(
                     self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS, 1,
-                    self.warm_divergence
+                    self.warm_divergence, with_non_pressure=True
                 )
                 stats["divergence_error"] = self.last_error
         with self.timer.phase("non-pressure forces"):
-            self.compute_non_pressure()
+            if not cfg.divergence_solve:  # else the divergence solve's last check computed it
+                self.compute_non_pressure()
             self.kick(dt)
         with self.timer.phase("pressure solve"):
             stats["pressure_iterations"] = self._solve(self.kappa, dt, 1, cfg.max_density_error, 0,

@@ -8,9 +8,9 @@ from embrun.neighbors import GridInfo, cell_coord, support_row_range
 from embrun.sph.kernels import kernel_grad
 
 
-@wp.kernel
-def non_pressure_accel(
-    start: int,
+@wp.func
+def non_pressure(
+    i: int,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     rho: wp.array(dtype=float),
@@ -28,12 +28,10 @@ def non_pressure_accel(
     nu: float,
     nu_b: float,
     gravity: wp.vec3,
-    accel: wp.array(dtype=wp.vec3),
-):
-    # gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form):
-    # a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
-    # boundary particles as neighbours at rest with volume psi_b / rho0
-    i = wp.tid() + start
+) -> wp.vec3:
+    """Gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form) of particle i:
+    a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
+    boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b)."""
     a = gravity
     if nu > 0.0:
         xi = x[i]
@@ -62,7 +60,34 @@ def non_pressure_accel(
                         )
                     b += 1
         a += (10.0 * nu) * s + (10.0 * nu_b) * sb
-    accel[i] = a
+    return a
+
+
+@wp.kernel
+def non_pressure_accel(
+    start: int,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    rho: wp.array(dtype=float),
+    count: wp.array(dtype=wp.int32),
+    index: wp.array(dtype=wp.int32),
+    mgrad: wp.array(dtype=wp.vec3),
+    cap: int,
+    rho0: float,
+    bgrid: GridInfo,
+    xb: wp.array(dtype=wp.vec3),
+    psi: wp.array(dtype=float),
+    nb: int,
+    H: float,
+    kind: int,
+    nu: float,
+    nu_b: float,
+    gravity: wp.vec3,
+    accel: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + start
+    accel[i] = non_pressure(i, x, v, rho, count, index, mgrad, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
+                            gravity)
 
 
 @wp.kernel

@@ -106,14 +106,18 @@ class SPHSolverBase(Solver):
         """Boundary density and gradient sums (Akinci 2012)."""
         self.boundary.add_sums(self.x, self.n, self.rho, self.gb, self.nbrs.total)
 
+    def viscosity_args(self) -> list:
+        """The boundary and material launch arguments of kernels that call
+        :func:`forces.non_pressure`: bgrid, xb, psi, nb, H, kind, nu, nu_b, gravity."""
+        b = self.boundary
+        return [b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.nu, self.nu_boundary, self.gravity]
+
     def compute_non_pressure(self) -> None:
         """accel = gravity + viscosity."""
-        b = self.boundary
         launch_gather(
             non_pressure_accel,
             self.n,
-            [self.x, self.v, self.rho, *self.nbrs.args, b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.rho0,
-             self.nu, self.nu_boundary, self.gravity, self.accel],
+            [self.x, self.v, self.rho, *self.nbrs.args, self.rho0, *self.viscosity_args(), self.accel],
             self.device,
         )
 
