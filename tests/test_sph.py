@@ -150,3 +150,33 @@ def test_dam_break_front_matches_martin_moyce(kind):
     sim = np.interp(ref[:, 0], T, Z)
     rel = np.abs(sim - ref[:, 1]) / ref[:, 1]
     assert rel.max() <= 0.10, f"front errors {np.round(100 * rel, 1)} %"
+
+
+def test_dfsph_free_fall_gets_gravity_and_viscosity():
+    """A block in free fall gains g t, and viscosity damps a shear wave inside it, with and
+    without the divergence solve (which computes the non-pressure acceleration in its last
+    check). The wave cos(k y) has no shear at the free surfaces; it decays as exp(-nu k^2 t),
+    a little slower in SPH where the surface thins the neighbourhoods (never below half nu)."""
+    nu, k = 0.002, 2 * np.pi / 0.1
+    decays = []
+    for divergence_solve in (True, False):
+        scene = scene_from_dict(
+            {
+                "domain": {"min": [0, 0, 0], "max": [0.2, 0.6, 0.2]},
+                "fluids": [{"shape": "box", "min": [0.05, 0.4, 0.05], "max": [0.15, 0.5, 0.15]}],
+                "material": {"viscosity": nu},
+                "solver": {"type": "dfsph", "particle_radius": 0.005, "divergence_solve": divergence_solve},
+            },
+            check_geometry=False,
+        )
+        s = make_solver(scene, "cpu")
+        x = s.x.numpy()[: s.n]
+        shear = np.zeros_like(x)
+        shear[:, 0] = 0.2 * np.cos(k * (x[:, 1] - 0.4))
+        s.v.assign(shear)
+        t = _run_until(s, 0.05)
+        v = s.state()["velocity"].astype(np.float64)
+        assert v[:, 1].mean() == pytest.approx(-9.81 * t, rel=0.01)
+        decays.append(np.abs(v[:, 0] - v[:, 0].mean()).mean() / np.abs(shear[:, 0]).mean())
+        assert np.exp(-nu * k**2 * t) < decays[-1] < np.exp(-0.5 * nu * k**2 * t)
+    assert decays[0] == pytest.approx(decays[1], rel=0.01)
