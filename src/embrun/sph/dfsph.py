@@ -216,6 +216,27 @@ def _warm_start(
 
 
 @wp.kernel
+def _warm_start_divergence(
+    start: int,
+    v: wp.array(dtype=wp.vec3),
+    gb: wp.array(dtype=wp.vec3),
+    divergence: wp.array(dtype=float),
+    total: wp.array(dtype=wp.int32),
+    min_nb: int,
+    decay: float,
+    kappa: wp.array(dtype=float),
+):
+    # _warm_start of the divergence-free solve, its predicted error dt Drho/Dt / rho0 taken from
+    # the fluid divergence sum of the list build (plus the boundary part): no pass of its own.
+    # Only the sign matters, and dt / rho0 > 0.
+    i = wp.tid() + start
+    k = wp.float32(0.0)
+    if total[i] >= min_nb and kappa[i] > 0.0 and divergence[i] + wp.dot(gb[i], v[i]) > 0.0:
+        k = decay * kappa[i]
+    kappa[i] = k
+
+
+@wp.kernel
 def _apply_stiffness(
     start: int,
     v: wp.array(dtype=wp.vec3),
@@ -263,15 +284,22 @@ class DFSPH(SPHSolverBase):
         )
 
     def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int,
-               min_iterations: int, warm: float, with_non_pressure: bool = False) -> int:
+               min_iterations: int, warm: float, with_non_pressure: bool = False,
+               divergence: wp.array | None = None) -> int:
         """Warm start with ``warm`` x last step's kappa, then iterate until the mean error <= tol.
         ``with_non_pressure``: every check that may end the solve also computes the non-pressure
-        acceleration of the final velocities into self.accel (one pass over the lists fewer)."""
+        acceleration of the final velocities into self.accel (one pass over the lists fewer).
+        ``divergence``: the fluid velocity divergence of the current velocities, from the list
+        build, for the warm start's prediction (divergence-free solve only)."""
         cfg = self.scene.solver
         nb = self.nbrs
         state = [self.v, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
         if warm > 0.0:
-            launch_gather(_warm_start, self.n, [*state, warm, kappa], self.device)
+            if divergence is not None and with_density == 0:
+                launch_gather(_warm_start_divergence, self.n,
+                              [self.v, self.gb, divergence, nb.total, min_nb, warm, kappa], self.device)
+            else:
+                launch_gather(_warm_start, self.n, [*state, warm, kappa], self.device)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
@@ -297,7 +325,7 @@ class DFSPH(SPHSolverBase):
         cfg = self.scene.solver
         stats: dict[str, float] = {}
         with self.timer.phase("neighbour search"):
-            self.find_neighbours()
+            self.find_neighbours(with_divergence=cfg.divergence_solve)
         with self.timer.phase("density & alpha"):
             self.add_boundary()
             launch_gather(
@@ -311,7 +339,7 @@ class DFSPH(SPHSolverBase):
                 # at least one iteration, as SPlisHSPlasH
                 stats["divergence_iterations"] = self._solve(
                     self.kappa_v, dt, 0, cfg.max_divergence_error, _MIN_DIVERGENCE_NEIGHBOURS, 1,
-                    self.warm_divergence, with_non_pressure=True
+                    self.warm_divergence, with_non_pressure=True, divergence=self.nbrs.divergence
                 )
                 stats["divergence_error"] = self.last_error
         with self.timer.phase("non-pressure forces"):

@@ -87,6 +87,9 @@ def _build_lists(
     grad_sum: wp.array(dtype=wp.vec3),
     grad_sq: wp.array(dtype=float),
     total_count: wp.array(dtype=wp.int32),
+    v: wp.array(dtype=wp.vec3),
+    with_divergence: int,
+    divergence: wp.array(dtype=float),
 ):
     # Two passes over particle i's slots. 1: every candidate of the 9 rows of cells is written
     # to the next free slot and the slot is kept only if it is within the support, without a
@@ -112,6 +115,8 @@ def _build_lists(
     d = mi * kernel_w(0.0, H, kind)  # density summation, self term
     gs = wp.vec3(0.0)
     sq = wp.float32(0.0)
+    div = wp.float32(0.0)
+    vi = v[i]
     p = base
     end = base + wp.min(hits, capacity)
     q = base
@@ -131,6 +136,8 @@ def _build_lists(
             mg = mj * g
             gs += mg
             sq += mi * mj * wp.dot(g, g)
+            if with_divergence != 0:
+                div += wp.dot(mg, vi - v[j])
             nbr_index[q] = j
             nbr_mgrad[q] = mg
             q += 1
@@ -140,6 +147,8 @@ def _build_lists(
     rho[i] = d
     grad_sum[i] = gs
     grad_sq[i] = sq
+    if with_divergence != 0:
+        divergence[i] = div
 
 
 class FluidNeighbours:
@@ -156,6 +165,8 @@ class FluidNeighbours:
         #: sum_j m_j grad W_ij and sum_j m_i m_j |grad W_ij|^2 over fluid neighbours
         self.grad_sum = wp.zeros(n, dtype=wp.vec3, device=device)
         self.grad_sq = wp.zeros(n, dtype=float, device=device)
+        #: sum_j m_j (v_i - v_j) . grad W_ij over fluid neighbours, when build() is given v
+        self.divergence = wp.zeros(n, dtype=float, device=device)
 
     def _allocate(self, capacity: int) -> None:
         self.capacity = int(capacity)
@@ -168,16 +179,20 @@ class FluidNeighbours:
         return [self.count, self.index, self.mgrad, self.capacity]
 
     def build(
-        self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array
+        self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array,
+        v: wp.array | None = None,
     ) -> None:
         """Fill the lists of particles sorted by ``grid`` and write their fluid density into rho
-        (growing the lists if a particle has more neighbours than they hold)."""
+        (growing the lists if a particle has more neighbours than they hold). Given the
+        velocities v, also the fluid part of the velocity divergence into ``divergence`` (what
+        DFSPH's divergence warm start needs, without a pass of its own)."""
         while True:
             launch_gather(
                 _build_lists,
                 n,
                 [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.mgrad,
-                 rho, self.grad_sum, self.grad_sq, self.total],
+                 rho, self.grad_sum, self.grad_sq, self.total, x if v is None else v, int(v is not None),
+                 self.divergence],
                 self.device,
             )
             # the build needs a slot for the particle itself as well

@@ -96,11 +96,13 @@ class SPHSolverBase(Solver):
         return g / norm if norm > 0 else np.array([0.0, -1.0, 0.0])
 
     # -- step building blocks ----------------------------------------------------
-    def find_neighbours(self) -> None:
-        """Re-sort the particles by cell, build the lists and the fluid part of the density."""
+    def find_neighbours(self, with_divergence: bool = False) -> None:
+        """Re-sort the particles by cell, build the lists and the fluid part of the density
+        (and of the velocity divergence: ``nbrs.divergence``)."""
         self.grid.build(self.x, self.n)
         self.grid.reorder(*self.carried.values())
-        self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho)
+        self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho,
+                        self.v if with_divergence else None)
 
     def add_boundary(self) -> None:
         """Boundary density and gradient sums (Akinci 2012)."""
