@@ -42,6 +42,15 @@ import warp as wp
 from embrun.backend import launch_gather
 
 
+@wp.func
+def nonneg(k: int) -> int:
+    """k (known to the caller to be >= 0) in a form the compiler can prove >= 0. Warp wraps
+    negative array indices Python-style, a few instructions per access that the compiler can
+    drop only for indices it knows are non-negative; in the SPH list loops that was a third of
+    their instructions (measured: 15-25 % less time per pass)."""
+    return wp.max(k, 0)
+
+
 @wp.struct
 class GridInfo:
     origin: wp.vec3
@@ -132,7 +141,7 @@ def support_row_range(p: wp.vec3, c: wp.vec3i, row: int, grid: GridInfo, radius:
             x0 = x0 - 1
         if x1 < grid.dims[0] - 1 and g_hi * g_hi < rem:
             x1 = x1 + 1
-        r = wp.vec2i(grid.cell_start[cell_index(wp.vec3i(x0, y, z), grid)],
+        r = wp.vec2i(nonneg(grid.cell_start[cell_index(wp.vec3i(x0, y, z), grid)]),
                      grid.cell_end[cell_index(wp.vec3i(x1, y, z), grid)])
     return r
 

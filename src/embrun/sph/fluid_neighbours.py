@@ -22,7 +22,7 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.kernels import kernel_w, kernel_w_dwr
 
@@ -41,10 +41,10 @@ def list_sum_pressure(
     sum_j m_j (kappa_i + kappa_j) grad W_ij, plus the boundary mirroring kappa_i (Akinci 2012)."""
     ki = kappa[i]
     a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
-    p = i * cap
+    p = nonneg(i * cap)
     end = p + count[i]
     while p < end:
-        a += (ki + kappa[index[p]]) * mgrad[p]
+        a += (ki + kappa[nonneg(index[p])]) * mgrad[p]
         p += 1
     return a
 
@@ -63,10 +63,10 @@ def list_sum_divergence(
     (boundary at rest)."""
     vi = v[i]
     s = wp.dot(gb[i], vi)
-    p = i * cap
+    p = nonneg(i * cap)
     end = p + count[i]
     while p < end:
-        s += wp.dot(mgrad[p], vi - v[index[p]])
+        s += wp.dot(mgrad[p], vi - v[nonneg(index[p])])
         p += 1
     return s
 
@@ -100,7 +100,7 @@ def _build_lists(
     xi = x[i]
     mi = mass[i]
     c = cell_coord(xi, grid)
-    base = i * capacity
+    base = nonneg(i * capacity)
     last = base + capacity - 1
     H2 = H * H
     hits = wp.int32(0)
@@ -121,7 +121,7 @@ def _build_lists(
     end = base + wp.min(hits, capacity)
     q = base
     while p < end:
-        j = nbr_index[p]
+        j = nonneg(nbr_index[p])
         if j != i:
             xij = xi - x[j]
             r2 = wp.dot(xij, xij)

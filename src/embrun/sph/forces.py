@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.neighbors import GridInfo, cell_coord, support_row_range
+from embrun.neighbors import GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph.kernels import kernel_grad
 
 
@@ -39,10 +39,10 @@ def non_pressure(
         eps = 0.01 * 0.25 * H * H
         s = wp.vec3(0.0)
         sb = wp.vec3(0.0)
-        p = i * cap
+        p = nonneg(i * cap)
         end = p + count[i]
         while p < end:
-            j = index[p]
+            j = nonneg(index[p])
             xij = xi - x[j]
             s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mgrad[p]
             p += 1
