@@ -27,8 +27,10 @@ from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
-    """Initial list stride: the support sphere's lattice points plus 30 % (lists grow on demand)."""
-    return int(1.3 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 1
+    """Initial list stride: the support sphere's volume in lattice cells plus 25 % (the lists
+    grow on demand). At support 4 r: 42 slots, against 26 neighbours (+ 1 slot for the particle
+    itself during the build) on the rest lattice."""
+    return int(1.25 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 1
 
 
 @wp.kernel
