@@ -281,6 +281,70 @@ def _rotating_blob(transfer: str):
     return l1 / l0, e1 / e0
 
 
+def _p2g_reference(s, x, v, c):
+    """P2G by its definition, in numpy: each face and cell sums the particles of the 3 x 3 x 3
+    cells around it (trilinear weights with the APIC term; the Zhu-Bridson kernel sums)."""
+    from embrun.grid.levelset import KERNEL_RADIUS, SURFACE_OFFSET
+
+    g, h = s.grid, s.h
+    dims, origin = np.array(g.dims), np.array(g.origin)
+    x, v, c = (a.astype(np.float64) for a in (x, v, c))
+    cell = np.clip(np.floor((x - origin) / h).astype(np.int64), 0, dims - 1)
+
+    def nodes(shape, offset):
+        idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+        near = np.all(np.abs(idx[:, None, :] - cell[None, :, :]) <= 1, axis=-1)  # [node, particle]
+        return idx, origin + h * (idx + offset), near
+
+    vel = []
+    for a in range(3):
+        shape = dims + np.eye(3, dtype=np.int64)[a]
+        off = np.full(3, 0.5)
+        off[a] = 0.0
+        idx, xf, near = nodes(shape, off)
+        r = xf[:, None, :] - x[None, :, :]
+        w = np.prod(np.maximum(1.0 - np.abs(r) / h, 0.0), axis=-1) * near
+        val = v[None, :, a] + np.einsum("pk,fpk->fp", c[:, a, :], r)
+        ws = w.sum(1)
+        u = np.where(ws > 0, (w * val).sum(1) / np.where(ws > 0, ws, 1.0), 0.0)
+        vel.append(u.reshape(shape).transpose(2, 1, 0).ravel())  # x fastest
+    idx, xc, near = nodes(dims, np.full(3, 0.5))
+    r2 = np.sum((xc[:, None, :] - x[None, :, :]) ** 2, -1) / (KERNEL_RADIUS * s.spacing) ** 2
+    k = np.maximum(1.0 - r2, 0.0) ** 3 * near
+    ks = k.sum(1)
+    mean = (k @ x) / np.where(ks > 0, ks, 1.0)[:, None]
+    phi = np.where(ks > 0, np.minimum(np.linalg.norm(xc - mean, axis=1) - SURFACE_OFFSET * s.spacing, h), h)
+    occupied = np.zeros(len(idx), dtype=bool)
+    occupied[np.ravel_multi_index(cell.T, dims)] = True
+    phi = np.where(occupied, np.minimum(phi, -0.01 * h), phi)
+    return vel, phi.reshape(tuple(dims)).transpose(2, 1, 0).ravel()
+
+
+@pytest.mark.parametrize(("transfer", "ppc"), [("apic", 8), ("blend", 1)])
+def test_particle_to_grid_is_the_gather_over_the_cells_around(transfer, ppc):
+    """The P2G scatter (8 colours of cell blocks, no atomics) gives the sums of its
+    definition on every face and cell, next to walls too; at 1 particle per cell the
+    level set's kernel (radius 2 h) is cut at the 3 x 3 x 3 cells, as a gather cuts it."""
+    s = _solver({
+        "domain": {"min": [0, 0, 0], "max": [0.3, 0.2, 0.15]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.1, 0.1, 0.1]}],
+        "solver": {"type": "flip", "resolution": 12, "transfer": transfer, "particles_per_cell": ppc},
+    })
+    rng = np.random.default_rng(1)
+    n = 700
+    x = rng.uniform([0.001, 0.001, 0.001], [0.299, 0.199, 0.149], (n, 3)).astype(np.float32)
+    x[:200] = x[:200] * np.float32(0.3)  # some crowded cells in the corner
+    v = rng.standard_normal((n, 3)).astype(np.float32)
+    c = rng.standard_normal((n, 3, 3)).astype(np.float32)
+    s.particles.load(x, v, c)
+    s.rasterize()
+    h = s.particles.host()  # sorted by cell now
+    vel, phi = _p2g_reference(s, h["x"], h["v"], h["c"] if transfer == "apic" else 0.0 * h["c"])
+    for a in range(3):
+        np.testing.assert_allclose(s.grid.vel[a].numpy(), vel[a], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(s.grid.phi.numpy(), phi, rtol=1e-4, atol=1e-6)
+
+
 def test_apic_keeps_angular_momentum_and_flip_keeps_energy():
     pic_l, pic_e = _rotating_blob("pic")
     apic_l, _ = _rotating_blob("apic")

@@ -3,8 +3,9 @@ Graphics"; Zhu & Bridson 2005; Jiang et al. 2015), registered as solver "flip".
 
 One step (Algorithm 2 of the thesis, completed):
   1. bin particles by cell (row order), the liquid's band of grid nodes
-  2. P2G and the liquid level set in one gather over the band, mark cells
-     fluid/air/solid, extrapolate the weighted faces, keep u_old
+  2. P2G and the liquid level set in one scatter from the particles (no atomics: blocks
+     of cells in 8 colours, :mod:`embrun.grid.transfer`), mark cells fluid/air/solid,
+     extrapolate the weighted faces, keep u_old
   3. density correction: solve A Phi = h^2 (n / n0 - 1) (n particles in a cell, n0 the
      seeding count; only the over-full share at the free surface) with the pressure
      operator; -grad Phi is a particle shift that takes over-full cells back to n0
@@ -178,6 +179,7 @@ class FLIPLiquid(Solver):
         # the trilinear stencil); the extrapolation is cut off at its edge
         self.band = Band(self.grid, int(math.ceil(cfg.cfl)) + 2)
         self.fluid_nodes = FluidNodes(self.grid)
+        self.p2g = transfer.ParticleToGrid(self.grid)
         #: no-slip friction on solid walls (scene material.boundary_viscosity, m^2/s)
         self.wall_viscosity = float(scene.material.boundary_viscosity)
         ppc = cfg.particles_per_cell
@@ -253,7 +255,7 @@ class FLIPLiquid(Solver):
 
     def rasterize(self) -> None:
         """Steps 1-2: bin and sort the particles, find the liquid's band, then P2G with the
-        liquid level set in one gather, the cell flags, and the weighted faces extrapolated."""
+        liquid level set in one pass, and the cell flags."""
         p, g = self.particles, self.grid
         self.cells.build(p.x, p.n)
         if self.mode == transfer.MODE_APIC:
@@ -262,14 +264,9 @@ class FLIPLiquid(Solver):
             self.cells.reorder(p.x, p.v, p.id)
         band = self.band.build(self.cells)
         # off the band the grid is empty: zero velocities, no valid faces, no liquid
-        for a in range(3):
-            g.vel[a].zero_()
-        self.extrapolator.clear_valid()
-        g.phi.fill_(g.h)
-        inputs = [band.indices, p.x, p.v, p.c, self.cells.info, g.info, int(self.mode == transfer.MODE_APIC),
-                  levelset.KERNEL_RADIUS * self.spacing, levelset.SURFACE_OFFSET * self.spacing,
-                  *g.vel, *self.extrapolator.valid, g.phi]
-        launch_gather(transfer.p2g, band.count, inputs, self.device)
+        self.p2g.run(band, p.x, p.v, p.c, self.cells, self.mode == transfer.MODE_APIC,
+                     levelset.KERNEL_RADIUS * self.spacing, levelset.SURFACE_OFFSET * self.spacing,
+                     self.extrapolator.valid)
         levelset.mark(g)
         self.fluid_nodes.build(band)
 

@@ -364,8 +364,9 @@ class MACGrid:
         # 6 face arrays + 2 extrapolation buffers, flags, phi, solid phi, cell ranges (2),
         # pressure solve: x, r, z, d, q, b, diag, neighbour mask, MG levels (~1/7 of 6 arrays),
         # work lists: all nodes, band nodes, the unknowns' mask, scan and indices; the last
-        # pressure (warm start) and the density potential
-        return 4 * (6 + 2 + 3 + 2 + 8 + 1 + 7) + 64
+        # pressure (warm start) and the density potential; P2G: the faces' weight and velocity
+        # sums (3 x 2) and the level set's kernel sums (4)
+        return 4 * (6 + 2 + 3 + 2 + 8 + 1 + 7 + 10) + 64
 
     def apply_forces(self, gravity, dt: float, wall_viscosity: float = 0.0, nodes=None) -> None:
         """u += g dt on every face, then the solid boundary on the faces of ``nodes`` (a
