@@ -123,7 +123,7 @@ def test_fluid_lists_equal_brute_force_and_grow():
     near = (r < H) & ~np.eye(n, dtype=bool)
     assert lists.capacity >= near.sum(axis=1).max() + 1 > 3  # it grew, with room for i itself
     count, index = lists.count.numpy(), lists.index.numpy().reshape(n, lists.capacity)
-    mgrad = lists.mgrad.numpy().reshape(n, lists.capacity, 3)
+    mgrad = lists.mass_gradients()
     np.testing.assert_array_equal(count, near.sum(axis=1))
     np.testing.assert_array_equal(lists.total.numpy(), near.sum(axis=1))
     scale = np.abs(ms[:, None] * grad_numpy(np.array([[0.3 * H, 0, 0]]), H, "cubic")).max()

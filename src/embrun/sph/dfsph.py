@@ -23,12 +23,15 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.fluid_neighbours import list_sum_divergence, list_sum_pressure
 from embrun.sph.forces import non_pressure
 from embrun.sph.particles import SPHSolverBase
+
+wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 #: below this many neighbours the divergence estimate is unreliable (free surface); skip them
 _MIN_DIVERGENCE_NEIGHBOURS = 20
@@ -55,12 +58,14 @@ def _alpha_factor(
 
 @wp.func
 def predicted_error(
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     i: int,
     dt: float,
@@ -69,27 +74,30 @@ def predicted_error(
 ) -> float:
     """Predicted relative density error of particle i after dt: dt (Drho/Dt) / rho0 from the
     continuity equation, plus rho_i / rho0 - 1 for the constant-density solve (with_density 1)."""
-    d = dt * list_sum_divergence(count, index, mgrad, cap, v, gb, i) / rho0
+    d = dt * list_sum_divergence(count, index, gx, gy, gz, cap, vf, gb, i) / rho0
     if with_density != 0:
         d += rho[i] / rho0 - 1.0
     return d
 
 
-# The solve kernels share their leading parameters (after ``start``): v, rho, gb, the lists
-# (count, index, mgrad, cap), total (fluid + boundary neighbour count), dt, rho0,
-# with_density (1: constant-density solve, 0: divergence-free solve) and min_nb (particles
-# with fewer neighbours are left out). DFSPH._solve builds that argument list once.
+# The solve kernels share their leading parameters (after ``start``): vf (the flat float view
+# of the velocities), rho, gb, the lists (count, index, gx, gy, gz, cap), total (fluid +
+# boundary neighbour count), dt, rho0, with_density (1: constant-density solve, 0:
+# divergence-free solve) and min_nb (particles with fewer neighbours are left out).
+# DFSPH._solve builds that argument list once.
 
 
 @wp.func
 def stiffness_step(
     i: int,
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     total: wp.array(dtype=wp.int32),
     dt: float,
@@ -108,7 +116,7 @@ def stiffness_step(
     k_new = k_old
     e = wp.float32(0.0)
     if total[i] >= min_nb:
-        d = wp.max(predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density), 0.0)
+        d = wp.max(predicted_error(vf, rho, gb, count, index, gx, gy, gz, cap, i, dt, rho0, with_density), 0.0)
         w = wp.float32(1.0)
         if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
             w = omega
@@ -122,12 +130,14 @@ def stiffness_step(
 @wp.kernel
 def _stiffness_update(
     start: int,
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     total: wp.array(dtype=wp.int32),
     dt: float,
@@ -141,19 +151,21 @@ def _stiffness_update(
     err: wp.array(dtype=float),
 ):
     i = wp.tid() + start
-    stiffness_step(i, v, rho, gb, count, index, mgrad, cap, total, dt, rho0, with_density, min_nb, factor, omega,
+    stiffness_step(i, vf, rho, gb, count, index, gx, gy, gz, cap, total, dt, rho0, with_density, min_nb, factor, omega,
                    kappa, dkappa, err)
 
 
 @wp.kernel
 def _stiffness_update_non_pressure(
     start: int,
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     total: wp.array(dtype=wp.int32),
     dt: float,
@@ -165,7 +177,7 @@ def _stiffness_update_non_pressure(
     kappa: wp.array(dtype=float),
     dkappa: wp.array(dtype=float),
     err: wp.array(dtype=float),
-    x: wp.array(dtype=wp.vec3),
+    xf: wp.array(dtype=float),
     bgrid: GridInfo,
     xb: wp.array(dtype=wp.vec3),
     psi: wp.array(dtype=float),
@@ -181,21 +193,23 @@ def _stiffness_update_non_pressure(
     # acceleration from the same velocities. If the solve stops here, that acceleration is the
     # one the step needs next; its pass over the lists then runs while they are still in cache.
     i = wp.tid() + start
-    stiffness_step(i, v, rho, gb, count, index, mgrad, cap, total, dt, rho0, with_density, min_nb, factor, omega,
+    stiffness_step(i, vf, rho, gb, count, index, gx, gy, gz, cap, total, dt, rho0, with_density, min_nb, factor, omega,
                    kappa, dkappa, err)
-    accel[i] = non_pressure(i, x, v, rho, count, index, mgrad, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
+    accel[i] = non_pressure(i, xf, vf, rho, count, index, gx, gy, gz, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
                             gravity)
 
 
 @wp.kernel
 def _warm_start(
     start: int,
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     total: wp.array(dtype=wp.int32),
     dt: float,
@@ -210,7 +224,7 @@ def _warm_start(
     i = wp.tid() + start
     k = wp.float32(0.0)
     if total[i] >= min_nb and kappa[i] > 0.0:
-        if predicted_error(v, rho, gb, count, index, mgrad, cap, i, dt, rho0, with_density) > 0.0:
+        if predicted_error(vf, rho, gb, count, index, gx, gy, gz, cap, i, dt, rho0, with_density) > 0.0:
             k = decay * kappa[i]
     kappa[i] = k
 
@@ -243,14 +257,16 @@ def _apply_stiffness(
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     dkappa: wp.array(dtype=float),
     dt: float,
 ):
     # pressure acceleration -grad p / rho, symmetric form with kappa = p / rho^2
     i = wp.tid() + start
-    v[i] = v[i] - dt * list_sum_pressure(count, index, mgrad, cap, dkappa, gb, i)
+    v[i] = v[i] - dt * list_sum_pressure(count, index, gx, gy, gz, cap, dkappa, gb, i)
 
 
 @register
@@ -293,7 +309,7 @@ class DFSPH(SPHSolverBase):
         build, for the warm start's prediction (divergence-free solve only)."""
         cfg = self.scene.solver
         nb = self.nbrs
-        state = [self.v, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
+        state = [self.vf, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
         if warm > 0.0:
             if divergence is not None and with_density == 0:
                 launch_gather(_warm_start_divergence, self.n,
@@ -305,7 +321,7 @@ class DFSPH(SPHSolverBase):
             kappa.zero_()
         iterations = 0
         inputs = [*state, self.factor, self.omega, kappa, self.dkappa, self.scratch]
-        fused = [*inputs, self.x, *self.viscosity_args(), self.accel]
+        fused = [*inputs, self.xf, *self.viscosity_args(), self.accel]
         while True:
             if with_non_pressure and iterations >= min(min_iterations, cfg.max_iterations):
                 launch_gather(_stiffness_update_non_pressure, self.n, fused, self.device)

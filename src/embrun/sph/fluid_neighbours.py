@@ -4,12 +4,16 @@ gradient sums that DFSPH's alpha factor needs (one pass over the 27 cells).
 For particle i the list holds, for each fluid neighbour j != i within the support H,
 the index j and ``m_j grad W_ij`` (precomputed once per step so that solver
 iterations only stream the list; measured 2.5x faster per solver iteration than
-recomputing it). Lists have a fixed stride ``capacity``, a little above the neighbour
+recomputing it), the gradient stored as three component planes ``gx, gy, gz`` (not
+vec3s) so that the loops over a list are plain float sums the compiler vectorises
+(see embrun.cpu_flags; with vec3s it cannot). Lists have a fixed stride ``capacity``, a little above the neighbour
 count of the rest lattice; when a particle has more, the lists grow and are rebuilt, so
 no neighbour is ever dropped.
 
-Kernels take the lists as four plain parameters ``count, index, mgrad, cap``
+Kernels take the lists as six plain parameters ``count, index, gx, gy, gz, cap``
 (``FluidNeighbours.args``): the entries of particle i are ``i * cap .. i * cap + count[i]``.
+Per-particle vec3 arrays that the loops gather from (velocities, positions) are read
+through flat float views (``vf[3 j + k]``, ``SPHSolverBase.vf``) for the same reason.
 Plain array parameters, not a struct, and ``while`` loops over a running offset rather
 than ``range``: Warp specialises contiguous top-level arrays to constant strides, not
 arrays inside structs, and its ``range`` iterator adds work per entry. Measured on the
@@ -19,19 +23,32 @@ stiffness-update pass.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.kernels import kernel_w, kernel_w_dwr
+
+wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
+
+
+@wp.func
+def vec3_at(f: wp.array(dtype=float), i: int) -> wp.vec3:
+    """Element i of a vec3 array read through its flat float view f."""
+    k = nonneg(3 * i)
+    return wp.vec3(f[k], f[k + 1], f[k + 2])
 
 
 @wp.func
 def list_sum_pressure(
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     kappa: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
@@ -40,35 +57,43 @@ def list_sum_pressure(
     """Symmetric SPH pressure gradient with kappa = p / rho^2 (acceleration = -result):
     sum_j m_j (kappa_i + kappa_j) grad W_ij, plus the boundary mirroring kappa_i (Akinci 2012)."""
     ki = kappa[i]
-    a = BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
+    ax = wp.float32(0.0)
+    ay = wp.float32(0.0)
+    az = wp.float32(0.0)
     p = nonneg(i * cap)
     end = p + count[i]
     while p < end:
-        a += (ki + kappa[nonneg(index[p])]) * mgrad[p]
+        w = ki + kappa[nonneg(index[p])]
+        ax += w * gx[p]
+        ay += w * gy[p]
+        az += w * gz[p]
         p += 1
-    return a
+    return wp.vec3(ax, ay, az) + BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
 
 
 @wp.func
 def list_sum_divergence(
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     gb: wp.array(dtype=wp.vec3),
     i: int,
 ) -> float:
     """Continuity equation: Drho_i/Dt = sum_j m_j (v_i - v_j) . grad W_ij + gb_i . v_i
-    (boundary at rest)."""
-    vi = v[i]
-    s = wp.dot(gb[i], vi)
+    (boundary at rest); vf is the flat float view of the velocities."""
+    vi = vec3_at(vf, i)
+    s = wp.float32(0.0)
     p = nonneg(i * cap)
     end = p + count[i]
     while p < end:
-        s += wp.dot(mgrad[p], vi - v[nonneg(index[p])])
+        j = nonneg(3 * index[p])
+        s += gx[p] * (vi[0] - vf[j]) + gy[p] * (vi[1] - vf[j + 1]) + gz[p] * (vi[2] - vf[j + 2])
         p += 1
-    return s
+    return s + wp.dot(gb[i], vi)
 
 
 @wp.kernel
@@ -82,12 +107,14 @@ def _build_lists(
     capacity: int,
     nbr_count: wp.array(dtype=wp.int32),
     nbr_index: wp.array(dtype=wp.int32),
-    nbr_mgrad: wp.array(dtype=wp.vec3),
+    nbr_gx: wp.array(dtype=float),
+    nbr_gy: wp.array(dtype=float),
+    nbr_gz: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     grad_sum: wp.array(dtype=wp.vec3),
     grad_sq: wp.array(dtype=float),
     total_count: wp.array(dtype=wp.int32),
-    v: wp.array(dtype=wp.vec3),
+    vf: wp.array(dtype=float),
     with_divergence: int,
     divergence: wp.array(dtype=float),
 ):
@@ -116,7 +143,9 @@ def _build_lists(
     gs = wp.vec3(0.0)
     sq = wp.float32(0.0)
     div = wp.float32(0.0)
-    vi = v[i]
+    vi = wp.vec3(0.0)
+    if with_divergence != 0:
+        vi = vec3_at(vf, i)
     p = base
     end = base + wp.min(hits, capacity)
     q = base
@@ -137,9 +166,11 @@ def _build_lists(
             gs += mg
             sq += mi * mj * wp.dot(g, g)
             if with_divergence != 0:
-                div += wp.dot(mg, vi - v[j])
+                div += wp.dot(mg, vi - vec3_at(vf, j))
             nbr_index[q] = j
-            nbr_mgrad[q] = mg
+            nbr_gx[q] = mg[0]
+            nbr_gy[q] = mg[1]
+            nbr_gz[q] = mg[2]
             q += 1
         p += 1
     nbr_count[i] = q - base
@@ -171,28 +202,37 @@ class FluidNeighbours:
     def _allocate(self, capacity: int) -> None:
         self.capacity = int(capacity)
         self.index = wp.zeros(self.num * self.capacity, dtype=wp.int32, device=self.device)
-        self.mgrad = wp.zeros(self.num * self.capacity, dtype=wp.vec3, device=self.device)
+        size = self.num * self.capacity
+        #: m_j grad W_ij, one plane per component
+        self.gx = wp.zeros(size, dtype=float, device=self.device)
+        self.gy = wp.zeros(size, dtype=float, device=self.device)
+        self.gz = wp.zeros(size, dtype=float, device=self.device)
 
     @property
     def args(self) -> list:
-        """``count, index, mgrad, cap``: the launch arguments of kernels that loop over the lists."""
-        return [self.count, self.index, self.mgrad, self.capacity]
+        """``count, index, gx, gy, gz, cap``: the launch arguments of kernels that loop over the lists."""
+        return [self.count, self.index, self.gx, self.gy, self.gz, self.capacity]
+
+    def mass_gradients(self) -> np.ndarray:
+        """m_j grad W_ij as an (num, capacity, 3) array (for inspection and tests)."""
+        planes = [g.numpy().reshape(self.num, self.capacity) for g in (self.gx, self.gy, self.gz)]
+        return np.stack(planes, axis=-1)
 
     def build(
         self, grid: CellGrid, x: wp.array, mass: wp.array, n: int, H: float, kind: int, rho: wp.array,
-        v: wp.array | None = None,
+        vf: wp.array | None = None,
     ) -> None:
         """Fill the lists of particles sorted by ``grid`` and write their fluid density into rho
         (growing the lists if a particle has more neighbours than they hold). Given the
-        velocities v, also the fluid part of the velocity divergence into ``divergence`` (what
+        velocities' flat float view vf, also the fluid part of the velocity divergence into ``divergence`` (what
         DFSPH's divergence warm start needs, without a pass of its own)."""
         while True:
             launch_gather(
                 _build_lists,
                 n,
-                [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.mgrad,
-                 rho, self.grad_sum, self.grad_sq, self.total, x if v is None else v, int(v is not None),
-                 self.divergence],
+                [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.gx, self.gy, self.gz,
+                 rho, self.grad_sum, self.grad_sq, self.total, self.divergence if vf is None else vf,
+                 int(vf is not None), self.divergence],
                 self.device,
             )
             # the build needs a slot for the particle itself as well

@@ -4,19 +4,25 @@ from __future__ import annotations
 
 import warp as wp
 
+from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, nonneg, support_row_range
+from embrun.sph.fluid_neighbours import vec3_at
 from embrun.sph.kernels import kernel_grad
+
+wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 
 @wp.func
 def non_pressure(
     i: int,
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
+    xf: wp.array(dtype=float),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     bgrid: GridInfo,
     xb: wp.array(dtype=wp.vec3),
@@ -31,21 +37,32 @@ def non_pressure(
 ) -> wp.vec3:
     """Gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form) of particle i:
     a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
-    boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b)."""
+    boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b);
+    xf and vf are the flat float views of positions and velocities."""
     a = gravity
     if nu > 0.0:
-        xi = x[i]
-        vi = v[i]
+        xi = vec3_at(xf, i)
+        vi = vec3_at(vf, i)
         eps = 0.01 * 0.25 * H * H
-        s = wp.vec3(0.0)
+        sx = wp.float32(0.0)
+        sy = wp.float32(0.0)
+        sz = wp.float32(0.0)
         sb = wp.vec3(0.0)
         p = nonneg(i * cap)
         end = p + count[i]
         while p < end:
             j = nonneg(index[p])
-            xij = xi - x[j]
-            s += (wp.dot(vi - v[j], xij) / ((wp.dot(xij, xij) + eps) * rho[j])) * mgrad[p]
+            k = nonneg(3 * j)
+            dx = xi[0] - xf[k]
+            dy = xi[1] - xf[k + 1]
+            dz = xi[2] - xf[k + 2]
+            f = ((vi[0] - vf[k]) * dx + (vi[1] - vf[k + 1]) * dy + (vi[2] - vf[k + 2]) * dz) / (
+                (dx * dx + dy * dy + dz * dz + eps) * rho[j])
+            sx += f * gx[p]
+            sy += f * gy[p]
+            sz += f * gz[p]
             p += 1
+        s = wp.vec3(sx, sy, sz)
         if nb > 0 and nu_b > 0.0:
             c = cell_coord(xi, bgrid)
             for row in range(9):
@@ -66,12 +83,14 @@ def non_pressure(
 @wp.kernel
 def non_pressure_accel(
     start: int,
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
+    xf: wp.array(dtype=float),
+    vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     rho0: float,
     bgrid: GridInfo,
@@ -86,8 +105,8 @@ def non_pressure_accel(
     accel: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + start
-    accel[i] = non_pressure(i, x, v, rho, count, index, mgrad, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
-                            gravity)
+    accel[i] = non_pressure(i, xf, vf, rho, count, index, gx, gy, gz, cap, bgrid, xb, psi, nb, H, kind, rho0, nu,
+                            nu_b, gravity)
 
 
 @wp.kernel

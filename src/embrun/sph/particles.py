@@ -84,6 +84,9 @@ class SPHSolverBase(Solver):
         self.pid = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
         #: arrays that move with the particles when they are re-sorted (and are checkpointed)
         self.carried: dict[str, wp.array] = {"x": self.x, "v": self.v, "mass": self.mass, "id": self.pid}
+        #: flat float views of x and v, for the vectorised list loops (x and v are never reallocated)
+        self.xf = self.x.view(float).flatten()
+        self.vf = self.v.view(float).flatten()
 
         self.rho = wp.zeros(n, dtype=float, device=device)
         self.gb = wp.zeros(n, dtype=wp.vec3, device=device)
@@ -104,7 +107,7 @@ class SPHSolverBase(Solver):
         self.grid.build(self.x, self.n)
         self.grid.reorder(*self.carried.values())
         self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho,
-                        self.v if with_divergence else None)
+                        self.vf if with_divergence else None)
 
     def add_boundary(self) -> None:
         """Boundary density and gradient sums (Akinci 2012)."""
@@ -121,7 +124,7 @@ class SPHSolverBase(Solver):
         launch_gather(
             non_pressure_accel,
             self.n,
-            [self.x, self.v, self.rho, *self.nbrs.args, self.rho0, *self.viscosity_args(), self.accel],
+            [self.xf, self.vf, self.rho, *self.nbrs.args, self.rho0, *self.viscosity_args(), self.accel],
             self.device,
         )
 

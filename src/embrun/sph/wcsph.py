@@ -15,9 +15,12 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.cpu_flags import REASSOCIATE
 from embrun.solver import register
 from embrun.sph.fluid_neighbours import list_sum_pressure
 from embrun.sph.particles import SPHSolverBase
+
+wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 
 @wp.kernel
@@ -42,14 +45,16 @@ def _pressure_accel(
     gb: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
     index: wp.array(dtype=wp.int32),
-    mgrad: wp.array(dtype=wp.vec3),
+    gx: wp.array(dtype=float),
+    gy: wp.array(dtype=float),
+    gz: wp.array(dtype=float),
     cap: int,
     p_over_rho2: wp.array(dtype=float),
     accel: wp.array(dtype=wp.vec3),
 ):
     # symmetric pressure acceleration -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij
     i = wp.tid() + start
-    accel[i] = accel[i] - list_sum_pressure(count, index, mgrad, cap, p_over_rho2, gb, i)
+    accel[i] = accel[i] - list_sum_pressure(count, index, gx, gy, gz, cap, p_over_rho2, gb, i)
 
 
 @register
