@@ -87,46 +87,6 @@ def predicted_error(
 # DFSPH._solve builds that argument list once.
 
 
-@wp.func
-def stiffness_step(
-    i: int,
-    vf: wp.array(dtype=float),
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    total: wp.array(dtype=wp.int32),
-    dt: float,
-    rho0: float,
-    with_density: int,
-    min_nb: int,
-    factor: wp.array(dtype=float),
-    omega: float,
-    kappa: wp.array(dtype=float),
-    dkappa: wp.array(dtype=float),
-    err: wp.array(dtype=float),
-):
-    """DFSPH Jacobi step of particle i: kappa_i += max(d_i, 0) rho0 factor_i / dt^2; writes the
-    increment to dkappa and max(d_i, 0) to err."""
-    k_old = kappa[i]
-    k_new = k_old
-    e = wp.float32(0.0)
-    if total[i] >= min_nb:
-        d = wp.max(predicted_error(vf, rho, gb, count, index, gx, gy, gz, cap, i, dt, rho0, with_density), 0.0)
-        w = wp.float32(1.0)
-        if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
-            w = omega
-        k_new = k_old + w * d * rho0 * factor[i] / (dt * dt)
-        e = d
-    kappa[i] = k_new
-    dkappa[i] = k_new - k_old
-    err[i] = e
-
-
 @wp.kernel
 def _stiffness_update(
     start: int,
@@ -149,34 +109,7 @@ def _stiffness_update(
     kappa: wp.array(dtype=float),
     dkappa: wp.array(dtype=float),
     err: wp.array(dtype=float),
-):
-    i = wp.tid() + start
-    stiffness_step(i, vf, rho, gb, count, index, gx, gy, gz, cap, total, dt, rho0, with_density, min_nb, factor, omega,
-                   kappa, dkappa, err)
-
-
-@wp.kernel
-def _stiffness_update_non_pressure(
-    start: int,
-    vf: wp.array(dtype=float),
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    total: wp.array(dtype=wp.int32),
-    dt: float,
-    rho0: float,
-    with_density: int,
-    min_nb: int,
-    factor: wp.array(dtype=float),
-    omega: float,
-    kappa: wp.array(dtype=float),
-    dkappa: wp.array(dtype=float),
-    err: wp.array(dtype=float),
+    with_non_pressure: int,
     xf: wp.array(dtype=float),
     bgrid: GridInfo,
     xb: wp.array(dtype=wp.vec3),
@@ -189,14 +122,28 @@ def _stiffness_update_non_pressure(
     gravity: wp.vec3,
     accel: wp.array(dtype=wp.vec3),
 ):
-    # A divergence-solve check that may be the last one: the Jacobi step, and the non-pressure
-    # acceleration from the same velocities. If the solve stops here, that acceleration is the
-    # one the step needs next; its pass over the lists then runs while they are still in cache.
+    # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2; the increment goes to
+    # dkappa, max(d_i, 0) to err.
     i = wp.tid() + start
-    stiffness_step(i, vf, rho, gb, count, index, gx, gy, gz, cap, total, dt, rho0, with_density, min_nb, factor, omega,
-                   kappa, dkappa, err)
-    accel[i] = non_pressure(i, xf, vf, rho, count, index, gx, gy, gz, cap, bgrid, xb, psi, nb, H, kind, rho0, nu, nu_b,
-                            gravity)
+    k_old = kappa[i]
+    k_new = k_old
+    e = wp.float32(0.0)
+    if total[i] >= min_nb:
+        d = wp.max(predicted_error(vf, rho, gb, count, index, gx, gy, gz, cap, i, dt, rho0, with_density), 0.0)
+        w = wp.float32(1.0)
+        if total[i] > count[i]:  # relaxed next to solids (see DFSPH.omega)
+            w = omega
+        k_new = k_old + w * d * rho0 * factor[i] / (dt * dt)
+        e = d
+    kappa[i] = k_new
+    dkappa[i] = k_new - k_old
+    err[i] = e
+    # with_non_pressure 1: a divergence-solve check that may be the last one also computes the
+    # non-pressure acceleration of the same velocities. If the solve stops here, that is the
+    # acceleration the step needs next, and its pass over the lists runs while they are in cache.
+    if with_non_pressure != 0:
+        accel[i] = non_pressure(i, xf, vf, rho, count, index, gx, gy, gz, cap, bgrid, xb, psi, nb, H, kind, rho0, nu,
+                                nu_b, gravity)
 
 
 @wp.kernel
@@ -321,12 +268,10 @@ class DFSPH(SPHSolverBase):
             kappa.zero_()
         iterations = 0
         inputs = [*state, self.factor, self.omega, kappa, self.dkappa, self.scratch]
-        fused = [*inputs, self.xf, *self.viscosity_args(), self.accel]
+        non_pressure_inputs = [self.xf, *self.viscosity_args(), self.accel]
         while True:
-            if with_non_pressure and iterations >= min(min_iterations, cfg.max_iterations):
-                launch_gather(_stiffness_update_non_pressure, self.n, fused, self.device)
-            else:
-                launch_gather(_stiffness_update, self.n, inputs, self.device)
+            last_chance = with_non_pressure and iterations >= min(min_iterations, cfg.max_iterations)
+            launch_gather(_stiffness_update, self.n, [*inputs, int(last_chance), *non_pressure_inputs], self.device)
             self.last_error = self.mean(self.scratch)
             converged = self.last_error <= tol and iterations >= min_iterations
             if converged or iterations >= cfg.max_iterations:
