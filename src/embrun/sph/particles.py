@@ -135,7 +135,11 @@ class SPHSolverBase(Solver):
         launch_gather(drift, self.n, [self.x, self.v, float(dt), self.lo, self.hi], self.device)
 
     def mean(self, values: wp.array) -> float:
-        """Average of the first n entries (one host sync)."""
+        """Average of the first n entries (one host sync). On the CPU a NumPy sum over the
+        array's own memory (30 us at 59k entries, against 150 us for wp.utils.array_sum);
+        on a GPU a device sum and a 4-byte copy."""
+        if self.device == "cpu":
+            return float(values.numpy()[: self.n].sum(dtype=np.float64)) / self.n
         wp.utils.array_sum(values[: self.n], out=self.sum_out)
         return float(self.sum_out.numpy()[0]) / self.n
 
