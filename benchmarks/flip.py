@@ -4,7 +4,9 @@ Setup (mantaflow's flip example): unit-cube domain, liquid block x in [0, 0.25],
 y in [0, 0.5], full depth, 8 particles per cell, CFL 1.5 cells per step, FLIP ratio
 0.97, pressure tolerance 1e-3, 30 fps, 2 s, at 64^3 and 128^3. Reports wall time per
 simulated second, time per phase, CG iterations per step with the multigrid and the
-Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numbers.
+Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numbers,
+and the same dam break in embrun's DFSPH at matching detail (particle radius = cell
+size / 2) with the ratio of the two solvers' wall times per simulated second.
 
     uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
     uv run python benchmarks/flip.py --res 64 --end 0.5
@@ -31,19 +33,26 @@ MANTAFLOW = {
 FPS = 30.0
 
 
-def scene(res: int, preconditioner: str):
+def scene(res: int, preconditioner: str = "multigrid", solver: str = "flip"):
+    """The dam break at res^3 cells; solver "dfsph": the same liquid at matching detail,
+    particle radius = cell size / 2 (its default tolerances, CFL and kernel)."""
+    if solver == "dfsph":
+        cfg = {"type": "dfsph", "particle_radius": 0.5 / res, "max_dt": 1.0 / FPS}
+    else:
+        cfg = {"type": "flip", "resolution": res, "transfer": "blend", "flip_ratio": 0.97,
+               "particles_per_cell": 8, "cfl": 1.5, "pressure_tolerance": 1e-3,
+               "preconditioner": preconditioner, "max_dt": 1.0 / FPS}
     return scene_from_dict({
         "domain": {"min": [0, 0, 0], "max": [1, 1, 1]},
         "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.25, 0.5, 1.0]}],
-        "solver": {"type": "flip", "resolution": res, "transfer": "blend", "flip_ratio": 0.97,
-                   "particles_per_cell": 8, "cfl": 1.5, "pressure_tolerance": 1e-3,
-                   "preconditioner": preconditioner, "max_dt": 1.0 / FPS},
+        "solver": cfg,
         "output": {"fps": FPS},
     }, check_geometry=False)
 
 
-def run(res: int, end: float, preconditioner: str, device: str) -> dict:
-    s = make_solver(scene(res, preconditioner), device)
+def timed_run(s, end: float) -> tuple[float, int, list[float], float]:
+    """Step solver s to ``end`` with frame-aligned CFL steps, as the driver does (output
+    left out); returns simulated time, steps, pressure iterations per step, wall seconds."""
     s.step(1e-4)  # compile and warm up outside the timing
     s.timer.reset()
     t, steps, iters = 0.0, 0, []
@@ -56,7 +65,20 @@ def run(res: int, end: float, preconditioner: str, device: str) -> dict:
         t += dt
         steps += 1
         iters.append(s.step_stats["pressure_iterations"])
-    wall = time.perf_counter() - t0
+    return t, steps, iters, time.perf_counter() - t0
+
+
+def run_dfsph(res: int, end: float, device: str) -> dict:
+    s = make_solver(scene(res, solver="dfsph"), device)
+    t, steps, iters, wall = timed_run(s, end)
+    return {"particle_radius": 0.5 / res, "particles": s.num_particles(), "simulated_s": t, "steps": steps,
+            "s_per_step": wall / steps, "wall_per_sim_s": wall / t,
+            "mean_pressure_iterations": sum(iters) / len(iters), "phase_s": dict(s.timer.totals)}
+
+
+def run(res: int, end: float, preconditioner: str, device: str) -> dict:
+    s = make_solver(scene(res, preconditioner), device)
+    t, steps, iters, wall = timed_run(s, end)
     cells = res**3
     return {
         "resolution": res, "preconditioner": preconditioner, "particles": s.num_particles(),
@@ -75,6 +97,9 @@ def main() -> None:
     ap.add_argument("--end", type=float, default=2.0)
     ap.add_argument("--ends", type=float, nargs="*", default=None,
                     help="simulated seconds per resolution, one per --res (default: --end for all)")
+    ap.add_argument("--dfsph-ends", type=float, nargs="*", default=None,
+                    help="simulated seconds of the DFSPH run at matching detail, one per --res "
+                         "(default: as FLIP up to 64^3, at most 0.1 s above; 0 skips it)")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args()
     device = backend.resolve_device(args.device)
@@ -82,11 +107,19 @@ def main() -> None:
     ends = [end] * len(resolutions) if args.quick or args.ends is None else args.ends
     if len(ends) != len(resolutions):
         ap.error(f"--ends: give one time per resolution ({len(resolutions)}), got {len(ends)}")
+    dfsph_ends = args.dfsph_ends or [e if r <= 64 else min(e, 0.1) for r, e in zip(resolutions, ends, strict=True)]
+    if len(dfsph_ends) != len(resolutions):
+        ap.error(f"--dfsph-ends: give one time per resolution ({len(resolutions)}), got {len(dfsph_ends)}")
     results = []
-    for res, end in zip(resolutions, ends, strict=True):
+    for res, end, dfsph_end in zip(resolutions, ends, dfsph_ends, strict=True):
         mg = run(res, end, "multigrid", device)
         jac = run(res, min(end, 0.2), "jacobi", device)
         entry = {"multigrid": mg, "jacobi": jac}
+        if dfsph_end > 0:
+            sph = run_dfsph(res, dfsph_end, device)
+            entry["dfsph_matching_detail"] = sph
+            # over different simulated spans (the start of a dam break is cheaper) when the ends differ
+            entry["flip_over_dfsph_wall_per_sim_s"] = mg["wall_per_sim_s"] / sph["wall_per_sim_s"]
         ref = MANTAFLOW.get(res)
         if ref:
             entry["mantaflow"] = ref
