@@ -1,24 +1,40 @@
 """Warp device choice and the CPU multi-core launch helper.
 
 Warp runs one CPU launch on one thread. Gather-style kernels (each thread writes
-only its own outputs) can be split into per-core chunks launched from Python
-threads, because Warp releases the GIL during a CPU launch. Kernels that use
-atomics must never be split: CPU atomics are not atomic across threads.
+only its own outputs) can be split into chunks launched from Python threads,
+because Warp releases the GIL during a CPU launch. Kernels that use atomics must
+never be split: CPU atomics are not atomic across threads.
 
 Convention for splittable kernels: the first parameter is ``start: int`` and the
 thread index is ``i = wp.tid() + start``. Use :func:`launch_gather` to launch them.
+
+How a split launch is kept cheap (measured on 2 cores: a Future hand-off costs 77 us,
+a wp.launch of a 16-argument kernel 25 us, 22 us of it packing the arguments):
+  * the arguments are packed once (``wp.launch(..., record_cmd=True)``); each chunk is
+    a copy of that Launch with its own ``start`` and size;
+  * persistent worker threads are woken with plain locks, not Futures;
+  * the calling thread and the workers take chunks from one shared list: a worker that
+    wakes late (or whose core is busy) finds the work done, and the caller waits only
+    for a chunk a worker has started;
+  * whether to split at all is measured per kernel and size (log2 bucket): the first
+    launches of a key alternate single and split runs, then the faster way is kept
+    (:class:`_Tuner`). Outputs are bitwise the same either way, since the threads of a
+    gather kernel only write their own outputs.
 """
 
 from __future__ import annotations
 
+import copy
+import itertools
 import os
-from concurrent.futures import ThreadPoolExecutor
+import threading
+import time
+from collections import deque
 from typing import Any
 
 import warp as wp
 
 _VALID_DEVICES = ("auto", "cpu", "cuda")
-_pool: ThreadPoolExecutor | None = None
 _num_threads: int | None = None
 
 
@@ -50,7 +66,7 @@ def resolve_device(name: str = "auto") -> str:
 
 
 def cpu_threads() -> int:
-    """Number of CPU chunks for gather launches (EMBRUN_THREADS or all cores)."""
+    """Number of CPU threads for gather launches (EMBRUN_THREADS or all cores)."""
     global _num_threads
     if _num_threads is None:
         env = os.environ.get("EMBRUN_THREADS")
@@ -59,53 +75,222 @@ def cpu_threads() -> int:
 
 
 def set_cpu_threads(n: int) -> None:
-    """Set the number of CPU chunks used by :func:`launch_gather`."""
-    global _num_threads, _pool
+    """Set the number of CPU threads used by :func:`launch_gather`."""
+    global _num_threads, _workers
     _num_threads = max(1, int(n))
-    if _pool is not None:
-        _pool.shutdown(wait=True)
-        _pool = None
+    if _workers is not None:
+        _workers.shutdown()
+        _workers = None
+    _tuner.reset()
 
 
-def _get_pool() -> ThreadPoolExecutor:
-    global _pool
-    if _pool is None:
-        _pool = ThreadPoolExecutor(max_workers=cpu_threads(), thread_name_prefix="embrun-cpu")
-    return _pool
+class _Job:
+    """One split launch: chunk starts taken from one list by every thread. Each thread
+    runs its chunks through its own copy of the recorded Launch, setting ``start`` (and
+    the size of a short last chunk) before each."""
+
+    __slots__ = ("base", "n", "size", "starts", "count", "tickets", "done", "error")
+
+    def __init__(self, base: Any, n: int, size: int) -> None:
+        self.base, self.n, self.size = base, n, size
+        self.starts = list(range(0, n, size))[::-1]  # taken from the end: chunk 0 first
+        self.count = len(self.starts)
+        self.tickets = itertools.count(1)  # next() is atomic: exactly one thread draws count
+        self.done = threading.Lock()
+        self.done.acquire()
+        self.error: BaseException | None = None
+
+    def own_launch(self) -> Any:
+        """A copy of the recorded launch with its own packed ``start`` and bounds."""
+        launch = copy.copy(self.base)
+        launch.params = list(self.base.params)
+        launch.fwd_args = list(self.base.fwd_args)
+        launch.set_param_at_index(0, 0)
+        return launch
+
+    def work(self, launch: Any) -> bool:
+        """Run chunks until none is left; True if this thread completed the last one."""
+        last, dim = False, None
+        while True:
+            try:
+                start = self.starts.pop()
+            except IndexError:
+                return last
+            try:
+                if dim != min(self.size, self.n - start):
+                    dim = min(self.size, self.n - start)
+                    launch.set_dim(dim)
+                launch.set_param_at_index_from_ctype(0, start)  # in place: this thread's own
+                launch.launch()
+            except BaseException as e:  # re-raised by the calling thread
+                self.error = e
+            last = next(self.tickets) == self.count
 
 
-# Below this many threads a split costs more than it gains.
-_MIN_CHUNK = 2048
-_launched: set = set()
+class _Workers:
+    """Persistent worker threads, each woken by its own lock (released = a wake token)."""
+
+    def __init__(self, count: int) -> None:
+        self.job: _Job | None = None
+        self.stopping = False
+        self.wake = [threading.Lock() for _ in range(count)]
+        for lock in self.wake:
+            lock.acquire()
+        self.threads = [
+            threading.Thread(target=self._loop, args=(lock,), name=f"embrun-cpu-{k}", daemon=True)
+            for k, lock in enumerate(self.wake)
+        ]
+        for t in self.threads:
+            t.start()
+
+    def _loop(self, wake: threading.Lock) -> None:
+        while True:
+            wake.acquire()
+            if self.stopping:
+                return
+            job = self.job  # the current job (maybe a later one than woke us), or None
+            if job is not None and job.starts and job.work(job.own_launch()):
+                job.done.release()
+
+    def _wake_all(self) -> None:
+        # only the calling thread releases the wake locks, so check-then-release is safe
+        for lock in self.wake:
+            if lock.locked():
+                lock.release()
+
+    def run(self, job: _Job) -> None:
+        self.job = job
+        self._wake_all()
+        # the caller runs its chunks through the recorded launch itself
+        if not job.work(job.base):  # a worker is running the last chunk
+            job.done.acquire()
+        self.job = None
+        if job.error is not None:
+            raise job.error
+
+    def shutdown(self) -> None:
+        self.stopping = True
+        self._wake_all()
+        for t in self.threads:
+            t.join()
 
 
-def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+_workers: _Workers | None = None
+#: held while the workers run a split launch (they serve one caller at a time)
+_splitting = threading.Lock()
+
+
+def _get_workers() -> _Workers:
+    global _workers
+    if _workers is None:
+        _workers = _Workers(cpu_threads() - 1)
+    return _workers
+
+
+#: chunks per thread: small enough that the threads finish together when one starts late
+CHUNKS_PER_THREAD = 4
+#: fewest threads in a chunk
+MIN_CHUNK = 256
+
+
+def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+    """The arguments packed once (a recorded launch), then the chunks on all threads."""
+    base = wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device, record_cmd=True)
+    if base is None:  # nothing to run (wp.launch would run nothing)
+        return
+    chunks = max(1, min(cpu_threads() * CHUNKS_PER_THREAD, n // MIN_CHUNK))
+    if chunks == 1 or not _splitting.acquire(blocking=False):  # or another thread splits now
+        base.launch()
+        return
+    try:
+        _get_workers().run(_Job(base, n, (n + chunks - 1) // chunks))
+    finally:
+        _splitting.release()
+
+
+def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+    wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
+
+
+class _Choice:
+    """Recent timings (seconds per thread) of one key, single and split, and the choice."""
+
+    __slots__ = ("single", "split", "use_split", "budget")
+
+    def __init__(self, samples: int) -> None:
+        self.single: deque[float] = deque(maxlen=samples)
+        self.split: deque[float] = deque(maxlen=samples)
+        self.use_split = False
+        #: seconds of launches the chosen way before the next one the other way
+        self.budget = 0.0
+
+
+class _Tuner:
+    """Split or not, per key (kernel, log2 size, and the argument types of a generic kernel).
+
+    The first launch of a key runs single and untimed (it may compile the module or
+    build the overload). The next ones alternate split and single until each way has
+    SAMPLES timings; from then on the way with the lower least time per thread over its
+    last SAMPLES runs is used. One launch runs the other way whenever the chosen way
+    has run EXPLORE times the time that exploring loses (the difference of the two), so
+    that a choice made while the cores were busy with other work is revisited at a cost
+    of at most 1 / EXPLORE of the time.
+    """
+
+    SAMPLES = 3
+    EXPLORE = 50
+
+    def __init__(self) -> None:
+        self.choices: dict[tuple, _Choice] = {}
+
+    def reset(self) -> None:
+        self.choices.clear()
+
+    def launch(self, kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+        key = (kernel, n.bit_length())
+        if kernel.is_generic:
+            key += tuple(getattr(a, "dtype", type(a)) for a in inputs)
+        c = self.choices.get(key)
+        if c is None:
+            self.choices[key] = _Choice(self.SAMPLES)
+            _launch_single(kernel, n, inputs, device)
+            return
+        warm = len(c.single) == len(c.split) == self.SAMPLES
+        explore = warm and c.budget <= 0.0
+        use_split = c.use_split != explore if warm else len(c.split) <= len(c.single)
+        t0 = time.perf_counter()
+        (_launch_split if use_split else _launch_single)(kernel, n, inputs, device)
+        dt = time.perf_counter() - t0
+        (c.split if use_split else c.single).append(dt / n)
+        if not warm or explore:
+            if len(c.single) == len(c.split) == self.SAMPLES:
+                best_split, best_single = min(c.split), min(c.single)
+                c.use_split = best_split < best_single
+                c.budget = self.EXPLORE * abs(best_split - best_single) * n
+        else:
+            c.budget -= dt
+            c.use_split = min(c.split) < min(c.single)
+
+
+_tuner = _Tuner()
+
+
+def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str, split: bool | None = None) -> None:
     """Launch a gather kernel (first parameter ``start: int``) over ``n`` threads.
 
-    On CUDA this is one launch. On the CPU the range is cut into one chunk per
-    core and the chunks run concurrently. Only for kernels without atomics.
+    On CUDA this is one launch. On the CPU with several threads the range is split
+    into chunks that run concurrently, where that was measured to be faster for this
+    kernel and size (``split`` forces one way). Only for kernels without atomics.
     """
     if n <= 0:
         return
-    threads = cpu_threads() if device == "cpu" else 1
-    if threads == 1 or n < 2 * _MIN_CHUNK:
-        wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
+    if device != "cpu" or cpu_threads() == 1 or split is False:
+        _launch_single(kernel, n, inputs, device)
         return
-    chunk = (n + threads - 1) // threads
-    starts = list(range(0, n, chunk))
-
-    def run(start: int) -> None:
-        wp.launch(kernel, dim=min(chunk, n - start), inputs=[start, *inputs], device=device)
-
-    # The first launch of a kernel with given argument types may build an overload and
-    # compile its module; run that one alone so concurrent chunks never race to do it.
-    key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in inputs))
-    if key not in _launched:
-        run(starts.pop(0))
-        _launched.add(key)
-    # the calling thread takes the first chunk itself: one hand-off fewer per launch
-    pending = [_get_pool().submit(run, st) for st in starts[1:]]
-    if starts:
-        run(starts[0])
-    for f in pending:
-        f.result()
+    if split:
+        _launch_split(kernel, n, inputs, device)
+        return
+    if n < 2 * MIN_CHUNK:
+        _launch_single(kernel, n, inputs, device)
+        return
+    _tuner.launch(kernel, n, inputs, device)

@@ -34,6 +34,7 @@ cells around a point with :func:`neighbour_row_range`::
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -252,8 +253,13 @@ class CellGrid:
         self.keys = self.values = self.cell_of = self.order = self.counts = None
         self._scratch.clear()
 
-    def reorder(self, *arrays: wp.array) -> None:
-        """Permute each array (first ``n`` entries) in place into sorted order."""
+    def reorder(self, *arrays: wp.array, into: Sequence[wp.array] | None = None) -> None:
+        """Permute each array (first ``n`` entries) in place into sorted order, or, with
+        ``into`` (one array per array), into those, the sources left as they were."""
+        if into is not None:
+            for a, out in zip(arrays, into, strict=True):
+                launch_gather(_gather, self.n, [self.order, a, out], self.device)
+            return
         for a in arrays:
             key = (a.dtype, a.shape[0])
             tmp = self._scratch.get(key)

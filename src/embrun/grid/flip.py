@@ -258,10 +258,13 @@ class FLIPLiquid(Solver):
         liquid level set in one pass, and the cell flags."""
         p, g = self.particles, self.grid
         self.cells.build(p.x, p.n)
+        # sorted into the back buffers, which then become the front (no copy back)
+        b = p.back
         if self.mode == transfer.MODE_APIC:
-            self.cells.reorder(p.x, p.v, p.c, p.id)
-        else:  # the affine matrices are unused (zero) outside APIC
-            self.cells.reorder(p.x, p.v, p.id)
+            self.cells.reorder(p.x, p.v, p.c, p.id, into=(b.x, b.v, b.c, b.id))
+        else:  # the affine matrices are unused (zero in both buffers) outside APIC
+            self.cells.reorder(p.x, p.v, p.id, into=(b.x, b.v, b.id))
+        p.swap(p.n)
         band = self.band.build(self.cells)
         # off the band the grid is empty: zero velocities, no valid faces, no liquid
         self.p2g.run(band, p.x, p.v, p.c, self.cells, self.mode == transfer.MODE_APIC,

@@ -11,7 +11,10 @@ the ghost pressure is P_j = P_i (1 - 1/theta), so the term becomes P_i / theta
 (second-order accurate surface position). Coarse multigrid levels use theta = 1.
 
 Solve: conjugate gradients with a geometric multigrid V-cycle preconditioner
-(damped Jacobi smoother, trilinear prolongation P and restriction R = P^T / 2;
+(red-black Gauss-Seidel smoother: red then black cells before the coarse-grid
+correction, black then red after it, so that the V-cycle is a symmetric operator as CG
+needs; damped Jacobi sweeps on the coarsest level; trilinear prolongation P and
+restriction R = P^T / 2;
 a coarse cell is air if any child is air, else fluid if any child is fluid, else
 solid), or a Jacobi preconditioner. Stops at ||r||_2 <= tol ||b||_2. All scalars
 stay on the device; the only host read per iteration is the convergence check.
@@ -46,10 +49,12 @@ from embrun.grid.reduce import Reducer
 
 #: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN)
 THETA_MIN = wp.constant(0.01)
-#: damped Jacobi weight of the multigrid smoother
+#: red-black Gauss-Seidel sweeps (a red and a black half-sweep each) before and after the
+#: coarse-grid correction (measured at 64^3 against 4 damped Jacobi sweeps: see
+#: benchmarks/flip.py)
+SMOOTH_SWEEPS = 2
+#: damped Jacobi weight and sweeps (even) on the coarsest level
 SMOOTH_OMEGA = 0.8
-SMOOTH_SWEEPS = 4
-#: Jacobi sweeps on the coarsest level (even)
 COARSEST_SWEEPS = 48
 #: stop coarsening at this many cells along the longest axis
 COARSEST_DIM = 16
@@ -173,8 +178,17 @@ def jacobi_update(
     return x[t] + omega * (b[t] - (dg * x[t] - stencil_sum(x, nbr, strides, t))) / dg
 
 
+@wp.func
+def gauss_seidel_update(
+    x: wp.array(dtype=float), b: wp.array(dtype=float), diag: wp.array(dtype=float),
+    nbr: wp.array(dtype=wp.int32), strides: wp.vec3i, t: int
+) -> float:
+    """Gauss-Seidel x_t = (b_t + sum of x over the fluid neighbours) / D_t."""
+    return (b[t] + stencil_sum(x, nbr, strides, t)) / diag[t]
+
+
 @wp.kernel
-def _jacobi(
+def _gauss_seidel(
     start: int,
     ids: wp.array(dtype=wp.int32),
     x: wp.array(dtype=float),
@@ -182,26 +196,47 @@ def _jacobi(
     diag: wp.array(dtype=float),
     nbr: wp.array(dtype=wp.int32),
     strides: wp.vec3i,
-    omega: float,
-    out: wp.array(dtype=float),
 ):
-    """One damped Jacobi sweep on the unknowns."""
+    """A Gauss-Seidel half-sweep in place over the cells of one colour: their neighbours
+    are all of the other colour, so every thread reads only values no thread writes."""
     t = ids[wp.tid() + start]
-    out[t] = jacobi_update(x, b, diag, nbr, strides, omega, t)
+    x[t] = gauss_seidel_update(x, b, diag, nbr, strides, t)
 
 
 @wp.kernel
-def _jacobi_from_zero(
+def _gauss_seidel_from_zero(
+    start: int, ids: wp.array(dtype=wp.int32), b: wp.array(dtype=float), diag: wp.array(dtype=float),
+    x: wp.array(dtype=float)
+):
+    """The first (red) half-sweep from x = 0: x_t = b_t / D_t."""
+    t = ids[wp.tid() + start]
+    x[t] = b[t] / diag[t]
+
+
+@wp.kernel
+def _red_mask(start: int, ids: wp.array(dtype=wp.int32), dims: wp.vec3i, red: wp.array(dtype=wp.int32)):
+    """red = 1 on the unknowns with an even i + j + k."""
+    k = wp.tid() + start
+    c = unflat(ids[k], dims)
+    red[k] = 1 - (c[0] + c[1] + c[2]) % 2
+
+
+@wp.kernel
+def _partition_colours(
     start: int,
     ids: wp.array(dtype=wp.int32),
-    b: wp.array(dtype=float),
-    diag: wp.array(dtype=float),
-    omega: float,
-    out: wp.array(dtype=float),
+    red: wp.array(dtype=wp.int32),
+    scan: wp.array(dtype=wp.int32),
+    num_red: int,
+    out: wp.array(dtype=wp.int32),
 ):
-    """The first sweep from x = 0: omega D^-1 b."""
-    t = ids[wp.tid() + start]
-    out[t] = omega * b[t] / diag[t]
+    """The unknowns ordered red first, then black, each colour in increasing order (scan:
+    the inclusive scan of red)."""
+    k = wp.tid() + start
+    if red[k] != 0:
+        out[scan[k] - 1] = ids[k]
+    else:
+        out[num_red + k - scan[k]] = ids[k]
 
 
 @wp.kernel
@@ -498,8 +533,24 @@ class _Level:
         self.b = z(self.n, dtype=float, device=device)
         self.r = z(self.n, dtype=float, device=device)
         self.mask = z(self.n, dtype=wp.int32, device=device)
+        self.tmp_ids = z(self.n, dtype=wp.int32, device=device)
         #: the unknowns: cells with diag > 0
         self.active = ActiveList(self.n, device)
+        #: the unknowns red first, then black (the smoother's colours; views in ``colours``)
+        self.coloured = z(self.n, dtype=wp.int32, device=device)
+        #: (red, black) cell lists, views of ``coloured``
+        self.colours: tuple[wp.array, wp.array] = (self.coloured[:0], self.coloured[:0])
+
+    def colour(self) -> None:
+        """Order the unknowns by colour into :attr:`coloured` (after ``active`` is built)."""
+        ids, count, dev = self.active.indices, self.active.count, self.active.device
+        num_red = 0
+        if count > 0:
+            launch_gather(_red_mask, count, [ids, self.vdims, self.mask], dev)
+            wp.utils.array_scan(self.mask[:count], self.tmp_ids[:count], inclusive=True)
+            num_red = int(self.tmp_ids[count - 1 : count].numpy()[0])
+            launch_gather(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev)
+        self.colours = (self.coloured[:num_red], self.coloured[num_red:count])
 
     def clear(self) -> None:
         """Zero the vectors, so that entries off the unknowns read as zero."""
@@ -557,6 +608,8 @@ class PressureSolver:
         for lv in self.levels:
             lv.active.build(lv.mask, lv.n)
             lv.clear()
+        for lv in self.levels[:-1]:  # the coarsest level is smoothed by Jacobi
+            lv.colour()
 
     def _launch(self, kernel, lv: _Level, inputs: list) -> None:
         """Launch a kernel over the unknowns of one level."""
@@ -567,13 +620,24 @@ class PressureSolver:
         self._launch(_apply, lv, [x, lv.diag, lv.nbr, lv.strides, out])
 
     # -- preconditioners -------------------------------------------------------
-    def _smooth(self, lv: _Level, b: wp.array, sweeps: int, from_zero: bool = False) -> None:
+    def _half_sweep(self, lv: _Level, b: wp.array, red: bool, from_zero: bool = False) -> None:
+        ids = lv.colours[0 if red else 1]
+        count = len(ids)
+        if from_zero:
+            launch_gather(_gauss_seidel_from_zero, count, [ids, b, lv.diag, lv.x], self.device)
+        else:
+            launch_gather(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device)
+
+    def _smooth(self, lv: _Level, b: wp.array, sweeps: int, pre: bool) -> None:
+        """Red-black Gauss-Seidel: red then black before the coarse correction (from x = 0),
+        black then red after it (the adjoint: the V-cycle stays symmetric)."""
         for k in range(sweeps):
-            if k == 0 and from_zero:
-                self._launch(_jacobi_from_zero, lv, [b, lv.diag, SMOOTH_OMEGA, lv.tmp])
+            if pre:
+                self._half_sweep(lv, b, red=True, from_zero=k == 0)
+                self._half_sweep(lv, b, red=False)
             else:
-                self._launch(_jacobi, lv, [lv.x, b, lv.diag, lv.nbr, lv.strides, SMOOTH_OMEGA, lv.tmp])
-            lv.x, lv.tmp = lv.tmp, lv.x
+                self._half_sweep(lv, b, red=False)
+                self._half_sweep(lv, b, red=True)
 
     def _vcycle(self, k: int, b: wp.array) -> None:
         lv = self.levels[k]
@@ -582,13 +646,13 @@ class PressureSolver:
                       COARSEST_SWEEPS, lv.tmp]
             wp.launch(_jacobi_sweeps, dim=1, inputs=inputs, device=self.device)
             return
-        self._smooth(lv, b, SMOOTH_SWEEPS, from_zero=True)
+        self._smooth(lv, b, SMOOTH_SWEEPS, pre=True)
         coarse = self.levels[k + 1]
         self._launch(_residual, lv, [lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r])
         self._launch(_restrict, coarse, [lv.r, lv.vdims, coarse.vdims, coarse.b])
         self._vcycle(k + 1, coarse.b)
         self._launch(_prolong_add, lv, [coarse.x, coarse.vdims, lv.vdims, lv.x])
-        self._smooth(lv, b, SMOOTH_SWEEPS)
+        self._smooth(lv, b, SMOOTH_SWEEPS, pre=False)
 
     def _precondition(self, r: wp.array) -> wp.array:
         lv = self.levels[0]

@@ -1,0 +1,122 @@
+"""launch_gather contracts: a split launch runs every thread exactly once and gives
+bitwise the outputs of one launch, whatever the thread count, chunking or tuner choice."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import warp as wp
+
+from embrun import backend
+
+backend.init()
+
+
+@wp.kernel
+def _visit(start: int, visits: wp.array(dtype=wp.int32), tid: wp.array(dtype=wp.int32)):
+    i = wp.tid() + start
+    visits[i] = visits[i] + 1  # a gather kernel: each thread writes only its own entry
+    tid[i] = i
+
+
+@wp.kernel
+def _wave(start: int, x: wp.array(dtype=float), scale: float, y: wp.array(dtype=wp.vec3)):
+    i = wp.tid() + start
+    s = x[i] * scale
+    y[i] = wp.vec3(wp.sin(s), wp.exp(-s * s), float(i) / (1.0 + s * s))
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    threads = backend.cpu_threads()
+    yield
+    backend.set_cpu_threads(threads)
+
+
+def _visits(n: int, split: bool | None) -> tuple[np.ndarray, np.ndarray]:
+    visits = wp.zeros(n, dtype=wp.int32, device="cpu")
+    tid = wp.full(n, -1, dtype=wp.int32, device="cpu")
+    backend.launch_gather(_visit, n, [visits, tid], "cpu", split=split)
+    return visits.numpy(), tid.numpy()
+
+
+def _wave_out(x: wp.array, split: bool | None) -> np.ndarray:
+    y = wp.zeros(len(x), dtype=wp.vec3, device="cpu")
+    backend.launch_gather(_wave, len(x), [x, 0.37, y], "cpu", split=split)
+    return y.numpy()
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+@pytest.mark.parametrize("n", [1, 2, 7, 255, 256, 257, 1000, 4097, 65537])
+def test_split_runs_every_thread_once(monkeypatch, threads, n):
+    """Small chunks (MIN_CHUNK 4) so that tiny and odd ranges are cut into many chunks,
+    the last one short: each index is visited once and sees its own tid."""
+    backend.set_cpu_threads(threads)
+    monkeypatch.setattr(backend, "MIN_CHUNK", 4)
+    visits, tid = _visits(n, split=True)
+    np.testing.assert_array_equal(visits, np.ones(n, dtype=np.int32))
+    np.testing.assert_array_equal(tid, np.arange(n, dtype=np.int32))
+
+
+def test_range_smaller_than_a_chunk_is_one_launch():
+    visits, tid = _visits(backend.MIN_CHUNK - 1, split=True)
+    assert visits.min() == visits.max() == 1
+    np.testing.assert_array_equal(tid, np.arange(backend.MIN_CHUNK - 1))
+
+
+def test_split_single_and_tuned_are_bitwise_equal():
+    """The tuner's first launches alternate both ways, later ones take the chosen way or
+    explore the other: every output equals the single launch's."""
+    backend.set_cpu_threads(2)
+    n = 50_001
+    x = wp.array(np.linspace(-3.0, 3.0, n, dtype=np.float32), device="cpu")
+    reference = _wave_out(x, split=False)
+    assert np.array_equal(_wave_out(x, split=True), reference)
+    for _ in range(40):
+        assert np.array_equal(_wave_out(x, split=None), reference)
+
+
+def test_one_thread_never_splits(monkeypatch):
+    backend.set_cpu_threads(1)
+
+    def no_split(*args):
+        raise AssertionError("a split launch with one CPU thread")
+
+    monkeypatch.setattr(backend, "_launch_split", no_split)
+    for split in (True, None):
+        visits, tid = _visits(10_000, split=split)
+        assert visits.min() == visits.max() == 1
+        np.testing.assert_array_equal(tid, np.arange(10_000))
+
+
+def test_first_launch_of_a_key_runs_single(monkeypatch):
+    """The first launch of a kernel and size may compile: it must not run in chunks."""
+    backend.set_cpu_threads(2)  # also resets the tuner
+    calls = []
+    monkeypatch.setattr(backend, "_launch_split", lambda *a: calls.append("split"))
+    visits, _ = _visits(100_000, split=None)
+    assert calls == [] and visits.min() == visits.max() == 1
+
+
+def test_concurrent_callers_get_correct_outputs():
+    """Two Python threads launching at once: one of them runs its launch unsplit."""
+    backend.set_cpu_threads(2)
+    errors = []
+
+    def caller():
+        try:
+            for _ in range(20):
+                visits, tid = _visits(20_000, split=True)
+                assert visits.min() == visits.max() == 1
+                assert np.array_equal(tid, np.arange(20_000))
+        except BaseException as e:  # reported by the main thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=caller) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
