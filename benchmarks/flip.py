@@ -35,9 +35,9 @@ FPS = 30.0
 
 def scene(res: int, preconditioner: str = "multigrid", solver: str = "flip"):
     """The dam break at res^3 cells; solver "dfsph": the same liquid at matching detail,
-    particle radius = cell size / 2 (its default tolerances, CFL and kernel)."""
+    particle radius = cell size / 2 (its default tolerances, CFL, kernel and max dt)."""
     if solver == "dfsph":
-        cfg = {"type": "dfsph", "particle_radius": 0.5 / res, "max_dt": 1.0 / FPS}
+        cfg = {"type": "dfsph", "particle_radius": 0.5 / res}
     else:
         cfg = {"type": "flip", "resolution": res, "transfer": "blend", "flip_ratio": 0.97,
                "particles_per_cell": 8, "cfl": 1.5, "pressure_tolerance": 1e-3,

@@ -1,7 +1,7 @@
 """The part shared by the SPH solvers: particles from the scene, neighbour search,
 density, non-pressure forces, integration, time step and state I/O.
 
-Particles are stored in cell (Z-order) order and re-sorted every step. Each has a
+Particles are stored in cell (row) order and re-sorted every step. Each has a
 stable int32 ``id`` (its index in the initial sampling); :meth:`SPHSolverBase.state`
 reports rows ordered by id, :meth:`checkpoint` the internal order (bitwise resume).
 Every particle carries its own mass (uniform for a pure fluid; a hybrid solver can
