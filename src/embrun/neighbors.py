@@ -23,13 +23,16 @@ candidate neighbours took 13.9 ms in row order against 22.2 ms over 27 Z-ordered
 particle k of those arrays is the one in sorted slot k.
 
 In kernels, take a :class:`GridInfo` (``CellGrid.info``) and loop over the 9 rows of
-cells around a point with :func:`neighbour_row_range`::
+cells that a ball of radius H (at most the cell size) around a point x can reach with
+:func:`support_row_range`::
 
     c = cell_coord(x, grid)
     for row in range(9):
-        slots = neighbour_row_range(c, row, grid)
-        for k in range(slots[0], slots[1]):
+        slots = support_row_range(x, c, row, grid, H)
+        k = slots[0]
+        while k < slots[1]:
             ...
+            k += 1
 """
 
 from __future__ import annotations
@@ -90,21 +93,6 @@ def cell_index(c: wp.vec3i, grid: GridInfo) -> int:
 
 
 @wp.func
-def neighbour_row_range(c: wp.vec3i, row: int, grid: GridInfo) -> wp.vec2i:
-    """Sorted-slot range [start, end) of the row-th (0..8) row of three cells (ix-1..ix+1,
-    clamped to the grid) of the 3x3x3 block around cell c; empty outside the grid."""
-    y = c[1] + row % 3 - 1
-    z = c[2] + row // 3 - 1
-    r = wp.vec2i(0, 0)
-    if y >= 0 and z >= 0 and y < grid.dims[1] and z < grid.dims[2]:
-        x0 = wp.max(c[0] - 1, 0)
-        x1 = wp.min(c[0] + 1, grid.dims[0] - 1)
-        r = wp.vec2i(grid.cell_start[cell_index(wp.vec3i(x0, y, z), grid)],
-                     grid.cell_end[cell_index(wp.vec3i(x1, y, z), grid)])
-    return r
-
-
-@wp.func
 def _gap(f: float, side: int) -> float:
     """Distance, in cells, from a point at fraction f of its cell to the neighbour cell on
     ``side`` (-1, 0, +1) along one axis (0 for its own cell)."""
@@ -118,10 +106,12 @@ def _gap(f: float, side: int) -> float:
 
 @wp.func
 def support_row_range(p: wp.vec3, c: wp.vec3i, row: int, grid: GridInfo, radius: float) -> wp.vec2i:
-    """:func:`neighbour_row_range` trimmed to the cells that a ball of ``radius`` around p
-    (p in cell c, radius <= cell size) can reach: a row whose y/z gap exceeds the radius is
-    empty, and its first or last cell is dropped when the x gap to it does. On the SPH grid
-    (cells of one support) this skips about a quarter of the candidate cells."""
+    """Sorted-slot range [start, end) of the row-th (0..8) row of cells (y, z offsets of -1..1
+    around cell c, x from c - 1 to c + 1 clamped to the grid; empty outside the grid),
+    trimmed to the cells that a ball of ``radius`` around p (p in cell c, radius <= cell
+    size) can reach: a row whose y/z gap exceeds the radius is empty, and its first or last
+    cell is dropped when the x gap to it does. On the SPH grid (cells of one support) this
+    skips about a quarter of the candidate cells of the full 3 x 3 x 3 block."""
     cell = 1.0 / grid.inv_cell_size
     f = (p - grid.origin) * grid.inv_cell_size - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
     oy = row % 3 - 1

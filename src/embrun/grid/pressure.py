@@ -204,16 +204,6 @@ def _gauss_seidel(
 
 
 @wp.kernel
-def _gauss_seidel_from_zero(
-    start: int, ids: wp.array(dtype=wp.int32), b: wp.array(dtype=float), diag: wp.array(dtype=float),
-    x: wp.array(dtype=float)
-):
-    """The first (red) half-sweep from x = 0: x_t = b_t / D_t."""
-    t = ids[wp.tid() + start]
-    x[t] = b[t] / diag[t]
-
-
-@wp.kernel
 def _red_mask(start: int, ids: wp.array(dtype=wp.int32), dims: wp.vec3i, red: wp.array(dtype=wp.int32)):
     """red = 1 on the unknowns with an even i + j + k."""
     k = wp.tid() + start
@@ -267,10 +257,12 @@ def _jacobi_sweeps(
 
 
 @wp.kernel
-def _jacobi_precondition(
+def _diagonal_solve(
     start: int, ids: wp.array(dtype=wp.int32), r: wp.array(dtype=float), diag: wp.array(dtype=float),
     z: wp.array(dtype=float)
 ):
+    """z = D^-1 r on the unknowns ids: the Jacobi preconditioner, and a Gauss-Seidel
+    half-sweep from z = 0 (the smoother's first, red one)."""
     t = ids[wp.tid() + start]
     z[t] = r[t] / diag[t]
 
@@ -624,7 +616,7 @@ class PressureSolver:
         ids = lv.colours[0 if red else 1]
         count = len(ids)
         if from_zero:
-            launch_gather(_gauss_seidel_from_zero, count, [ids, b, lv.diag, lv.x], self.device)
+            launch_gather(_diagonal_solve, count, [ids, b, lv.diag, lv.x], self.device)
         else:
             launch_gather(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device)
 
@@ -659,7 +651,7 @@ class PressureSolver:
         if self.preconditioner == "multigrid":
             self._vcycle(0, r)
         else:
-            self._launch(_jacobi_precondition, lv, [r, lv.diag, lv.x])
+            self._launch(_diagonal_solve, lv, [r, lv.diag, lv.x])
         return lv.x
 
     # -- solve -----------------------------------------------------------------
