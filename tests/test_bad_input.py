@@ -56,6 +56,7 @@ CASES = {
     "unknown device": (json.dumps(GOOD), ".json", ("--device", "tpu"), "unknown device 'tpu'"),
     "bad override": (json.dumps(GOOD), ".json", ("--set", "solver.particle_radius"), "expected key=value"),
     "override wrong value": (json.dumps(GOOD), ".json", ("--set", "output.fps=-3"), "output.fps"),
+    "zero threads": (json.dumps(GOOD), ".json", ("--threads", "0"), "give 1 or more CPU threads"),
 }
 
 
@@ -114,3 +115,13 @@ def test_cuda_asked_for_without_a_gpu(tmp_path):
     result, out = run_cli(tmp_path, json.dumps(GOOD), extra=("--device", "cuda"))
     assert result.exit_code == 2 and "no CUDA device" in result.output
     assert not out.exists()
+
+
+def test_malformed_thread_count_in_the_environment(tmp_path, monkeypatch):
+    from embrun import backend
+
+    monkeypatch.setattr(backend, "_num_threads", None)
+    monkeypatch.setenv("EMBRUN_THREADS", "two")
+    result, out = run_cli(tmp_path, json.dumps(GOOD))
+    assert result.exit_code == 2 and "EMBRUN_THREADS='two'" in result.output
+    assert "Traceback" not in result.output and not out.exists()

@@ -70,7 +70,9 @@ def cpu_threads() -> int:
     global _num_threads
     if _num_threads is None:
         env = os.environ.get("EMBRUN_THREADS")
-        _num_threads = max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+        if env and not (env.strip().isdigit() and int(env) >= 1):
+            raise DeviceError(f"EMBRUN_THREADS={env!r}: give a whole number of CPU threads, 1 or more")
+        _num_threads = int(env) if env else max(1, os.cpu_count() or 1)
     return _num_threads
 
 

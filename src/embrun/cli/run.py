@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 from embrun import backend
-from embrun.cli.common import app, console, err_console, handles_bad_input
+from embrun.cli.common import UsageError, app, console, err_console, handles_bad_input
 from embrun.scene import json_schema, load_scene
 from embrun.simulation import BlowUpError, RunSummary, Simulation
 
@@ -21,8 +21,12 @@ EXIT_BLOWUP = 3
 
 def print_summary(summary: RunSummary) -> None:
     if summary.steps == 0:
-        console.print(f"{summary.output}: already complete (resumed at frame {summary.resumed_from_frame}); "
-                      "nothing to simulate — give a later --end-time to extend it")
+        if summary.resumed_from_frame is not None:
+            console.print(f"{summary.output}: already complete (resumed at frame {summary.resumed_from_frame}); "
+                          "nothing to simulate — give a later --end-time to extend it")
+        else:
+            console.print(f"{summary.output}: only the initial frame written — the end time comes before the "
+                          "next frame; give a later --end-time")
         return
     table = Table(title=f"{summary.solver} on {summary.device}: {summary.output}", show_header=True)
     table.add_column("phase")
@@ -64,7 +68,10 @@ def execute_run(
     progress: bool,
 ) -> RunSummary:
     if threads is not None:
+        if threads < 1:
+            raise UsageError(f"--threads {threads}: give 1 or more CPU threads")
         backend.set_cpu_threads(threads)
+    backend.cpu_threads()  # a malformed EMBRUN_THREADS is refused here, before anything is written
     scene = load_scene(scene_path, overrides) if scene_path is not None else None
     sim = Simulation(scene, output, device=device, end_time=end_time, resume=resume, force=force)
     try:
