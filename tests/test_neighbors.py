@@ -136,3 +136,21 @@ def test_fluid_lists_equal_brute_force_and_grow():
     np.testing.assert_allclose(rho.numpy(), rho_ref, rtol=1e-4)
     g = ms[None, :, None] * grad_numpy(xij.reshape(-1, 3), H, "cubic").reshape(n, n, 3) * near[..., None]
     np.testing.assert_allclose(lists.grad_sum.numpy(), g.sum(axis=1), rtol=1e-3, atol=1e-3 * np.abs(g.sum(1)).max())
+
+
+def test_cell_ranges_from_sorted_keys_cover_every_cell():
+    """cell_end is cell_start one entry on (one array): ranges tile 0..n in cell order, also
+    with empty cells at both ends, points outside the grid, and no particle at all."""
+    rng = np.random.default_rng(7)
+    n = 500
+    pts = rng.uniform(0.3, 1.2, size=(n, 3)).astype(np.float32)  # low cells empty, some outside
+    grid = CellGrid((0, 0, 0), (1, 1, 1), 0.1, n, "cpu")
+    grid.build(wp.array(pts, dtype=wp.vec3), n)
+    s, e = grid.cell_start.numpy(), grid.cell_end.numpy()
+    assert s[0] == 0 and e[-1] == n
+    np.testing.assert_array_equal(s[1:], e[:-1])
+    c = np.minimum((pts / 0.1).astype(int), np.array(grid.dims) - 1)
+    lin = c[:, 0] + grid.dims[0] * (c[:, 1] + grid.dims[1] * c[:, 2])
+    np.testing.assert_array_equal(e - s, np.bincount(lin, minlength=grid.num_cells))
+    grid.build(wp.array(pts, dtype=wp.vec3), 0)
+    assert not grid.cell_start.numpy().any() and not grid.cell_end.numpy().any()

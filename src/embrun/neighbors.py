@@ -13,11 +13,24 @@ deterministic), then fills
 - ``cell_start[c]`` / ``cell_end[c]``: the half-open range of sorted slots of the
   particles in cell ``c``, for every cell (an empty cell has start == end == the
   start of the next cell), so the three cells ``ix-1..ix+1`` of a row are the single
-  range ``cell_start[c(ix-1)] .. cell_end[c(ix+1)]``.
+  range ``cell_start[c(ix-1)] .. cell_end[c(ix+1)]``. In a dense grid cell c ends where
+  cell c + 1 starts, so both are views of one array of ``num_cells + 1`` starts
+  (``cell_end`` is ``cell_start`` one entry on), filled straight from the sorted keys:
+  no per-cell counts, no prefix sum, no atomics (4 bytes per cell instead of 12, and no
+  per-particle cell array: about 30 bytes less peak memory per fluid particle on the
+  dam break, the grid build as fast as before, 1.2 ms on one core at 59k particles).
 
 Row order rather than Z-order: the neighbour loop then reads 9 contiguous rows
 instead of 27 cells. Measured on the 59k-particle dam break (2 cores): the scan over
 candidate neighbours took 13.9 ms in row order against 22.2 ms over 27 Z-ordered cells.
+
+Cells of one support, not finer: the 9 trimmed rows scan about 4.9 times the support
+ball (128 candidates for 28 neighbours on the dam break at t = 0.5 s). Cells of H / 2
+(25 rows, each trimmed to the cells the ball's chord touches) halve that (68 candidates),
+yet the fluid list build took 46-60 ms on one core against 39.5 ms: 18 short rows
+instead of 7 long ones, each with its own range computation and mispredicted loop exit.
+Boxes of H / 4 along x only (9 rows, 90 candidates) gained 4 % at best (38.0 ms): not
+kept, for a heavier row function that the boundary kernels share.
 
 ``reorder(a, b, ...)`` permutes arrays in place into sorted order; afterwards
 particle k of those arrays is the one in sorted slot k.
@@ -144,31 +157,26 @@ def _cell_keys(
     grid: GridInfo,
     keys: wp.array(dtype=wp.int32),
     values: wp.array(dtype=wp.int32),
-    cell_of: wp.array(dtype=wp.int32),
 ):
     i = wp.tid() + start
-    c = cell_coord(positions[i], grid)
-    lin = cell_index(c, grid)
-    cell_of[i] = lin
-    keys[i] = lin
+    keys[i] = cell_index(cell_coord(positions[i], grid), grid)
     values[i] = i
 
 
 @wp.kernel
-def _count_cells(cell_of: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
-    # atomics: launched whole, never split across CPU threads
-    wp.atomic_add(counts, cell_of[wp.tid()], 1)
-
-
-@wp.kernel
-def _cell_ends(
-    start: int,
-    cell_start: wp.array(dtype=wp.int32),
-    counts: wp.array(dtype=wp.int32),
-    cell_end: wp.array(dtype=wp.int32),
-):
-    c = wp.tid() + start
-    cell_end[c] = cell_start[c] + counts[c]
+def _cell_starts(start: int, keys: wp.array(dtype=wp.int32), n: int, num_cells: int,
+                 cell_start: wp.array(dtype=wp.int32)):
+    # slot k (0..n) starts the cells after the previous slot's cell up to its own (slot n:
+    # up to the end), so each entry is written by exactly one slot, without atomics
+    k = wp.tid() + start
+    first = 0
+    if k > 0:
+        first = keys[k - 1] + 1
+    last = num_cells
+    if k < n:
+        last = keys[k]
+    for c in range(first, last + 1):
+        cell_start[c] = k
 
 
 @wp.kernel
@@ -206,10 +214,11 @@ class CellGrid:
         cap = max(1, self.capacity)
         self.keys = wp.zeros(2 * cap, dtype=wp.int32, device=device)
         self.values = wp.zeros(2 * cap, dtype=wp.int32, device=device)
-        self.cell_of = wp.zeros(cap, dtype=wp.int32, device=device)
-        self.cell_start = wp.zeros(self.num_cells, dtype=wp.int32, device=device)
-        self.cell_end = wp.zeros(self.num_cells, dtype=wp.int32, device=device)
-        self.counts = wp.zeros(self.num_cells, dtype=wp.int32, device=device)
+        # num_cells + 1 starts; the ends are the same memory one entry on (in a dense grid
+        # cell c ends where cell c + 1 starts)
+        self._starts = wp.zeros(self.num_cells + 1, dtype=wp.int32, device=device)
+        self.cell_start = self._starts[: self.num_cells]
+        self.cell_end = self._starts[1:]
         #: sorted slot -> original particle index (valid for the first ``n`` entries)
         self.order = self.values[:cap]
         self.n = 0
@@ -228,19 +237,16 @@ class CellGrid:
         if n > self.capacity:
             raise ValueError(f"CellGrid capacity {self.capacity} is smaller than {n} particles")
         self.n = n
-        self.counts.zero_()
         if n > 0:
-            launch_gather(_cell_keys, n, [positions, self.info, self.keys, self.values, self.cell_of], self.device)
+            launch_gather(_cell_keys, n, [positions, self.info, self.keys, self.values], self.device)
             wp.utils.radix_sort_pairs(self.keys, self.values, n)
-            wp.launch(_count_cells, dim=n, inputs=[self.cell_of, self.counts], device=self.device)
-        # cell ranges from the counts: start = exclusive prefix sum, end = start + count
-        wp.utils.array_scan(self.counts, self.cell_start, inclusive=False)
-        launch_gather(_cell_ends, self.num_cells, [self.cell_start, self.counts, self.cell_end], self.device)
+        # the sorted keys give the cell ranges directly (no counts, no prefix sum)
+        launch_gather(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device)
 
     def release_sort_buffers(self) -> None:
         """Free the sort and reorder buffers of a grid that is built once (static particles);
         its order, cell_start and cell_end stay valid, build() may not be called again."""
-        self.keys = self.values = self.cell_of = self.order = self.counts = None
+        self.keys = self.values = self.order = None
         self._scratch.clear()
 
     def reorder(self, *arrays: wp.array, into: Sequence[wp.array] | None = None) -> None:

@@ -89,13 +89,13 @@ def transfer_and_advect(
     metres; 0: none), then out of solids and into the domain."""
     i = wp.tid() + start
     p = x[i]
-    shift = wp.vec3(0.0)
+    k1, shift = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, du, dv, dw, g, mode, flip_ratio)
     if max_shift > 0.0:
-        shift = sample_velocity(du, dv, dw, g, p)
         length = wp.length(shift)
         if length > max_shift:
             shift = shift * (max_shift / length)
-    k1 = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, g, mode, flip_ratio)
+    else:  # (du, dv, dw) hold no shift
+        shift = wp.vec3(0.0)
     n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
     ds = dt / float(n)
     for s in range(n):

@@ -16,6 +16,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.neighbors import nonneg
 
 AIR = wp.constant(0)
 FLUID = wp.constant(1)
@@ -47,7 +48,9 @@ def face_dims(g: Grid, axis: int) -> wp.vec3i:
 
 @wp.func
 def flat(c: wp.vec3i, d: wp.vec3i) -> int:
-    return c[0] + d[0] * (c[1] + d[1] * c[2])
+    """Flat index of c (inside d) in an x-fastest array of dims d; in a form the compiler
+    knows to be non-negative (see :func:`embrun.neighbors.nonneg`)."""
+    return nonneg(c[0] + d[0] * (c[1] + d[1] * c[2]))
 
 
 @wp.func
@@ -99,6 +102,10 @@ def trilinear(
     a: wp.array(dtype=float), base: int, sx: int, sy: int, sz: int, fx: float, fy: float, fz: float
 ) -> float:
     """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz)."""
+    base = nonneg(base)
+    sx = nonneg(sx)
+    sy = nonneg(sy)
+    sz = nonneg(sz)
     c00 = wp.lerp(a[base], a[base + sx], fx)
     c10 = wp.lerp(a[base + sy], a[base + sy + sx], fx)
     c01 = wp.lerp(a[base + sz], a[base + sz + sx], fx)
@@ -123,15 +130,33 @@ def stencil_fractions(s: wp.vec3, c0: wp.vec3i) -> wp.vec3:
 
 
 @wp.func
-def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> float:
-    """Trilinear interpolation of the face field of ``axis`` at ``x`` (clamped to the grid)."""
+def face_stencil(g: Grid, axis: int, x: wp.vec3):
+    """The trilinear stencil of the face field of ``axis`` at ``x`` (clamped to the grid):
+    the flat index of its lower corner, the face array's dims and the fractions."""
     d = face_dims(g, axis)
     s = (x - g.origin) * (1.0 / g.h) - face_offset(axis)
     c0 = stencil_corner(s, d)
-    f = stencil_fractions(s, c0)
-    i0, j0, k0 = c0[0], c0[1], c0[2]
-    fx, fy, fz = f[0], f[1], f[2]
-    return trilinear(u, flat(wp.vec3i(i0, j0, k0), d), 1, d[0], d[0] * d[1], fx, fy, fz)
+    return flat(c0, d), d, stencil_fractions(s, c0)
+
+
+@wp.func
+def sample_face(u: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3) -> float:
+    """Trilinear interpolation of the face field of ``axis`` at ``x`` (clamped to the grid)."""
+    base, d, f = face_stencil(g, axis, x)
+    return trilinear(u, base, 1, d[0], d[0] * d[1], f[0], f[1], f[2])
+
+
+@wp.func
+def sample_faces3(
+    a: wp.array(dtype=float), b: wp.array(dtype=float), c: wp.array(dtype=float), g: Grid, axis: int, x: wp.vec3
+) -> wp.vec3:
+    """Three face fields of ``axis`` sampled at ``x`` through one stencil (G2P reads the
+    new and the old velocity and the density shift at the same point)."""
+    base, d, f = face_stencil(g, axis, x)
+    sy = d[0]
+    sz = d[0] * d[1]
+    return wp.vec3(trilinear(a, base, 1, sy, sz, f[0], f[1], f[2]), trilinear(b, base, 1, sy, sz, f[0], f[1], f[2]),
+                   trilinear(c, base, 1, sy, sz, f[0], f[1], f[2]))
 
 
 @wp.func

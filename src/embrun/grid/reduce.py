@@ -9,6 +9,12 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.cpu_flags import REASSOCIATE
+from embrun.neighbors import nonneg
+
+# the block sums may add in the order the compiler likes (vectorised; still the same bits on
+# every run and thread count): the CG dot products over the unknowns 133 -> 75 us at 64^3
+wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 #: elements summed by one thread of the partial pass
 _CHUNK = 256
@@ -36,9 +42,12 @@ def _dot_partial_ids(
 ):
     blk = wp.tid() + start
     s = wp.float64(0.0)
-    for i in range(blk * _CHUNK, wp.min(n, blk * _CHUNK + _CHUNK)):
-        t = ids[i]
+    i = nonneg(blk * _CHUNK)
+    end = wp.min(n, i + _CHUNK)
+    while i < end:
+        t = nonneg(ids[i])
         s += wp.float64(a[t]) * wp.float64(b[t])
+        i += 1
     partial[blk] = s
 
 
