@@ -49,8 +49,10 @@ def test_hydrostatic_tank_comes_to_rest_and_keeps_volume():
     early = s.max_speed()
     _run(s, 0.7)
     # one step of free fall gives g*dt ~ 0.1 m/s; the start-up sloshing decays towards 0
-    # (measured: max speed 0.03 m/s at 0.2 s, 0.009 m/s at 1 s; rms 0.0008 m/s)
-    assert s.max_speed() < 0.5 * early
+    # (measured with the ghost-fluid interface fraction clamped at 0.5: max speed 2e-5 m/s at
+    # 0.3 s and at 1 s; clamped at 0.01 the surface cells kept it stirred: 0.03 m/s at 0.2 s,
+    # 0.009 m/s at 1 s)
+    assert s.max_speed() < max(0.5 * early, 1e-3)
     assert s.max_speed() < 0.015
     v = s.state()["velocity"]
     assert np.sqrt(np.mean(np.sum(v * v, axis=1))) < 0.002
@@ -175,7 +177,8 @@ def test_dam_break_surge_front_against_martin_moyce():
     (the no-slip viscous term at the solid faces, see MACGrid.apply_forces). Measured errors at
     the four points, 8 cells per column width: free slip +8.8, +14.6, +12.7, +11.1 %;
     boundary_viscosity 0.0002 m^2/s (the SPH dam-break scene's value) +8.1, +12.9, +9.9,
-    +4.3 %; 0.0003: +7.9, +12.7, +6.7, +2.4 %; 0.0005 m^2/s (tested) +7.0, +8.3, +4.6, -1.9 %.
+    +4.3 %; 0.0003: +7.9, +12.7, +6.7, +2.4 %; 0.0005 m^2/s (tested) +7.0, +8.3, +4.6, -1.9 %, and
+    +6.9, +6.4, +1.9, -1.9 % with the ghost-fluid interface fraction clamped at 0.5, not 0.01.
     At 16 cells per column width with 0.0005: +9.7, +9.1, +2.1, -1.9 % (not tested: 3 s).
     The front at T = 1.2 barely moves with friction up to 0.0003 m^2/s, nor (measured before
     the density correction) with a bulk grid viscosity of 0.001 m^2/s. Other front measures,

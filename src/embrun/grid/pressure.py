@@ -8,7 +8,8 @@ div u_new = 0 gives, per fluid cell i (scaled by h^2),
 Free surface, ghost fluid method (Gibou et al. 2002; Enright et al. 2003): for an
 air neighbour j the interface lies at theta = phi_i / (phi_i - phi_j) of the way,
 the ghost pressure is P_j = P_i (1 - 1/theta), so the term becomes P_i / theta
-(second-order accurate surface position). Coarse multigrid levels use theta = 1.
+(second-order accurate surface position; theta clamped at THETA_MIN). Coarse multigrid
+levels use theta = 1.
 
 Solve: conjugate gradients with a geometric multigrid V-cycle preconditioner
 (red-black Gauss-Seidel smoother: red then black cells before the coarse-grid
@@ -48,8 +49,17 @@ from embrun.grid.mac import (
 from embrun.grid.reduce import Reducer
 from embrun.neighbors import nonneg
 
-#: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN)
-THETA_MIN = wp.constant(0.01)
+#: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN): the
+#: surface is put at least half a cell from a liquid cell's centre. Clamped at 0.01, the
+#: sparse splash cells (holding particles but with a positive kernel level set, so forced to
+#: phi = -0.01 h, see embrun.grid.levelset) got theta ~0.01 towards the air: a hundredfold
+#: face weight that took the whole divergence of the cell through one face, a few surface
+#: faces 1.5-2x faster than the 99.99th percentile of the particles, and those set the CFL
+#: step (measured in the 64^3 dam break of benchmarks/flip.py over 2 s: 395 -> 360 steps,
+#: the level-set volume unchanged; the Martin & Moyce front errors of tests/test_flip.py
+#: +8.1, +8.3, +4.5, -1.9 % -> +6.9, +6.4, +1.9, -1.9 %; the hydrostatic tank at rest to
+#: 2e-5 m/s instead of 0.009 m/s after 1 s)
+THETA_MIN = wp.constant(0.5)
 #: red-black Gauss-Seidel sweeps (a red and a black half-sweep each) before and after the
 #: coarse-grid correction (measured at 64^3 against 4 damped Jacobi sweeps: see
 #: benchmarks/flip.py)
