@@ -19,7 +19,9 @@ from embrun.grid.mac import AIR, FLUID, SOLID, MACGrid
 #: Zhu-Bridson kernel radius and surface offset, in particle spacings
 KERNEL_RADIUS = 2.0
 SURFACE_OFFSET = 0.6
-#: liquid level set of a cell holding particles is at most -OCCUPIED_DEPTH * h
+#: liquid level set of a cell holding particles is at most -OCCUPIED_DEPTH * h (just liquid:
+#: the level-set volume stays that of the kernel; the pressure solve's ghost-fluid surface
+#: stays at least half a cell from such a cell's centre, see embrun.grid.pressure.THETA_MIN)
 OCCUPIED_DEPTH = wp.constant(0.01)
 
 
