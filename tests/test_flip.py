@@ -53,7 +53,7 @@ def test_hydrostatic_tank_comes_to_rest_and_keeps_volume():
     # 0.3 s and at 1 s; clamped at 0.01 the surface cells kept it stirred: 0.03 m/s at 0.2 s,
     # 0.009 m/s at 1 s)
     assert s.max_speed() < max(0.5 * early, 1e-3)
-    assert s.max_speed() < 0.015
+    assert s.max_speed() < 1e-3  # 0.009 m/s with the interface fraction clamped at 0.01
     v = s.state()["velocity"]
     assert np.sqrt(np.mean(np.sum(v * v, axis=1))) < 0.002
     assert s.liquid_volume() == pytest.approx(v0, rel=0.01)
