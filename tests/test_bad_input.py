@@ -31,6 +31,7 @@ def with_(**changes):
     return d
 
 
+PADDLE = {"shape": "box", "min": [0.5, 0, 0], "max": [0.6, 0.5, 1]}
 OPEN_MESH = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\n"  # one face missing
 
 
@@ -57,6 +58,11 @@ CASES = {
     "bad override": (json.dumps(GOOD), ".json", ("--set", "solver.particle_radius"), "expected key=value"),
     "override wrong value": (json.dumps(GOOD), ".json", ("--set", "output.fps=-3"), "output.fps"),
     "zero threads": (json.dumps(GOOD), ".json", ("--threads", "0"), "give 1 or more CPU threads"),
+    "moving obstacle with sph": (
+        json.dumps(with_(obstacles=[dict(PADDLE, velocity=[1, 0, 0])])), ".json", (),
+        "obstacles.0.velocity: moving obstacles need solver.type = 'flip'"),
+    "negative stop time": (json.dumps(with_(obstacles=[dict(PADDLE, stop_time=-1)])), ".json", (),
+                           "obstacles.0.box.stop_time"),
 }
 
 

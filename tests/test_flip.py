@@ -386,8 +386,92 @@ def test_liquid_never_enters_a_mesh_obstacle(tmp_path):
     assert min(worst) > -0.05 * s.h, min(worst) / s.h
 
 
-def test_checkpoint_restore_is_bitwise():
-    s = _solver(_dam(0.1, 6))
+def _paddle_tank(velocity, stop_time=0.2):
+    """A shallow tank, liquid at rest 8 cm deep from x = 0.1 on, and a paddle (a box through
+    the whole depth) behind it that moves at ``velocity`` until ``stop_time``."""
+    return {
+        "domain": {"min": [0, 0, 0], "max": [0.4, 0.2, 0.1]},
+        "fluids": [{"shape": "box", "min": [0.1, 0, 0], "max": [0.4, 0.08, 0.1]}],
+        "obstacles": [{"shape": "box", "min": [0.03, 0.0, 0.0], "max": [0.07, 0.16, 0.1],
+                       "velocity": list(velocity), "stop_time": stop_time}],
+        "solver": {"type": "flip", "cell_size": 0.01},
+    }
+
+
+def test_moving_paddle_pushes_the_liquid_and_the_liquid_never_enters_it():
+    """The paddle's front face sweeps from x = 0.07 to 0.17 m in 0.2 s (0.5 m/s): no particle
+    is ever inside the paddle where it is at the end of that step, all the liquid ends up ahead
+    of it, and, incompressible, the liquid (0.3 x 0.08 x 0.1 m^3) fills the 0.23 m of tank left
+    to a depth of 0.104 m, so its particles' mean height is 0.052 m (measured at 0.3 s: 0.0523;
+    with the paddle at rest the liquid spreads into the gap behind it instead: 0.0366)."""
+    from embrun.geometry.sdf import signed_distance
+    from embrun.scene import BoxShape
+
+    s = _solver(_paddle_tank((0.5, 0.0, 0.0)))
+    n0 = s.num_particles()
+    worst, fronts = [], []
+
+    def check(s, t):
+        d = np.asarray(s.scene.obstacles[0].displacement(s.time))
+        paddle = BoxShape(min=tuple(np.array([0.03, 0.0, 0.0]) + d), max=tuple(np.array([0.07, 0.16, 0.1]) + d))
+        worst.append(float(signed_distance(paddle, s.state()["position"]).min()))
+        fronts.append(float(paddle.max[0]))
+
+    _run(s, 0.3, every=check)
+    x = s.state()["position"]
+    assert fronts[-1] == pytest.approx(0.17)  # it stopped at 0.2 s
+    # particles reach the paddle's face (pushed by it), never inside (measured: 0.125 h away,
+    # the push-out margin)
+    assert 0.0 < min(worst) < 0.5 * s.h, min(worst) / s.h
+    assert x[:, 0].min() > 0.17
+    assert s.num_particles() == n0
+    depth = 0.3 * 0.08 / (0.4 - 0.17)
+    assert x[:, 1].mean() == pytest.approx(0.5 * depth, rel=0.08)
+
+
+def test_shipped_paddle_scene_keeps_the_liquid_in_front_of_the_paddle():
+    """scenes/paddle_flip.toml: the liquid runs back into the gap behind its start and meets
+    the paddle in the corners with the floor and the side walls; none of it ever gets inside
+    or behind the paddle (before the box was extended through the walls it touches, the
+    push-out sent corner particles into the floor, inside the paddle, from the 4th step on)."""
+    from pathlib import Path
+
+    from embrun.scene import load_scene
+
+    scene = load_scene(Path(__file__).parents[1] / "scenes" / "paddle_flip.toml")
+    s = make_solver(scene, "cpu")
+    ob = scene.obstacles[0]
+    worst = []
+
+    def check(s, t):
+        back = ob.max[0] + ob.displacement(s.time)[0]
+        worst.append(float((s.state()["position"][:, 0] - back).min()))
+
+    _run(s, 0.25, every=check)
+    assert min(worst) > 0.0, min(worst)
+
+
+def test_paddle_at_rest_is_a_static_obstacle():
+    """velocity 0: the same run, bitwise, as the obstacle without a motion."""
+    a = _solver(_paddle_tank((0.0, 0.0, 0.0)))
+    spec = _paddle_tank((0.0, 0.0, 0.0))
+    del spec["obstacles"][0]["velocity"], spec["obstacles"][0]["stop_time"]
+    b = _solver(spec)
+    for s in (a, b):
+        _run(s, 0.05)
+    np.testing.assert_array_equal(a.state()["position"], b.state()["position"])
+
+
+def test_moving_obstacles_need_the_flip_solver():
+    spec = _paddle_tank((0.5, 0.0, 0.0))
+    spec["solver"] = {"type": "dfsph", "particle_radius": 0.01}
+    with pytest.raises(SceneError, match="obstacles.0.velocity: moving obstacles need solver.type = 'flip'"):
+        scene_from_dict(spec, check_geometry=False)
+
+
+@pytest.mark.parametrize("scene", ["dam break", "moving paddle"])
+def test_checkpoint_restore_is_bitwise(scene):
+    s = _solver(_dam(0.1, 6) if scene == "dam break" else _paddle_tank((0.5, 0.0, 0.0)))
     for _ in range(3):
         s.step(s.max_stable_dt())
     ck = s.checkpoint()

@@ -72,3 +72,31 @@ def test_jacobi_and_multigrid_give_the_same_pressure():
     mg, jac = pressures
     rel = np.linalg.norm(mg - jac) / np.linalg.norm(jac)
     assert rel < 1e-4, rel
+
+
+def test_projection_with_a_moving_solid_keeps_its_velocity_on_its_faces():
+    """A solid sphere moving at v in the liquid: after the solve the liquid is divergence-free
+    and every face of the sphere carries v's normal component (the moving-wall flux)."""
+    tol = 1e-4
+    g, ps, fluid = _random_problem(32, "multigrid", tol)
+    v = np.array([0.3, -0.2, 0.5], dtype=np.float32)
+    solid = g.flags.numpy() == SOLID
+    g.solid_vel.assign(np.where(solid[:, None], v[None, :], 0.0).astype(np.float32))
+    g.enforce_solid()
+    d0 = np.linalg.norm(_divergence(g)[fluid])
+    _, residual = ps.project()
+    assert residual <= tol
+    assert np.linalg.norm(_divergence(g)[fluid]) / d0 <= 1.05 * tol
+    n = 32
+    sol = solid.reshape(n, n, n)  # [z, y, x]
+    for a in range(3):
+        u = g.vel[a].numpy().reshape([n + (a == 2), n + (a == 1), n + (a == 0)])
+        # faces with the sphere on exactly one side
+        pad = [(0, 0)] * 3
+        pad[2 - a] = (1, 1)
+        s = np.pad(sol, pad)
+        lo = np.take(s, range(0, n + 1), axis=2 - a)
+        hi = np.take(s, range(1, n + 2), axis=2 - a)
+        faces = lo ^ hi
+        assert faces.sum() > 50
+        np.testing.assert_allclose(u[faces], v[a], rtol=0, atol=1e-6)

@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -74,8 +74,48 @@ class FluidMesh(MeshShape):
     velocity: Vec3 = (0.0, 0.0, 0.0)
 
 
+def translation(velocity, stop_time: float | None, t: float) -> tuple[float, float, float]:
+    """Displacement at time t of a body moving at ``velocity`` from t = 0 until ``stop_time``."""
+    tm = max(0.0, t if stop_time is None else min(t, stop_time))
+    return tuple(float(v) * tm for v in velocity)
+
+
+class _Motion(_Model):
+    """An obstacle's motion: translation at a constant ``velocity`` (m/s) from t = 0 until
+    ``stop_time`` (s; None: it never stops), then at rest. Moving obstacles need the FLIP
+    solver (the SPH boundary particles are static)."""
+
+    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="translation velocity in m/s (FLIP only)")
+    stop_time: PositiveFloat | None = Field(None, description="time in s the obstacle stops at (none: never)")
+
+    @property
+    def moving(self) -> bool:
+        return any(v != 0.0 for v in self.velocity)
+
+    def displacement(self, t: float) -> tuple[float, float, float]:
+        """How far the obstacle has moved at time t."""
+        return translation(self.velocity, self.stop_time, t)
+
+    def velocity_at(self, t: float) -> tuple[float, float, float]:
+        if self.stop_time is not None and t >= self.stop_time:
+            return (0.0, 0.0, 0.0)
+        return tuple(float(v) for v in self.velocity)
+
+
+class ObstacleBox(BoxShape, _Motion):
+    pass
+
+
+class ObstacleSphere(SphereShape, _Motion):
+    pass
+
+
+class ObstacleMesh(MeshShape, _Motion):
+    pass
+
+
 FluidVolume = Annotated[FluidBox | FluidSphere | FluidMesh, Field(discriminator="shape")]
-Obstacle = Annotated[BoxShape | SphereShape | MeshShape, Field(discriminator="shape")]
+Obstacle = Annotated[ObstacleBox | ObstacleSphere | ObstacleMesh, Field(discriminator="shape")]
 
 
 # --------------------------------------------------------------------------- parts
@@ -203,6 +243,24 @@ class Scene(_Model):
             ):
                 raise ValueError(
                     f"fluids.{k} ({f.shape}, bounds {flo}..{fhi}) lies outside the domain {lo}..{hi}"
+                )
+        return self
+
+    @field_validator("obstacles", mode="before")
+    @classmethod
+    def _shapes_are_obstacles(cls, value: Any) -> Any:
+        """Plain shapes (BoxShape, SphereShape, MeshShape objects) are obstacles at rest."""
+        if isinstance(value, list):
+            return [o.model_dump() if isinstance(o, _Model) else o for o in value]
+        return value
+
+    @model_validator(mode="after")
+    def _moving_obstacles_need_flip(self) -> Scene:
+        for k, o in enumerate(self.obstacles):
+            if o.moving and self.solver.type != "flip":
+                raise ValueError(
+                    f"obstacles.{k}.velocity: moving obstacles need solver.type = 'flip' "
+                    f"(the {self.solver.type} boundary is static); set the velocity to [0, 0, 0] or use flip"
                 )
         return self
 

@@ -156,13 +156,15 @@ def solid_shapes(scene: Scene) -> list:
     return list(scene.obstacles) + ([scene.domain] if scene.domain.walls else [])
 
 
-def combined_solid_sdf(scene: Scene, origin, cell_size: float, dims, device: str = "cpu") -> wp.array:
-    """Solid level set on cell centres: min over obstacles and (with walls) the domain walls.
+def combined_solid_sdf(scene: Scene, origin, cell_size: float, dims, device: str = "cpu",
+                       shapes: list | None = None) -> wp.array:
+    """Solid level set on cell centres: min over obstacles and (with walls) the domain walls
+    (or over ``shapes``, a subset of :func:`solid_shapes`).
 
     Without any solid every value is 1e6 (far outside any solid).
     """
     out = _empty_grid(dims, device)
-    for s in solid_shapes(scene):
+    for s in solid_shapes(scene) if shapes is None else shapes:
         _grid_min_into(out, s, origin, cell_size, dims, device)
     return out
 

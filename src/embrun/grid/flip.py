@@ -2,7 +2,8 @@
 Graphics"; Zhu & Bridson 2005; Jiang et al. 2015), registered as solver "flip".
 
 One step (Algorithm 2 of the thesis, completed):
-  1. bin particles by cell (row order), the liquid's band of grid nodes
+  1. the solids at the step's time (moving obstacles, :mod:`embrun.grid.solids`), bin
+     particles by cell (row order), the liquid's band of grid nodes
   2. P2G and the liquid level set in one scatter from the particles (no atomics: blocks
      of cells in 8 colours, :mod:`embrun.grid.transfer`), mark cells fluid/air/solid,
      extrapolate the weighted faces, keep u_old
@@ -12,15 +13,15 @@ One step (Algorithm 2 of the thesis, completed):
      (position-based density correction as in Kugelstadt et al. 2019, "Implicit density
      projection for volume conserving liquids", a few loose MGPCG iterations per step)
   4. density control (reseed empty interior cells / remove beyond 2 n0)
-  5. gravity, solid faces: zero normal velocity, no-slip friction with
+  5. gravity, solid faces: the solid's normal velocity (0 for static solids), no-slip friction with
      material.boundary_viscosity > 0; pressure projection (ghost fluid, MGPCG, warm start)
   6. velocity extrapolation, solid faces again
   7. G2P (PIC/FLIP blend or APIC) and, in the same pass, RK2 advection with CFL sub-steps
-     plus the density shift, out of solids
+     plus the density shift, out of the solids where they are at the step's end
 The time step (max_stable_dt): cfl cells per step of the largest liquid face velocity
 after the last projection (mantaflow's adaptTimestep on the MAC grid's max velocity;
-before the first step the fastest particle's), and at most PARTICLE_CELLS cells per step
-of the fastest particle, which advection sub-steps.
+before the first step the fastest particle's), at most PARTICLE_CELLS cells per step
+of the fastest particle, which advection sub-steps, and cfl cells of a moving obstacle.
 All grid kernels run over the band (nodes within a few cells of a particle) or over the
 fluid cells, not the whole grid (:mod:`embrun.grid.active`).
 Every grid quantity is rebuilt from the particles each step, so the particle arrays
@@ -47,6 +48,7 @@ from embrun.grid.particles import ParticleArrays
 from embrun.grid.pressure import PressureSolver
 from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
+from embrun.grid.solids import Solids
 from embrun.neighbors import CellGrid
 from embrun.scene import FLIPSolver as FLIPConfig
 from embrun.scene import Scene, SceneError
@@ -156,7 +158,8 @@ class FLIPLiquid(Solver):
         for module in (active, mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed):
             wp.load_module(module, device=device)
         self.grid = MACGrid(scene.domain.min, h, dims, scene.domain.walls, device)
-        levelset.solid_level_set(scene, self.grid)
+        #: static and moving solids (solid_phi and solid_vel of the grid at self.time)
+        self.solids = Solids(scene, self.grid)
         self.particles = ParticleArrays(capacity, device)
         self.particles.load(x0, v0)
         self.particles.next_id = len(x0)
@@ -197,6 +200,8 @@ class FLIPLiquid(Solver):
         self.mode = transfer.MODE_APIC if cfg.transfer == "apic" else transfer.MODE_BLEND
         self.flip_ratio = {"pic": 0.0, "flip": 1.0}.get(cfg.transfer, float(cfg.flip_ratio))
         self.steps = 0
+        #: simulated time (s): where the moving obstacles are
+        self.time = 0.0
         #: the last step's dt (0: none yet); with the last pressure, the CG warm start
         self.prev_dt = 0.0
         self.rest_density = float(scene.material.rest_density)
@@ -251,12 +256,16 @@ class FLIPLiquid(Solver):
             dt = min(dt, self.cfg.cfl * self.h / vg)
         if vp > 0.0:
             dt = min(dt, PARTICLE_CELLS * self.h / vp)
+        vs = self.solids.max_speed(self.time)
+        if vs > 0.0:  # a moving obstacle moves at most cfl cells per step
+            dt = min(dt, self.cfg.cfl * self.h / vs)
         return float(dt)
 
     def rasterize(self) -> None:
         """Steps 1-2: bin and sort the particles, find the liquid's band, then P2G with the
         liquid level set in one pass, and the cell flags."""
         p, g = self.particles, self.grid
+        self.solids.update(self.time)
         self.cells.build(p.x, p.n)
         # sorted into the back buffers, which then become the front (no copy back)
         b = p.back
@@ -313,10 +322,12 @@ class FLIPLiquid(Solver):
                     shift[a].zero_()
                 self.pressure.subtract_gradient(self.density_potential, 1.0, shift, wet)
                 max_shift = DENSITY_MAX_CELLS * self.h
+            self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
             inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift, g.solid_phi,
                       g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
             launch_gather(advect_mod.transfer_and_advect, p.n, inputs, dev)
         self.steps += 1
+        self.time += float(dt)
         self.step_stats = {
             "pressure_iterations": float(iterations),
             "pressure_residual": float(residual),
@@ -351,6 +362,7 @@ class FLIPLiquid(Solver):
         # the CG warm start of the next step
         h["pressure"] = self.pressure.previous.numpy().copy()
         h["prev_dt"] = np.array([self.prev_dt], dtype=np.float64)
+        h["time"] = np.array([self.time], dtype=np.float64)
         speed = self.grid_speed()
         h["grid_speed"] = np.array([np.nan if speed is None else speed], dtype=np.float64)
         return h
@@ -361,6 +373,7 @@ class FLIPLiquid(Solver):
             raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
         self.particles.load(x, data["v"], data["c"], data["id"])
         self.particles.next_id, self.steps = (int(a) for a in data["counters"])
+        self.time = float(np.asarray(data.get("time", [0.0]))[0])
         if "pressure" in data and len(data["pressure"]) == self.grid.num_cells:
             self.pressure.previous.assign(np.asarray(data["pressure"], dtype=np.float32))
             self.prev_dt = float(data["prev_dt"][0])

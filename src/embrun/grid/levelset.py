@@ -1,4 +1,5 @@
-"""Level sets on cell centres: the liquid from particles, the solids from the scene.
+"""The liquid level set on cell centres, from the particles, and the cell flags (the solids'
+level set comes from :mod:`embrun.grid.solids`).
 
 Liquid: Zhu & Bridson (2005) "Animating sand as a fluid": phi(x) = |x - xbar| - r
 with xbar the kernel-weighted mean of the particles within R, k(s) = max(0, 1 - s^2)^3.
@@ -59,15 +60,6 @@ def mark_cells(
         flags[t] = FLUID
     else:
         flags[t] = AIR
-
-
-def solid_level_set(scene, grid: MACGrid) -> None:
-    """Fill ``grid.solid_phi`` with the scene's obstacles and (with walls) the domain walls."""
-    from embrun.geometry.sdf import combined_solid_sdf
-
-    sdf = combined_solid_sdf(scene, grid.origin, grid.h, grid.dims, grid.device)  # [i, j, k]
-    a = np.asarray(sdf.numpy(), dtype=np.float32).transpose(2, 1, 0).ravel()  # x fastest
-    grid.solid_phi.assign(np.ascontiguousarray(a))
 
 
 def mark(grid: MACGrid) -> None:

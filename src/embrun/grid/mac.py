@@ -235,21 +235,38 @@ def wall_sides(flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i)
 
 
 @wp.func
+def solid_face_velocity(
+    flags: wp.array(dtype=wp.int32), solid_vel: wp.array(dtype=wp.vec3), g: Grid, axis: int, f: wp.vec3i
+) -> float:
+    """Normal velocity of a solid face: the ``axis`` component of the velocity of the solid
+    cell beside it (the lower one first; 0 for the domain walls outside the grid)."""
+    lo = f - unit(axis)
+    u = wp.float32(0.0)
+    if inside(lo, g.dims) and flags[flat(lo, g.dims)] == SOLID:
+        u = solid_vel[flat(lo, g.dims)][axis]
+    elif inside(f, g.dims) and flags[flat(f, g.dims)] == SOLID:
+        u = solid_vel[flat(f, g.dims)][axis]
+    return u
+
+
+@wp.func
 def face_forces(
     u: wp.array(dtype=float),
     flags: wp.array(dtype=wp.int32),
+    solid_vel: wp.array(dtype=wp.vec3),
     g: Grid,
     axis: int,
     f: wp.vec3i,
     accel: float,
     friction: float,
 ):
-    """Body force, then the solid boundary: zero normal velocity on solid faces, and wall
-    friction on the faces beside a wall (implicit; see :meth:`MACGrid.apply_forces`)."""
+    """Body force, then the solid boundary: the solid's normal velocity on solid faces (0 for
+    static solids), and wall friction on the faces beside a wall (implicit; see
+    :meth:`MACGrid.apply_forces`)."""
     if face_exists(g, axis, f):
         t = flat(f, face_dims(g, axis))
         if face_solid(flags, g, axis, f):
-            u[t] = 0.0
+            u[t] = solid_face_velocity(flags, solid_vel, g, axis, f)
         elif friction > 0.0:
             u[t] = (u[t] + accel) / (1.0 + friction * wall_sides(flags, g, axis, f))
         else:
@@ -264,14 +281,15 @@ def apply_forces(
     v: wp.array(dtype=float),
     w: wp.array(dtype=float),
     flags: wp.array(dtype=wp.int32),
+    solid_vel: wp.array(dtype=wp.vec3),
     g: Grid,
     accel: wp.vec3,
     friction: float,
 ):
     f = unflat(ids[wp.tid() + start], node_dims(g))
-    face_forces(u, flags, g, 0, f, accel[0], friction)
-    face_forces(v, flags, g, 1, f, accel[1], friction)
-    face_forces(w, flags, g, 2, f, accel[2], friction)
+    face_forces(u, flags, solid_vel, g, 0, f, accel[0], friction)
+    face_forces(v, flags, solid_vel, g, 1, f, accel[1], friction)
+    face_forces(w, flags, solid_vel, g, 2, f, accel[2], friction)
 
 
 @wp.func
@@ -382,16 +400,19 @@ class MACGrid:
         self.phi = z(self.num_cells, dtype=float, device=device)
         #: solid level set on cell centres (negative inside solids)
         self.solid_phi = z(self.num_cells, dtype=float, device=device)
+        #: velocity of the solid in a cell (moving obstacles; 0 for static solids)
+        self.solid_vel = z(self.num_cells, dtype=wp.vec3, device=device)
 
     @staticmethod
     def bytes_per_cell() -> int:
         """Estimated device bytes per cell, pressure solver and multigrid included."""
-        # 6 face arrays + 2 extrapolation buffers, flags, phi, solid phi, cell ranges (2),
+        # 6 face arrays + 2 extrapolation buffers, flags, phi, solid phi, cell ranges (2), the
+        # solid velocity (3; moving obstacles add a copy of the static solid phi, not counted),
         # pressure solve: x, r, z, d, q, b, diag, neighbour mask, MG levels (~1/7 of 6 arrays),
         # work lists: all nodes, band nodes, the unknowns' mask, scan and indices; the last
         # pressure (warm start) and the density potential; P2G: the faces' weight and velocity
         # sums (3 x 2) and the level set's kernel sums (4)
-        return 4 * (6 + 2 + 3 + 2 + 8 + 1 + 7 + 10) + 64
+        return 4 * (6 + 2 + 3 + 2 + 3 + 8 + 1 + 7 + 10) + 64
 
     def apply_forces(self, gravity, dt: float, wall_viscosity: float = 0.0, nodes=None) -> None:
         """u += g dt on every face, then the solid boundary on the faces of ``nodes`` (a
@@ -404,11 +425,11 @@ class MACGrid:
         nodes = nodes or self.all_nodes
         accel = wp.vec3(*(float(gravity[a] * dt) for a in range(3)))
         friction = 2.0 * float(wall_viscosity) * float(dt) / (self.h * self.h)
-        inputs = [nodes.indices, *self.vel, self.flags, self.info, accel, friction]
+        inputs = [nodes.indices, *self.vel, self.flags, self.solid_vel, self.info, accel, friction]
         launch_gather(apply_forces, nodes.count, inputs, self.device)
 
     def enforce_solid(self, nodes=None) -> None:
-        """Free slip on static solids: zero normal velocity on the solid faces of ``nodes``."""
+        """Free slip on solids: the solid's normal velocity on the solid faces of ``nodes``."""
         self.apply_forces((0.0, 0.0, 0.0), 0.0, 0.0, nodes)
 
     def divergence(self, out: wp.array) -> None:

@@ -12,6 +12,7 @@ from embrun.io.surface import SurfaceMesh
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text
+from embrun.scene import translation
 from embrun.solver import ParticleKind
 
 WATER = (0.30, 0.58, 0.92)
@@ -43,15 +44,29 @@ def uv_sphere(center, radius: float, n_lat: int = 12, n_lon: int = 24):
     return np.asarray(center) + radius * v, tris
 
 
-def obstacle_meshes(scene: dict[str, Any]) -> list[tuple[np.ndarray, np.ndarray]]:
+@dataclass
+class ObstacleMesh:
+    """An obstacle's triangles at t = 0 and its motion (scene ``velocity``, ``stop_time``)."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    velocity: tuple = (0.0, 0.0, 0.0)
+    stop_time: float | None = None
+
+    def vertices_at(self, t: float) -> np.ndarray:
+        return self.vertices + np.asarray(translation(self.velocity, self.stop_time, t))
+
+
+def obstacle_meshes(scene: dict[str, Any]) -> list[ObstacleMesh]:
     """Boxes and spheres of the scene's obstacles as triangle meshes (mesh obstacles are
     not drawn: their files may not travel with the Sequence)."""
     out = []
     for ob in (scene or {}).get("obstacles", []) or []:
+        motion = (tuple(ob.get("velocity", (0.0, 0.0, 0.0))), ob.get("stop_time"))
         if ob.get("shape") == "box":
-            out.append((box_corners(np.asarray(ob["min"]), np.asarray(ob["max"])), BOX_TRIS))
+            out.append(ObstacleMesh(box_corners(np.asarray(ob["min"]), np.asarray(ob["max"])), BOX_TRIS, *motion))
         elif ob.get("shape") == "sphere":
-            out.append(uv_sphere(ob["center"], float(ob["radius"])))
+            out.append(ObstacleMesh(*uv_sphere(ob["center"], float(ob["radius"])), *motion))
     return out
 
 
@@ -62,7 +77,7 @@ class View:
     camera: Camera
     lo: np.ndarray
     hi: np.ndarray
-    obstacles: list[tuple[np.ndarray, np.ndarray]]
+    obstacles: list[ObstacleMesh]
     particle_radius: float
     speed_max: float
     cmap: Any
@@ -91,8 +106,9 @@ def render_frame(view: View, frame: Frame | None = None, mesh: SurfaceMesh | Non
     corners = box_corners(view.lo, view.hi)
     edges = np.array(BOX_EDGES)
     canvas.lines(cam, corners[edges[:, 0]], corners[edges[:, 1]], OUTLINE)
-    for verts, tris in view.obstacles:
-        canvas.triangles(cam, verts, tris, OBSTACLE, light_world)
+    t = frame.time if frame is not None else 0.0
+    for ob in view.obstacles:
+        canvas.triangles(cam, ob.vertices_at(t), ob.triangles, OBSTACLE, light_world)
     if mesh is not None:
         canvas.triangles(cam, mesh.vertices, mesh.triangles, WATER, light_world)
     elif frame is not None:

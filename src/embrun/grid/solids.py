@@ -1,0 +1,158 @@
+"""The solids of a FLIP grid over time: static and moving obstacles.
+
+The static obstacles' level set is computed once. Each moving obstacle (scene
+``obstacles[k].velocity``, a translation until ``stop_time``) gets its signed distance
+sampled once, in its own frame, on a local grid of the MAC grid's cell size around it
+(MARGIN cells wider than its bounds). At time t, :meth:`Solids.update` writes
+
+    solid_phi(x) = min(static(x), min_k sdf_k(x - d_k(t)))
+    solid_vel(x) = the velocity of the obstacle that gives the minimum (0 for static solids)
+
+on the cells of each obstacle's current bounds (elsewhere it is more than MARGIN cells
+away and only the static part matters). The solid faces then carry the obstacle's normal
+velocity (:func:`embrun.grid.mac.solid_face_velocity`): the pressure solve sees the flux
+of a moving wall and the liquid is pushed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from embrun.backend import launch_gather
+from embrun.grid.mac import Grid, MACGrid, cell_center, flat, sample_cell, unflat
+
+#: cells of the local grid around a moving obstacle's bounds (push-out looks up to about a
+#: cell into the solid level set)
+MARGIN = 3
+
+
+@wp.kernel
+def _reset(
+    start: int, static_phi: wp.array(dtype=float), solid_phi: wp.array(dtype=float),
+    solid_vel: wp.array(dtype=wp.vec3),
+):
+    t = wp.tid() + start
+    solid_phi[t] = static_phi[t]
+    solid_vel[t] = wp.vec3(0.0)
+
+
+@wp.kernel
+def _add_moving(
+    start: int,
+    lo: wp.vec3i,
+    extent: wp.vec3i,
+    g: Grid,
+    local: wp.array(dtype=float),
+    local_grid: Grid,
+    shift: wp.vec3,
+    vel: wp.vec3,
+    solid_phi: wp.array(dtype=float),
+    solid_vel: wp.array(dtype=wp.vec3),
+):
+    """The moving obstacle, displaced by ``shift``, into the cells lo .. lo + extent - 1
+    (no two threads share a cell; obstacles are added one launch after another)."""
+    c = lo + unflat(wp.tid() + start, extent)
+    t = flat(c, g.dims)
+    d = sample_cell(local, local_grid, cell_center(g, c) - shift)
+    if d < solid_phi[t]:
+        solid_phi[t] = d
+        solid_vel[t] = vel
+
+
+def through_walls(shape, domain, h: float):
+    """A box that reaches a domain wall (within h / 2), extended far through it on the axes it
+    does not move along, so that its signed distance inside the domain has no face on that
+    wall: a particle pushed out of a paddle standing on the floor goes forwards or backwards,
+    not down into the floor (where the clamp would leave it inside). Other shapes as they are."""
+    from embrun.scene import BoxShape
+
+    if not isinstance(shape, BoxShape):
+        return shape
+    lo, hi = list(shape.min), list(shape.max)
+    velocity = getattr(shape, "velocity", (0.0, 0.0, 0.0))
+    far = 1.0e3 * h + max(b - a for a, b in zip(domain.min, domain.max, strict=True))
+    for a in range(3):
+        if velocity[a] != 0.0:
+            continue
+        if lo[a] <= domain.min[a] + 0.5 * h:
+            lo[a] = domain.min[a] - far
+        if hi[a] >= domain.max[a] - 0.5 * h:
+            hi[a] = domain.max[a] + far
+    return BoxShape(min=tuple(lo), max=tuple(hi))
+
+
+class _Moving:
+    """One moving obstacle: its signed distance on a local grid at t = 0, and its motion."""
+
+    def __init__(self, shape, domain, grid: MACGrid) -> None:
+        from embrun.geometry.sampling import shape_bounds
+        from embrun.geometry.sdf import sdf_grid
+
+        self.shape = shape
+        lo, hi = shape_bounds(shape)
+        h = grid.h
+        origin = np.asarray(lo, dtype=np.float64) - MARGIN * h
+        dims = tuple(int(math.ceil(e / h)) + 2 * MARGIN for e in (np.asarray(hi) - np.asarray(lo)))
+        sdf = sdf_grid(through_walls(shape, domain, h), origin, h, dims, grid.device)  # [i, j, k]
+        a = np.asarray(sdf.numpy(), dtype=np.float32).transpose(2, 1, 0).ravel()  # x fastest
+        self.local = wp.array(np.ascontiguousarray(a), dtype=float, device=grid.device)
+        lg = Grid()
+        lg.origin = wp.vec3(*origin)
+        lg.h = h
+        lg.dims = wp.vec3i(*dims)
+        lg.walls = 0
+        self.local_grid = lg
+        self.origin = origin
+        self.size = np.asarray(dims, dtype=np.float64) * h
+
+
+class Solids:
+    """The solid level set and solid velocity of ``grid`` at a time (see the module notes)."""
+
+    def __init__(self, scene, grid: MACGrid) -> None:
+        from embrun.geometry.sdf import combined_solid_sdf
+
+        self.grid = grid
+        # the obstacles only: the domain walls are the grid's boundary (cells beyond it are
+        # solid, see embrun.grid.mac.cell_flag) and particles are clamped off them; in the
+        # level set they would bend the push-out direction in the corners where an obstacle
+        # meets a wall (measured: a paddle sliding along the floor and a side wall pushed
+        # corner particles through itself)
+        moving = [s for s in scene.obstacles if s.moving]
+        static = [s for s in scene.obstacles if not s.moving]
+        static = [through_walls(o, scene.domain, grid.h) for o in static]
+        sdf = combined_solid_sdf(scene, grid.origin, grid.h, grid.dims, grid.device, shapes=static)
+        a = np.asarray(sdf.numpy(), dtype=np.float32).transpose(2, 1, 0).ravel()  # x fastest
+        grid.solid_phi.assign(np.ascontiguousarray(a))
+        grid.solid_vel.zero_()
+        self.moving = [_Moving(s, scene.domain, grid) for s in moving]
+        #: the static part (only kept when something moves)
+        self.static_phi = wp.clone(grid.solid_phi) if self.moving else None
+        self.time: float | None = 0.0 if not self.moving else None
+
+    def max_speed(self, t: float) -> float:
+        """The fastest obstacle's speed at time t (0 without moving obstacles)."""
+        return max((math.hypot(*m.shape.velocity_at(t)) for m in self.moving), default=0.0)
+
+    def update(self, t: float) -> None:
+        """The grid's solid_phi and solid_vel at time t (nothing to do for static solids)."""
+        if not self.moving or t == self.time:
+            return
+        g, dev = self.grid, self.grid.device
+        launch_gather(_reset, g.num_cells, [self.static_phi, g.solid_phi, g.solid_vel], dev)
+        origin, dims = np.asarray(g.origin), np.asarray(g.dims)
+        for m in self.moving:
+            shift = np.asarray(m.shape.displacement(t))
+            lo = np.floor((m.origin + shift - origin) / g.h).astype(int)
+            hi = np.ceil((m.origin + shift + m.size - origin) / g.h).astype(int)
+            lo, hi = np.clip(lo, 0, dims), np.clip(hi, 0, dims)
+            extent = hi - lo
+            if np.any(extent <= 0):  # outside the grid
+                continue
+            inputs = [wp.vec3i(*lo), wp.vec3i(*extent), g.info, m.local, m.local_grid, wp.vec3(*shift),
+                      wp.vec3(*m.shape.velocity_at(t)), g.solid_phi, g.solid_vel]
+            launch_gather(_add_moving, int(np.prod(extent)), inputs, dev)
+        self.time = t
