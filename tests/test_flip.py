@@ -451,6 +451,54 @@ def test_shipped_paddle_scene_keeps_the_liquid_in_front_of_the_paddle():
     assert min(worst) > 0.0, min(worst)
 
 
+def _ball_in_pool(tmp_path, shape: str, speed: float):
+    """A solid ball (analytic sphere or its triangle mesh) above a pool, driven down at
+    ``speed`` for 0.15 s; returns the solver after 0.35 s and the ball's deepest intrusion
+    (least signed distance of the particles to the ball where it is, over the run)."""
+    from embrun.geometry.mesh import save_mesh, sphere_mesh
+    from embrun.geometry.sdf import signed_distance
+    from embrun.scene import SphereShape
+
+    centre, radius = (0.1, 0.16, 0.1), 0.04
+    ball = {"shape": "sphere", "center": list(centre), "radius": radius}
+    if shape == "mesh":
+        path = tmp_path / "ball.obj"
+        save_mesh(sphere_mesh(centre, radius, subdivisions=3), path)
+        ball = {"shape": "mesh", "path": str(path)}
+    ball.update(velocity=[0.0, -speed, 0.0], stop_time=0.15)
+    s = _solver({
+        "domain": {"min": [0, 0, 0], "max": [0.2, 0.25, 0.2]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.2, 0.1, 0.2]}],
+        "obstacles": [ball],
+        "solver": {"type": "flip", "cell_size": 0.01},
+    })
+    worst = []
+
+    def check(s, t):
+        c = np.asarray(centre) + np.asarray(s.scene.obstacles[0].displacement(s.time))
+        worst.append(float(signed_distance(SphereShape(center=tuple(c), radius=radius), s.state()["position"]).min()))
+
+    _run(s, 0.35, every=check)
+    return s, min(worst)
+
+
+@pytest.mark.parametrize("shape", ["sphere", "mesh"])
+def test_ball_pushed_down_into_a_pool_displaces_its_volume(tmp_path, shape):
+    """Driven 6 cm down (0.4 m/s for 0.15 s), the ball's bottom ends at y = 0.06 m, its cap
+    of depth d = 0.04 m (up to the surface at 0.1 m) under water: the pool rises by
+    pi d^2 (3 r - d) / 3 / area = 3.35 mm (measured with the 99th percentile of the particle
+    heights against the same pool with the ball at rest above it: 3.36 mm sphere, 3.29 mm
+    mesh), and no particle is ever inside the ball."""
+    moved, intrusion = _ball_in_pool(tmp_path, shape, 0.4)
+    rest, _ = _ball_in_pool(tmp_path, shape, 0.0)
+    # the mesh's faces lie up to 0.4 % inside the sphere (a subdivided icosahedron)
+    assert intrusion > -0.01 * 0.04, intrusion
+    rise = np.percentile(moved.state()["position"][:, 1], 99.0) - np.percentile(rest.state()["position"][:, 1], 99.0)
+    r, d = 0.04, 0.04
+    expected = np.pi * d * d * (3 * r - d) / 3 / 0.04
+    assert rise == pytest.approx(expected, rel=0.1)
+
+
 def test_paddle_at_rest_is_a_static_obstacle():
     """velocity 0: the same run, bitwise, as the obstacle without a motion."""
     a = _solver(_paddle_tank((0.0, 0.0, 0.0)))
