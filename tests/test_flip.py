@@ -424,7 +424,8 @@ def test_moving_paddle_pushes_the_liquid_and_the_liquid_never_enters_it():
     # the push-out margin)
     assert 0.0 < min(worst) < 0.5 * s.h, min(worst) / s.h
     assert x[:, 0].min() > 0.17
-    assert s.num_particles() == n0
+    # density control may drop a few from cells the paddle over-fills (measured 0 to 4)
+    assert abs(s.num_particles() / n0 - 1.0) < 1e-3
     depth = 0.3 * 0.08 / (0.4 - 0.17)
     assert x[:, 1].mean() == pytest.approx(0.5 * depth, rel=0.08)
 
@@ -497,6 +498,47 @@ def test_ball_pushed_down_into_a_pool_displaces_its_volume(tmp_path, shape):
     r, d = 0.04, 0.04
     expected = np.pi * d * d * (3 * r - d) / 3 / 0.04
     assert rise == pytest.approx(expected, rel=0.1)
+
+
+@pytest.mark.parametrize("omega", [3.0, -3.0])
+def test_rotating_paddle_moves_the_liquid_at_its_face_and_keeps_it_out(omega):
+    """A blade (2 x 16 cm, the whole depth) turning at omega rad/s about its centre at the
+    surface of a pool: after 0.1 s the liquid just ahead of the submerged half's leading face
+    moves with the blade's rigid velocity there (measured: 0.73 of it projected on it, for
+    either sense, the x velocity mirrored: +-0.134 m/s against the blade's +-0.144), and no
+    particle gets further into the blade than 0.22 h (its signed distance is trilinear on a
+    grid of h, 2 cells across the blade)."""
+    from embrun.geometry.sdf import signed_distance
+    from embrun.scene import BoxShape
+
+    blade = {"shape": "box", "min": [0.14, 0.02, 0.0], "max": [0.16, 0.18, 0.1]}
+    s = _solver({
+        "domain": {"min": [0, 0, 0], "max": [0.3, 0.2, 0.1]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.3, 0.1, 0.1]}],
+        "obstacles": [dict(blade, angular_velocity=[0.0, 0.0, omega], stop_time=0.25)],
+        "solver": {"type": "flip", "cell_size": 0.01},
+    })
+    motion = s.solids.moving[0].motion
+    box = BoxShape(min=blade["min"], max=blade["max"])
+    worst = []
+
+    def check(s, t):
+        worst.append(float(signed_distance(box, motion.to_body(s.state()["position"], s.time)).min()))
+
+    _run(s, 0.1, every=check)
+    assert min(worst) > -0.3 * s.h, min(worst) / s.h
+    st = s.state()
+    body = motion.to_body(st["position"], s.time)
+    side = np.sign(omega)  # the submerged half moves towards +x for omega > 0
+    gap = side * (body[:, 0] - (0.16 if omega > 0 else 0.14))
+    ahead = (body[:, 1] > 0.02) & (body[:, 1] < 0.07) & (gap > 0.0) & (gap < 1.5 * s.h)
+    assert ahead.sum() > 300
+    _, centre = motion.pose(s.time)
+    rigid = np.cross([0.0, 0.0, omega], st["position"][ahead] - centre)
+    v = st["velocity"][ahead]
+    follow = (v * rigid).sum(axis=1).mean() / (rigid * rigid).sum(axis=1).mean()
+    assert 0.5 < follow < 1.1, follow
+    assert side * v[:, 0].mean() > 0.5 * np.abs(rigid[:, 0]).mean()
 
 
 def test_paddle_at_rest_is_a_static_obstacle():

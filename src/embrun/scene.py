@@ -13,6 +13,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from embrun.geometry.motion import RigidMotion
+
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
 
@@ -74,32 +76,30 @@ class FluidMesh(MeshShape):
     velocity: Vec3 = (0.0, 0.0, 0.0)
 
 
-def translation(velocity, stop_time: float | None, t: float) -> tuple[float, float, float]:
-    """Displacement at time t of a body moving at ``velocity`` from t = 0 until ``stop_time``."""
-    tm = max(0.0, t if stop_time is None else min(t, stop_time))
-    return tuple(float(v) * tm for v in velocity)
-
-
 class _Motion(_Model):
-    """An obstacle's motion: translation at a constant ``velocity`` (m/s) from t = 0 until
-    ``stop_time`` (s; None: it never stops), then at rest. Moving obstacles need the FLIP
-    solver (the SPH boundary particles are static)."""
+    """An obstacle's rigid motion: a constant ``velocity`` (m/s) and ``angular_velocity``
+    (rad/s, about ``pivot``: by default the centre of the obstacle's bounds) from t = 0 until
+    ``stop_time`` (s; None: it never stops), then at rest (see embrun.geometry.motion).
+    Moving obstacles need the FLIP solver (the SPH boundary particles are static)."""
 
     velocity: Vec3 = Field((0.0, 0.0, 0.0), description="translation velocity in m/s (FLIP only)")
+    angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot (FLIP only)")
+    pivot: Vec3 | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
     stop_time: PositiveFloat | None = Field(None, description="time in s the obstacle stops at (none: never)")
 
     @property
     def moving(self) -> bool:
-        return any(v != 0.0 for v in self.velocity)
+        return any(v != 0.0 for v in (*self.velocity, *self.angular_velocity))
+
+    def motion(self, bounds_centre) -> RigidMotion:
+        """The motion, its pivot defaulting to ``bounds_centre`` (the obstacle's bounds' centre)."""
+        pivot = tuple(self.pivot) if self.pivot is not None else tuple(float(c) for c in bounds_centre)
+        return RigidMotion(tuple(self.velocity), tuple(self.angular_velocity), pivot, self.stop_time)
 
     def displacement(self, t: float) -> tuple[float, float, float]:
-        """How far the obstacle has moved at time t."""
-        return translation(self.velocity, self.stop_time, t)
-
-    def velocity_at(self, t: float) -> tuple[float, float, float]:
-        if self.stop_time is not None and t >= self.stop_time:
-            return (0.0, 0.0, 0.0)
-        return tuple(float(v) for v in self.velocity)
+        """How far the pivot has moved at time t."""
+        te = max(0.0, t if self.stop_time is None else min(t, self.stop_time))
+        return tuple(float(v) * te for v in self.velocity)
 
 
 class ObstacleBox(BoxShape, _Motion):

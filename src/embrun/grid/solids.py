@@ -1,14 +1,17 @@
 """The solids of a FLIP grid over time: static and moving obstacles.
 
 The static obstacles' level set is computed once. Each moving obstacle (scene
-``obstacles[k].velocity``, a translation until ``stop_time``) gets its signed distance
-sampled once, in its own frame, on a local grid of the MAC grid's cell size around it
-(MARGIN cells wider than its bounds). At time t, :meth:`Solids.update` writes
+``obstacles[k].velocity`` and ``angular_velocity``, a rigid motion until ``stop_time``,
+:mod:`embrun.geometry.motion`) gets its signed distance sampled once, in its own frame,
+on a local grid of the MAC grid's cell size around it (MARGIN cells wider than its
+bounds). At time t, with the obstacle rotated by R_k about its pivot p_k, now at c_k,
+:meth:`Solids.update` writes
 
-    solid_phi(x) = min(static(x), min_k sdf_k(x - d_k(t)))
-    solid_vel(x) = the velocity of the obstacle that gives the minimum (0 for static solids)
+    solid_phi(x) = min(static(x), min_k sdf_k(R_k^T (x - c_k) + p_k))
+    solid_vel(x) = v_k + omega_k x (x - c_k) of the obstacle that gives the minimum
+                   (0 for static solids)
 
-on the cells of each obstacle's current bounds (elsewhere it is more than MARGIN cells
+on the cells of each obstacle's local grid where it is now (elsewhere it is more than MARGIN cells
 away and only the static part matters). The solid faces then carry the obstacle's normal
 velocity (:func:`embrun.grid.mac.solid_face_velocity`): the pressure solve sees the flux
 of a moving wall and the liquid is pushed.
@@ -47,19 +50,25 @@ def _add_moving(
     g: Grid,
     local: wp.array(dtype=float),
     local_grid: Grid,
-    shift: wp.vec3,
+    rot: wp.mat33,
+    centre: wp.vec3,
+    pivot: wp.vec3,
     vel: wp.vec3,
+    omega: wp.vec3,
     solid_phi: wp.array(dtype=float),
     solid_vel: wp.array(dtype=wp.vec3),
 ):
-    """The moving obstacle, displaced by ``shift``, into the cells lo .. lo + extent - 1
-    (no two threads share a cell; obstacles are added one launch after another)."""
+    """The moving obstacle in its pose (rotation rot about its pivot, now at centre) into the
+    cells lo .. lo + extent - 1 (no two threads share a cell; obstacles are added one launch
+    after another): its signed distance at the body point R^T (x - centre) + pivot, and the
+    rigid velocity vel + omega x (x - centre)."""
     c = lo + unflat(wp.tid() + start, extent)
     t = flat(c, g.dims)
-    d = sample_cell(local, local_grid, cell_center(g, c) - shift)
+    r = cell_center(g, c) - centre
+    d = sample_cell(local, local_grid, wp.transpose(rot) * r + pivot)
     if d < solid_phi[t]:
         solid_phi[t] = d
-        solid_vel[t] = vel
+        solid_vel[t] = vel + wp.cross(omega, r)
 
 
 def through_walls(shape, domain, h: float):
@@ -73,9 +82,12 @@ def through_walls(shape, domain, h: float):
         return shape
     lo, hi = list(shape.min), list(shape.max)
     velocity = getattr(shape, "velocity", (0.0, 0.0, 0.0))
+    omega = getattr(shape, "angular_velocity", (0.0, 0.0, 0.0))
     far = 1.0e3 * h + max(b - a for a, b in zip(domain.min, domain.max, strict=True))
     for a in range(3):
-        if velocity[a] != 0.0:
+        # the box's faces across axis a stay on the wall: no motion along a, and no rotation
+        # but about a
+        if velocity[a] != 0.0 or any(omega[b] != 0.0 for b in range(3) if b != a):
             continue
         if lo[a] <= domain.min[a] + 0.5 * h:
             lo[a] = domain.min[a] - far
@@ -93,6 +105,7 @@ class _Moving:
 
         self.shape = shape
         lo, hi = shape_bounds(shape)
+        self.motion = shape.motion(0.5 * (np.asarray(lo) + np.asarray(hi)))
         h = grid.h
         origin = np.asarray(lo, dtype=np.float64) - MARGIN * h
         dims = tuple(int(math.ceil(e / h)) + 2 * MARGIN for e in (np.asarray(hi) - np.asarray(lo)))
@@ -105,8 +118,11 @@ class _Moving:
         lg.dims = wp.vec3i(*dims)
         lg.walls = 0
         self.local_grid = lg
-        self.origin = origin
-        self.size = np.asarray(dims, dtype=np.float64) * h
+        size = np.asarray(dims, dtype=np.float64) * h
+        #: the corners of the local grid, as placed in the scene
+        self.corners = origin + size * np.array([[i & 1, (i >> 1) & 1, i >> 2] for i in range(8)], dtype=np.float64)
+        #: the farthest the local grid reaches from the pivot
+        self.reach = float(np.linalg.norm(self.corners - np.asarray(self.motion.pivot), axis=1).max())
 
 
 class Solids:
@@ -135,7 +151,7 @@ class Solids:
 
     def max_speed(self, t: float) -> float:
         """The fastest obstacle's speed at time t (0 without moving obstacles)."""
-        return max((math.hypot(*m.shape.velocity_at(t)) for m in self.moving), default=0.0)
+        return max((m.motion.max_speed(t, m.reach) for m in self.moving), default=0.0)
 
     def update(self, t: float) -> None:
         """The grid's solid_phi and solid_vel at time t (nothing to do for static solids)."""
@@ -145,14 +161,17 @@ class Solids:
         launch_gather(_reset, g.num_cells, [self.static_phi, g.solid_phi, g.solid_vel], dev)
         origin, dims = np.asarray(g.origin), np.asarray(g.dims)
         for m in self.moving:
-            shift = np.asarray(m.shape.displacement(t))
-            lo = np.floor((m.origin + shift - origin) / g.h).astype(int)
-            hi = np.ceil((m.origin + shift + m.size - origin) / g.h).astype(int)
+            rot, centre = m.motion.pose(t)
+            vel, omega = m.motion.velocities_at(t)
+            box = m.motion.place(m.corners, t)  # the local grid where it is now
+            lo = np.floor((box.min(axis=0) - origin) / g.h).astype(int)
+            hi = np.ceil((box.max(axis=0) - origin) / g.h).astype(int)
             lo, hi = np.clip(lo, 0, dims), np.clip(hi, 0, dims)
             extent = hi - lo
             if np.any(extent <= 0):  # outside the grid
                 continue
-            inputs = [wp.vec3i(*lo), wp.vec3i(*extent), g.info, m.local, m.local_grid, wp.vec3(*shift),
-                      wp.vec3(*m.shape.velocity_at(t)), g.solid_phi, g.solid_vel]
+            inputs = [wp.vec3i(*lo), wp.vec3i(*extent), g.info, m.local, m.local_grid,
+                      wp.mat33(*rot.astype(np.float32).ravel()), wp.vec3(*centre), wp.vec3(*m.motion.pivot),
+                      wp.vec3(*vel), wp.vec3(*omega), g.solid_phi, g.solid_vel]
             launch_gather(_add_moving, int(np.prod(extent)), inputs, dev)
         self.time = t

@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
+from embrun.geometry.motion import RigidMotion
 from embrun.io.sequence import Frame
 from embrun.io.surface import SurfaceMesh
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text
-from embrun.scene import translation
 from embrun.solver import ParticleKind
 
 WATER = (0.30, 0.58, 0.92)
@@ -46,15 +46,21 @@ def uv_sphere(center, radius: float, n_lat: int = 12, n_lon: int = 24):
 
 @dataclass
 class ObstacleMesh:
-    """An obstacle's triangles at t = 0 and its motion (scene ``velocity``, ``stop_time``)."""
+    """An obstacle's triangles as placed in the scene and its rigid motion."""
 
     vertices: np.ndarray
     triangles: np.ndarray
-    velocity: tuple = (0.0, 0.0, 0.0)
-    stop_time: float | None = None
+    motion: RigidMotion | None = None
 
     def vertices_at(self, t: float) -> np.ndarray:
-        return self.vertices + np.asarray(translation(self.velocity, self.stop_time, t))
+        return self.vertices if self.motion is None else self.motion.place(self.vertices, t)
+
+
+def _motion(ob: dict[str, Any], vertices: np.ndarray) -> RigidMotion:
+    """The rigid motion of a scene obstacle (a dict), its pivot defaulting to its bounds' centre."""
+    pivot = ob.get("pivot") or 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    return RigidMotion(tuple(ob.get("velocity", (0.0, 0.0, 0.0))), tuple(ob.get("angular_velocity", (0.0, 0.0, 0.0))),
+                       tuple(float(c) for c in pivot), ob.get("stop_time"))
 
 
 def obstacle_meshes(scene: dict[str, Any]) -> list[ObstacleMesh]:
@@ -62,11 +68,13 @@ def obstacle_meshes(scene: dict[str, Any]) -> list[ObstacleMesh]:
     not drawn: their files may not travel with the Sequence)."""
     out = []
     for ob in (scene or {}).get("obstacles", []) or []:
-        motion = (tuple(ob.get("velocity", (0.0, 0.0, 0.0))), ob.get("stop_time"))
         if ob.get("shape") == "box":
-            out.append(ObstacleMesh(box_corners(np.asarray(ob["min"]), np.asarray(ob["max"])), BOX_TRIS, *motion))
+            verts, tris = box_corners(np.asarray(ob["min"]), np.asarray(ob["max"])), BOX_TRIS
         elif ob.get("shape") == "sphere":
-            out.append(ObstacleMesh(*uv_sphere(ob["center"], float(ob["radius"])), *motion))
+            verts, tris = uv_sphere(ob["center"], float(ob["radius"]))
+        else:
+            continue
+        out.append(ObstacleMesh(verts, tris, _motion(ob, verts)))
     return out
 
 
