@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,13 @@ def test_render_a_frame_range(full_run, tmp_path):
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in (tmp_path / "r").glob("frame_*.png")) == [
         "frame_00002.png", "frame_00003.png", "frame_00004.png"]
+
+
+@pytest.mark.parametrize("path", sorted(p.name for p in (Path(__file__).parents[1] / "scenes").iterdir()
+                                        if p.suffix in (".json", ".toml")))
+def test_shipped_scenes_are_valid(path):
+    """Every scene in scenes/ loads: schema, meshes, fluid outside solids and the domain."""
+    from embrun.scene import load_scene
+
+    scene = load_scene(Path(__file__).parents[1] / "scenes" / path)
+    assert scene.fluids
