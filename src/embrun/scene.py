@@ -98,7 +98,7 @@ class _Motion(_Model):
 
     def displacement(self, t: float) -> tuple[float, float, float]:
         """How far the pivot has moved at time t."""
-        te = max(0.0, t if self.stop_time is None else min(t, self.stop_time))
+        te = RigidMotion(stop_time=self.stop_time).elapsed(t)
         return tuple(float(v) * te for v in self.velocity)
 
 

@@ -32,14 +32,6 @@ class RigidMotion:
     pivot: tuple = (0.0, 0.0, 0.0)
     stop_time: float | None = None
 
-    @property
-    def moving(self) -> bool:
-        return any(v != 0.0 for v in (*self.velocity, *self.angular_velocity))
-
-    @property
-    def rotating(self) -> bool:
-        return any(w != 0.0 for w in self.angular_velocity)
-
     def elapsed(self, t: float) -> float:
         return max(0.0, t if self.stop_time is None else min(t, self.stop_time))
 

@@ -81,8 +81,7 @@ def through_walls(shape, domain, h: float):
     if not isinstance(shape, BoxShape):
         return shape
     lo, hi = list(shape.min), list(shape.max)
-    velocity = getattr(shape, "velocity", (0.0, 0.0, 0.0))
-    omega = getattr(shape, "angular_velocity", (0.0, 0.0, 0.0))
+    velocity, omega = shape.velocity, shape.angular_velocity
     far = 1.0e3 * h + max(b - a for a, b in zip(domain.min, domain.max, strict=True))
     for a in range(3):
         # the box's faces across axis a stay on the wall: no motion along a, and no rotation
@@ -147,7 +146,8 @@ class Solids:
         self.moving = [_Moving(s, scene.domain, grid) for s in moving]
         #: the static part (only kept when something moves)
         self.static_phi = wp.clone(grid.solid_phi) if self.moving else None
-        self.time: float | None = 0.0 if not self.moving else None
+        #: the time solid_phi and solid_vel were last written for (None: not yet)
+        self.time: float | None = None
 
     def max_speed(self, t: float) -> float:
         """The fastest obstacle's speed at time t (0 without moving obstacles)."""

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import TypeAdapter
 
 from embrun.geometry.motion import RigidMotion
 from embrun.io.sequence import Frame
@@ -13,6 +14,7 @@ from embrun.io.surface import SurfaceMesh
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text
+from embrun.scene import Obstacle
 from embrun.solver import ParticleKind
 
 WATER = (0.30, 0.58, 0.92)
@@ -56,11 +58,11 @@ class ObstacleMesh:
         return self.vertices if self.motion is None else self.motion.place(self.vertices, t)
 
 
-def _motion(ob: dict[str, Any], vertices: np.ndarray) -> RigidMotion:
-    """The rigid motion of a scene obstacle (a dict), its pivot defaulting to its bounds' centre."""
-    pivot = ob.get("pivot") or 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
-    return RigidMotion(tuple(ob.get("velocity", (0.0, 0.0, 0.0))), tuple(ob.get("angular_velocity", (0.0, 0.0, 0.0))),
-                       tuple(float(c) for c in pivot), ob.get("stop_time"))
+def _motion(ob: dict[str, Any]) -> RigidMotion:
+    """The rigid motion of a box or sphere obstacle of a Sequence's scene (a dict)."""
+    shape = TypeAdapter(Obstacle).validate_python(ob)
+    lo, hi = shape.bounds()
+    return shape.motion(0.5 * (np.asarray(lo) + np.asarray(hi)))
 
 
 def obstacle_meshes(scene: dict[str, Any]) -> list[ObstacleMesh]:
@@ -74,7 +76,7 @@ def obstacle_meshes(scene: dict[str, Any]) -> list[ObstacleMesh]:
             verts, tris = uv_sphere(ob["center"], float(ob["radius"]))
         else:
             continue
-        out.append(ObstacleMesh(verts, tris, _motion(ob, verts)))
+        out.append(ObstacleMesh(verts, tris, _motion(ob)))
     return out
 
 
