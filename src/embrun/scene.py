@@ -258,9 +258,11 @@ class Scene(_Model):
     def _moving_obstacles_need_flip(self) -> Scene:
         for k, o in enumerate(self.obstacles):
             if o.moving and self.solver.type != "flip":
+                field = "velocity" if any(v != 0.0 for v in o.velocity) else "angular_velocity"
                 raise ValueError(
-                    f"obstacles.{k}.velocity: moving obstacles need solver.type = 'flip' "
-                    f"(the {self.solver.type} boundary is static); set the velocity to [0, 0, 0] or use flip"
+                    f"obstacles.{k}.{field}: moving obstacles need solver.type = 'flip' "
+                    f"(the {self.solver.type} boundary is static); set velocity and angular_velocity to "
+                    "[0, 0, 0] or use flip"
                 )
         return self
 
