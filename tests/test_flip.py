@@ -348,6 +348,44 @@ def test_particle_to_grid_is_the_gather_over_the_cells_around(transfer, ppc):
     np.testing.assert_allclose(s.grid.phi.numpy(), phi, rtol=1e-4, atol=1e-6)
 
 
+def _held_within(held: np.ndarray, r: int) -> np.ndarray:
+    """Cells of a (z, y, x) grid whose cells within r (Chebyshev) all hold particles, the
+    cells off the grid counting as held."""
+    out = held.copy()
+    for axis in range(3):
+        pad = [(0, 0)] * 3
+        pad[axis] = (r, r)
+        p = np.pad(out, pad, constant_values=True)
+        out = np.logical_and.reduce([p.take(range(k, k + held.shape[axis]), axis) for k in range(2 * r + 1)])
+    return out
+
+
+def test_deep_cells_leave_the_level_set_sums_and_nothing_else_changes():
+    """P2G leaves the particles of blocks deep in the liquid (every cell within two cells of
+    the block holding particles) out of the level set's kernel sums. The pressure solve, the
+    flags, reseeding and the liquid volume read the level set only on cells that are empty
+    or next to an empty one, where it must stay exact: the run is bitwise that of full sums."""
+    runs = []
+    for skip in (False, True):
+        s = _solver(_dam(0.1, 8))
+        s.p2g.skip_interior = skip
+        _run(s, 0.25)
+        s.rasterize()
+        nx, ny, nz = s.grid.dims
+        cs, ce = s.cells.cell_start.numpy()[: nx * ny * nz], s.cells.cell_end.numpy()[: nx * ny * nz]
+        runs.append((s.checkpoint(), s.grid.phi.numpy().reshape(nz, ny, nx).copy(), s.liquid_volume(),
+                     (ce > cs).reshape(nz, ny, nx), s.h))
+    (full, phi_full, vol_full, held, h), (skip, phi_skip, vol_skip, _, _) = runs
+    for key in ("x", "v", "id"):
+        np.testing.assert_array_equal(skip[key], full[key])
+    assert vol_skip == vol_full
+    near_air = ~_held_within(held, 1)
+    assert 0.2 < np.count_nonzero(_held_within(held, 2)) / np.count_nonzero(held) < 0.9  # some deep, some not
+    np.testing.assert_array_equal(phi_skip[near_air], phi_full[near_air])
+    assert np.all(phi_skip[~near_air] <= -0.01 * h)
+    assert np.any(phi_skip[~near_air] != phi_full[~near_air])  # the sums were cut there
+
+
 def test_apic_keeps_angular_momentum_and_flip_keeps_energy():
     pic_l, pic_e = _rotating_blob("pic")
     apic_l, _ = _rotating_blob("apic")

@@ -189,7 +189,7 @@ class FLIPLiquid(Solver):
         # refill only empty interior cells: a higher minimum adds particles to cells that are
         # merely sparse and inflates the liquid (measured in the 6-cell dam break over 3 s:
         # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
-        self.reseeder = Reseeder(capacity, num_cells, 1, 2 * ppc, device)
+        self.reseeder = Reseeder(capacity, self.grid, 1, 2 * ppc)
         self.reducer = Reducer(capacity, 2, device)
         #: the largest liquid face speed, over the fluid nodes (see :meth:`grid_speed`)
         self.grid_reducer = Reducer(self.grid.num_nodes, 1, device)
@@ -299,7 +299,7 @@ class FLIPLiquid(Solver):
             wp.copy(self.density_potential, self.pressure.pressure)
         if self.cfg.reseed:
             with self.timer.phase("reseed"):
-                removed, added = self.reseeder.run(p, self.cells, g, self.margin, apic, self.steps + 1)
+                removed, added = self.reseeder.run(p, self.cells, g, band, self.margin, apic, self.steps + 1)
         with self.timer.phase("pressure solve"):
             g.apply_forces(self.scene.gravity, dt, self.wall_viscosity, wet)
             warm = dt / self.prev_dt if self.prev_dt > 0.0 else None

@@ -6,7 +6,9 @@ with xbar the kernel-weighted mean of the particles within R, k(s) = max(0, 1 - 
 With R = 2 spacings and r = 0.6 spacings a flat lattice surface lands on phi = 0
 where the particles' volume ends, and phi is about -r inside. Cells holding a
 particle always get phi < 0 (liquid; see :func:`zhu_bridson_phi`). The sums are
-gathered in the particle-to-grid pass (:func:`embrun.grid.transfer.p2g`).
+gathered in the particle-to-grid pass (:mod:`embrun.grid.transfer`), which leaves out
+the particles deep in the liquid: phi is exact on the cells without particles and their
+neighbours, and only negative (<= -0.01 h) on the cells whose neighbours all hold some.
 """
 
 from __future__ import annotations

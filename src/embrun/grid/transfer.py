@@ -21,6 +21,15 @@ deterministic. The scatter evaluates only the weights that can be nonzero, 32 a 
 (a gather over nodes evaluates all four quantities for all 27 cells around a node: 108;
 measured at 64^3, 262k particles, 2 cores: 16 ms against 31 ms for the gather).
 
+Deep blocks skip the level set: the particles of a block whose neighbouring blocks (every
+cell within BLOCK cells of its own) all hold particles add only to the face sums. The
+cells their kernels reach have no empty cell next to them, and the level set is read only
+on empty cells and their neighbours (the flags, the ghost-fluid faces of the pressure
+solve and of the density shift, reseeding, the liquid volume): there it stays exact and
+the run bitwise the same (tested); deeper inside it is only known to be <= -0.01 h (every
+cell holding a particle is liquid). Measured at 128^3 in the benchmark's dam break
+(t = 0.4 s, 2.1M particles, 81 % of them in deep blocks): P2G 201 -> 170 ms on one core.
+
 G2P: PIC v = u(x); FLIP v += u(x) - u_old(x); the blend mixes them with the FLIP
 ratio; APIC v = u(x) and c_a = sum_f u_f grad w_f(x).
 """
@@ -30,6 +39,7 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.grid.active import dilate
 from embrun.grid.levelset import OCCUPIED_DEPTH, zhu_bridson_phi, zhu_bridson_weight
 from embrun.grid.mac import (
     Grid,
@@ -125,6 +135,25 @@ def scatter_kernel(e: wp.vec3, c: wp.vec3i, g: Grid, r: float, width: int, xq: w
 
 
 @wp.kernel
+def _open_blocks(start: int, cells: GridInfo, bdims: wp.vec3i, open_: wp.array(dtype=wp.int32)):
+    """open_ = 1 on the P2G blocks with a cell that holds no particle (cells off the grid
+    count as holding them)."""
+    t = wp.tid() + start
+    b0 = unflat(t, bdims) * BLOCK
+    d = cells.dims
+    m = wp.int32(0)
+    for z in range(b0[2], wp.min(b0[2] + BLOCK, d[2])):
+        for y in range(b0[1], wp.min(b0[1] + BLOCK, d[1])):
+            row = d[0] * (y + d[1] * z)
+            first = cells.cell_start[row + b0[0]]
+            for x in range(b0[0], wp.min(b0[0] + BLOCK, d[0])):
+                end = cells.cell_end[row + x]  # the cells' particle ranges follow each other
+                m = m | wp.where(end == first, 1, 0)
+                first = end
+    open_[t] = m
+
+
+@wp.kernel
 def p2g_scatter(
     start: int,
     colour: wp.vec3i,
@@ -137,14 +166,19 @@ def p2g_scatter(
     apic: int,
     radius: float,
     width: int,
+    bdims: wp.vec3i,
+    near_open: wp.array(dtype=wp.int32),
     acc_u: wp.array(dtype=wp.vec2),
     acc_v: wp.array(dtype=wp.vec2),
     acc_w: wp.array(dtype=wp.vec2),
     acc_k: wp.array(dtype=wp.vec4),
 ):
     """The particles of block 2 b + colour (b the thread's block of the colour's
-    ``nblocks``) into the face sums (acc_u, acc_v, acc_w) and the kernel sums (acc_k)."""
-    b0 = (2 * unflat(wp.tid() + start, nblocks) + colour) * BLOCK
+    ``nblocks``) into the face sums (acc_u, acc_v, acc_w) and the kernel sums (acc_k); those
+    of a deep block (near_open 0) only into the face sums."""
+    b = 2 * unflat(wp.tid() + start, nblocks) + colour
+    b0 = b * BLOCK
+    with_kernel = near_open[flat(b, bdims)] != 0
     inv_h = 1.0 / g.h
     o = wp.cw_mul(g.origin, wp.vec3(inv_h))
     x1 = wp.min(b0[0] + BLOCK, g.dims[0]) - 1
@@ -164,7 +198,8 @@ def p2g_scatter(
                 scatter_faces(0, wp.vec3(s[0], e[1], e[2]), cq, g, vq[0], m[0], acc_u)
                 scatter_faces(1, wp.vec3(e[0], s[1], e[2]), cq, g, vq[1], m[1], acc_v)
                 scatter_faces(2, wp.vec3(e[0], e[1], s[2]), cq, g, vq[2], m[2], acc_w)
-                scatter_kernel(e, cq, g, radius * inv_h, width, xq, acc_k)
+                if with_kernel:
+                    scatter_kernel(e, cq, g, radius * inv_h, width, xq, acc_k)
 
 
 @wp.func
@@ -231,6 +266,12 @@ class ParticleToGrid:
         self.kernel_sums = wp.zeros(grid.num_cells, dtype=wp.vec4, device=dev)
         b = int(BLOCK)
         self.bdims = tuple((n + b - 1) // b for n in grid.dims)
+        #: leave the particles of deep blocks out of the level set's sums (see the module notes)
+        self.skip_interior = True
+        nb = self.bdims[0] * self.bdims[1] * self.bdims[2]
+        #: per block: a cell without particles lies within one block (BLOCK cells) of it
+        self.near_open = wp.ones(nb, dtype=wp.int32, device=dev)
+        self._open_tmp = wp.zeros(nb, dtype=wp.int32, device=dev)
 
     def run(self, band, x, v, c, cells, apic: bool, radius: float, offset: float, valid) -> None:
         """Face velocities (``grid.vel``, zero and not ``valid`` where no particle weighs)
@@ -244,11 +285,17 @@ class ParticleToGrid:
         g.phi.fill_(g.h)
         # the level set's kernel reaches the cells of a 2-node stencil up to a radius of h
         width = 2 if radius <= g.h else 3
+        if self.skip_interior:
+            bd = wp.vec3i(*self.bdims)
+            launch_gather(_open_blocks, len(self.near_open), [cells.info, bd, self.near_open], dev)
+            dilate(self.near_open, self._open_tmp, self.bdims, 1, dev)
+        else:
+            self.near_open.fill_(1)
         for colour in range(8):
             col = (colour & 1, (colour >> 1) & 1, colour >> 2)
             nb = tuple((self.bdims[k] - col[k] + 1) // 2 for k in range(3))
             inputs = [wp.vec3i(*col), wp.vec3i(*nb), x, v, c, cells.info, g.info, int(apic), float(radius), width,
-                      *self.face_sums, self.kernel_sums]
+                      wp.vec3i(*self.bdims), self.near_open, *self.face_sums, self.kernel_sums]
             launch_gather(p2g_scatter, nb[0] * nb[1] * nb[2], inputs, dev)
         inputs = [band.indices, cells.info, g.info, float(offset), *self.face_sums, self.kernel_sums, *g.vel, *valid,
                   g.phi]
