@@ -154,3 +154,30 @@ def test_cell_ranges_from_sorted_keys_cover_every_cell():
     np.testing.assert_array_equal(e - s, np.bincount(lin, minlength=grid.num_cells))
     grid.build(wp.array(pts, dtype=wp.vec3), 0)
     assert not grid.cell_start.numpy().any() and not grid.cell_end.numpy().any()
+
+
+def test_counting_sort_equals_the_radix_sort():
+    """The CPU counting sort and the radix sort (the GPU's) give the same stable order and
+    cell ranges: clustered points (many per cell, many empty cells), some off the grid,
+    and a rebuild with fewer particles."""
+    rng = np.random.default_rng(3)
+    n = 5000
+    pts = np.concatenate([rng.normal(0.3, 0.05, (n // 2, 3)), rng.uniform(-0.1, 1.1, (n - n // 2, 3))])
+    x = wp.array(pts.astype(np.float32), dtype=wp.vec3)
+    grids = [CellGrid((0, 0, 0), (1.0, 0.7, 0.9), 0.05, n, "cpu") for _ in range(2)]
+    grids[1].counting_sort = False
+    for count in (n, 1234, 0):
+        for g in grids:
+            g.build(x, count)
+        np.testing.assert_array_equal(grids[0].order.numpy()[:count], grids[1].order.numpy()[:count])
+        np.testing.assert_array_equal(grids[0].cell_start.numpy(), grids[1].cell_start.numpy())
+        np.testing.assert_array_equal(grids[0].cell_end.numpy(), grids[1].cell_end.numpy())
+        keys = np.array([_key(p, grids[0]) for p in pts[:count]], dtype=np.int64)
+        np.testing.assert_array_equal(grids[0].order.numpy()[:count], np.argsort(keys, kind="stable"))
+
+
+def _key(p: np.ndarray, g: CellGrid) -> int:
+    inv = np.float32(1.0 / g.cell_size)  # as the kernel: times the inverse cell size
+    c = np.clip(np.floor((p.astype(np.float32) - np.asarray(g.origin, np.float32)) * inv),
+                0, np.asarray(g.dims) - 1).astype(np.int64)
+    return int(c[0] + g.dims[0] * (c[1] + g.dims[1] * c[2]))

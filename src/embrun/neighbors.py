@@ -6,8 +6,7 @@ the 27 cells around its own). Positions outside the box are clamped into the
 border cells, so every particle belongs to exactly one cell.
 
 ``build(positions, n)`` sorts the particles by their dense cell index
-``c = ix + nx * (iy + ny * iz)`` with ``wp.utils.radix_sort_pairs`` (stable, so
-deterministic), then fills
+``c = ix + nx * (iy + ny * iz)`` (stably, so deterministically) and fills
 
 - ``order``: sorted slot k -> original particle index (int32),
 - ``cell_start[c]`` / ``cell_end[c]``: the half-open range of sorted slots of the
@@ -19,6 +18,13 @@ deterministic), then fills
   no per-cell counts, no prefix sum, no atomics (4 bytes per cell instead of 12, and no
   per-particle cell array: about 30 bytes less peak memory per fluid particle on the
   dam break, the grid build as fast as before, 1.2 ms on one core at 59k particles).
+
+The sort: on a GPU ``wp.utils.radix_sort_pairs``, the cell ranges then read off the
+sorted keys. On the CPU a counting sort in one sequential pass (count per cell, prefix
+sum, place), which leaves the starts behind itself: three passes over the particles
+instead of the radix sort's eight. Measured at 128^3 in the FLIP benchmark (2.1M
+particles, 2.1M cells, 2 cores): the build 25-29 ms against 47-53 ms. Both give the same
+order and ranges (tested).
 
 Row order rather than Z-order: the neighbour loop then reads 9 contiguous rows
 instead of 27 cells. Measured on the 59k-particle dam break (2 cores): the scan over
@@ -180,6 +186,28 @@ def _cell_starts(start: int, keys: wp.array(dtype=wp.int32), n: int, num_cells: 
 
 
 @wp.kernel
+def _counting_sort(keys: wp.array(dtype=wp.int32), n: int, starts: wp.array(dtype=wp.int32),
+                   order: wp.array(dtype=wp.int32)):
+    # one thread (sequential, stable): cell c's count into starts[c + 2], an inclusive prefix
+    # sum (starts[c + 1] = first slot of cell c), then each particle into the next slot of its
+    # cell, which moves starts[c + 1] on to the end of cell c: starts[c] ends as cell c's start
+    # (starts zeroed by the caller)
+    m = starts.shape[0]
+    for i in range(n):
+        k = keys[i] + 2
+        starts[k] = starts[k] + 1
+    run = wp.int32(0)
+    for c in range(m):
+        run += starts[c]
+        starts[c] = run
+    for i in range(n):
+        k = keys[i] + 1
+        slot = starts[k]
+        order[slot] = i
+        starts[k] = slot + 1
+
+
+@wp.kernel
 def _gather(
     start: int,
     order: wp.array(dtype=wp.int32),
@@ -215,10 +243,12 @@ class CellGrid:
         self.keys = wp.zeros(2 * cap, dtype=wp.int32, device=device)
         self.values = wp.zeros(2 * cap, dtype=wp.int32, device=device)
         # num_cells + 1 starts; the ends are the same memory one entry on (in a dense grid
-        # cell c ends where cell c + 1 starts)
-        self._starts = wp.zeros(self.num_cells + 1, dtype=wp.int32, device=device)
+        # cell c ends where cell c + 1 starts); one more entry for the counting sort
+        self._starts = wp.zeros(self.num_cells + 2, dtype=wp.int32, device=device)
         self.cell_start = self._starts[: self.num_cells]
-        self.cell_end = self._starts[1:]
+        self.cell_end = self._starts[1 : self.num_cells + 1]
+        #: the CPU counting sort (False: the radix sort, as on a GPU)
+        self.counting_sort = device == "cpu"
         #: sorted slot -> original particle index (valid for the first ``n`` entries)
         self.order = self.values[:cap]
         self.n = 0
@@ -239,6 +269,11 @@ class CellGrid:
         self.n = n
         if n > 0:
             launch_gather(_cell_keys, n, [positions, self.info, self.keys, self.values], self.device)
+        if self.counting_sort:
+            self._starts.zero_()
+            wp.launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], device=self.device)
+            return
+        if n > 0:
             wp.utils.radix_sort_pairs(self.keys, self.values, n)
         # the sorted keys give the cell ranges directly (no counts, no prefix sum)
         launch_gather(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device)
