@@ -37,7 +37,6 @@ import os
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
@@ -191,6 +190,9 @@ class FLIPLiquid(Solver):
         # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
         self.reseeder = Reseeder(capacity, self.grid, 1, 2 * ppc)
         self.reducer = Reducer(capacity, 2, device)
+        #: the particle speed in reducer slot 0 is that after step ``_speed_step`` (-1: none)
+        self._speed_step = -1
+        self._speed: float | None = None
         #: the largest liquid face speed, over the fluid nodes (see :meth:`grid_speed`)
         self.grid_reducer = Reducer(self.grid.num_nodes, 1, device)
         self._grid_speed: float | None = None
@@ -231,8 +233,15 @@ class FLIPLiquid(Solver):
         return self.particles.n
 
     def max_speed(self) -> float:
-        self.reducer.max_norm(self.particles.v, self.particles.n, 0)
-        return self.reducer.read(0)
+        """Largest particle speed: from the last step's advection pass (read once per
+        step: the driver's guard and the next time step ask for it), else a reduction."""
+        if self._speed_step != self.steps:
+            self.reducer.max_norm(self.particles.v, self.particles.n, 0)
+            self._speed_step = self.steps
+            self._speed = None
+        if self._speed is None:
+            self._speed = self.reducer.read(0)
+        return self._speed
 
     def grid_speed(self) -> float | None:
         """Largest |u| over the liquid faces after the last projection (None before the
@@ -283,7 +292,7 @@ class FLIPLiquid(Solver):
         self.fluid_nodes.build(band)
 
     def step(self, dt: float) -> None:
-        p, g, dev = self.particles, self.grid, self.device
+        p, g = self.particles, self.grid
         apic = self.mode == transfer.MODE_APIC
         band, wet = self.band.nodes, self.fluid_nodes.nodes
         with self.timer.phase("particle to grid"):
@@ -325,8 +334,10 @@ class FLIPLiquid(Solver):
             self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
             inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift, g.solid_phi,
                       g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
-            launch_gather(advect_mod.transfer_and_advect, p.n, inputs, dev)
+            # the new particle velocities' largest speed comes out of the same pass
+            self.reducer.max_blocks(advect_mod.transfer_and_advect, inputs, p.n, 0)
         self.steps += 1
+        self._speed_step, self._speed = self.steps, None
         self.time += float(dt)
         self.step_stats = {
             "pressure_iterations": float(iterations),
@@ -373,6 +384,7 @@ class FLIPLiquid(Solver):
             raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
         self.particles.load(x, data["v"], data["c"], data["id"])
         self.particles.next_id, self.steps = (int(a) for a in data["counters"])
+        self._speed_step, self._speed = -1, None
         self.time = float(np.asarray(data.get("time", [0.0]))[0])
         if "pressure" in data and len(data["pressure"]) == self.grid.num_cells:
             self.pressure.previous.assign(np.asarray(data["pressure"], dtype=np.float32))
