@@ -416,6 +416,15 @@ def _shift_rz(s: wp.array(dtype=wp.float64)):
 
 
 @wp.kernel
+def _zero_at(start: int, ids: wp.array(dtype=wp.int32), a: wp.array(dtype=float), b: wp.array(dtype=float),
+             c: wp.array(dtype=float)):
+    t = nonneg(ids[wp.tid() + start])
+    a[t] = 0.0
+    b[t] = 0.0
+    c[t] = 0.0
+
+
+@wp.kernel
 def _scaled_copy(
     start: int, ids: wp.array(dtype=wp.int32), a: wp.array(dtype=float), factor: float, out: wp.array(dtype=float)
 ):
@@ -556,10 +565,13 @@ class _Level:
             launch_gather(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev)
         self.colours = (self.coloured[:num_red], self.coloured[num_red:count])
 
-    def clear(self) -> None:
-        """Zero the vectors, so that entries off the unknowns read as zero."""
-        for a in (self.x, self.tmp, self.b, self.r):
-            a.zero_()
+    def clear_unknowns(self, extra: wp.array) -> None:
+        """Zero x, r and ``extra`` on the unknowns (before they change): every kernel writes
+        only there, so x and r stay zero off the unknowns, as restriction (r) and
+        prolongation (the coarse x) read them, without a pass over the whole level."""
+        count = self.active.count
+        if count > 0:
+            launch_gather(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device)
 
 
 class PressureSolver:
@@ -609,9 +621,10 @@ class PressureSolver:
             launch_gather(_coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device)
             inputs = [coarse.flags, g.phi, coarse.info, 0, coarse.diag, coarse.nbr, coarse.mask]
             launch_gather(_build_operator, coarse.n, inputs, self.device)
-        for lv in self.levels:
+        for k, lv in enumerate(self.levels):
+            # the pressure too: it stays zero off the unknowns for the next warm start
+            lv.clear_unknowns(self.pressure if k == 0 else lv.tmp)
             lv.active.build(lv.mask, lv.n)
-            lv.clear()
         for lv in self.levels[:-1]:  # the coarsest level is smoothed by Jacobi
             lv.colour()
 
@@ -685,19 +698,19 @@ class PressureSolver:
         lv0 = self.levels[0]
         n = lv0.active.count
         dev, red = self.device, self.reducer
+        # vectors are read on the unknowns only (stencils are masked), except the pressure,
+        # which is zero elsewhere (see _Level.clear_unknowns)
         x = self.pressure
-        x.zero_()
         self.iterations, self.residual = 0, 0.0
         if n == 0:
             return 0, 0.0
-        self.r.zero_()
-        self.d.zero_()
         self._dot(b, b, _BB)
         bnorm = red.read(_BB) ** 0.5
-        if bnorm == 0.0:
-            return 0, 0.0
-        if guess is None:
-            wp.copy(self.r, b)
+        if guess is None or bnorm == 0.0:
+            self._launch(_scaled_copy, lv0, [b, 0.0, x])
+            if bnorm == 0.0:
+                return 0, 0.0
+            self._launch(_scaled_copy, lv0, [b, 1.0, self.r])
         else:
             self._launch(_scaled_copy, lv0, [guess, float(guess_scale), x])
             self._launch(_residual, lv0, [x, b, lv0.diag, lv0.nbr, lv0.strides, self.r])
@@ -707,7 +720,7 @@ class PressureSolver:
                 self.residual = rel
                 return 0, rel
         z = self._precondition(self.r)
-        wp.copy(self.d, z)
+        self._launch(_scaled_copy, lv0, [z, 1.0, self.d])
         self._dot(self.r, z, _RZ)
         it, rel = 0, 1.0
         while it < max_it:
@@ -738,7 +751,6 @@ class PressureSolver:
         seeding count: -grad Phi is the particle displacement whose divergence takes the
         cells back to n0 (see :mod:`embrun.grid.flip`)."""
         lv0 = self.levels[0]
-        self.b.zero_()
         h2 = self.grid.h * self.grid.h
         inputs = [cell_start, cell_end, lv0.diag, lv0.nbr, 1.0 / float(particles_per_cell), h2, self.b]
         self._launch(_density_rhs, lv0, inputs)
@@ -769,7 +781,6 @@ class PressureSolver:
         if build:
             self._build()
         lv0 = self.levels[0]
-        self.b.zero_()
         self._launch(_rhs, lv0, [*g.vel, g.info, self.b])
         guess = self.previous if warm_scale is not None else None
         result = self.solve(self.b, build=False, guess=guess, guess_scale=warm_scale or 1.0)
