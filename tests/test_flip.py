@@ -655,8 +655,8 @@ def test_time_step_follows_the_liquid_faces_and_bounds_particle_motion():
     assert dt == pytest.approx(min(s.cfg.cfl * s.h / vg, PARTICLE_CELLS * s.h / s.max_speed()), rel=1e-6)
     # the driver's blow-up guard never fires on a healthy step
     assert s.max_speed() * dt <= 0.5 * s.blowup_distance * (1 + 1e-6)
-    # the particle speed comes out of the advection pass: that of the particles' velocities,
-    # and after a restore (no pass yet) from a reduction of its own
+    # the particle speed (one reduction a step, kept for the guard and the next time step)
+    # is that of the particles' velocities, and a restore makes it be measured again
     v = s.state()["velocity"].astype(np.float64)
     assert s.max_speed() == pytest.approx(np.sqrt(np.max(np.sum(v * v, axis=1))), rel=1e-6)
     ck = s.checkpoint()

@@ -58,52 +58,6 @@ def keep_inside(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: f
     )
 
 
-@wp.func
-def _transfer_and_advect_one(
-    i: int,
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    c: wp.array(dtype=wp.mat33),
-    u: wp.array(dtype=float),
-    uv: wp.array(dtype=float),
-    uw: wp.array(dtype=float),
-    u0: wp.array(dtype=float),
-    uv0: wp.array(dtype=float),
-    uw0: wp.array(dtype=float),
-    mode: int,
-    flip_ratio: float,
-    du: wp.array(dtype=float),
-    dv: wp.array(dtype=float),
-    dw: wp.array(dtype=float),
-    max_shift: float,
-    solid_phi: wp.array(dtype=float),
-    g: Grid,
-    dt: float,
-    cfl_cells: float,
-    margin: float,
-    lo: wp.vec3,
-    hi: wp.vec3,
-) -> float:
-    """Particle i (see :func:`transfer_and_advect`); returns its new speed."""
-    p = x[i]
-    k1, shift = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, du, dv, dw, g, mode, flip_ratio)
-    if max_shift > 0.0:
-        length = wp.length(shift)
-        if length > max_shift:
-            shift = shift * (max_shift / length)
-    else:  # (du, dv, dw) hold no shift
-        shift = wp.vec3(0.0)
-    n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
-    ds = dt / float(n)
-    for s in range(n):
-        if s > 0:
-            k1 = sample_velocity(u, uv, uw, g, p)
-        k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
-        p = p + ds * k2
-    x[i] = keep_inside(p + shift, solid_phi, g, margin, lo, hi)
-    return wp.length(v[i])
-
-
 @wp.kernel
 def transfer_and_advect(
     start: int,
@@ -129,20 +83,24 @@ def transfer_and_advect(
     margin: float,
     lo: wp.vec3,
     hi: wp.vec3,
-    chunk: int,
-    n: int,
-    partial: wp.array(dtype=wp.float64),
 ):
     """G2P, then RK2 through u, v, w (the first stage is G2P's grid velocity), plus the
     density correction's shift (du, dv, dw) sampled at the start (at most ``max_shift``
-    metres; 0: none), then out of solids and into the domain; for the ``chunk`` particles
-    of a block, whose largest new speed goes to ``partial`` (NaN propagates), so that the
-    time step's particle speed needs no pass of its own (:meth:`embrun.grid.reduce.Reducer.max_blocks`)."""
-    blk = wp.tid() + start
-    most = wp.float64(0.0)
-    for i in range(blk * chunk, wp.min(n, blk * chunk + chunk)):
-        m = wp.float64(_transfer_and_advect_one(i, x, v, c, u, uv, uw, u0, uv0, uw0, mode, flip_ratio, du, dv, dw,
-                                                max_shift, solid_phi, g, dt, cfl_cells, margin, lo, hi))
-        if m > most or m != m:
-            most = m
-    partial[blk] = most
+    metres; 0: none), then out of solids and into the domain."""
+    i = wp.tid() + start
+    p = x[i]
+    k1, shift = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, du, dv, dw, g, mode, flip_ratio)
+    if max_shift > 0.0:
+        length = wp.length(shift)
+        if length > max_shift:
+            shift = shift * (max_shift / length)
+    else:  # (du, dv, dw) hold no shift
+        shift = wp.vec3(0.0)
+    n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
+    ds = dt / float(n)
+    for s in range(n):
+        if s > 0:
+            k1 = sample_velocity(u, uv, uw, g, p)
+        k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
+        p = p + ds * k2
+    x[i] = keep_inside(p + shift, solid_phi, g, margin, lo, hi)

@@ -37,6 +37,7 @@ import os
 import numpy as np
 import warp as wp
 
+from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
@@ -233,8 +234,9 @@ class FLIPLiquid(Solver):
         return self.particles.n
 
     def max_speed(self) -> float:
-        """Largest particle speed: from the last step's advection pass (read once per
-        step: the driver's guard and the next time step ask for it), else a reduction."""
+        """Largest particle speed, one reduction per step (the driver's guard and the next
+        time step both ask for it). Measured: folding the reduction into the advection pass
+        (blocks of particles per thread) made that pass 1.5x slower (64^3, one core)."""
         if self._speed_step != self.steps:
             self.reducer.max_norm(self.particles.v, self.particles.n, 0)
             self._speed_step = self.steps
@@ -334,10 +336,8 @@ class FLIPLiquid(Solver):
             self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
             inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift, g.solid_phi,
                       g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
-            # the new particle velocities' largest speed comes out of the same pass
-            self.reducer.max_blocks(advect_mod.transfer_and_advect, inputs, p.n, 0)
+            launch_gather(advect_mod.transfer_and_advect, p.n, inputs, self.device)
         self.steps += 1
-        self._speed_step, self._speed = self.steps, None
         self.time += float(dt)
         self.step_stats = {
             "pressure_iterations": float(iterations),
