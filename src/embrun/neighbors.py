@@ -162,11 +162,14 @@ def _cell_keys(
     positions: wp.array(dtype=wp.vec3),
     grid: GridInfo,
     keys: wp.array(dtype=wp.int32),
+    with_values: int,
     values: wp.array(dtype=wp.int32),
 ):
+    # values (the identity, what the radix sort permutes) only for the radix sort
     i = wp.tid() + start
     keys[i] = cell_index(cell_coord(positions[i], grid), grid)
-    values[i] = i
+    if with_values != 0:
+        values[i] = i
 
 
 @wp.kernel
@@ -268,7 +271,8 @@ class CellGrid:
             raise ValueError(f"CellGrid capacity {self.capacity} is smaller than {n} particles")
         self.n = n
         if n > 0:
-            launch_gather(_cell_keys, n, [positions, self.info, self.keys, self.values], self.device)
+            inputs = [positions, self.info, self.keys, int(not self.counting_sort), self.values]
+            launch_gather(_cell_keys, n, inputs, self.device)
         if self.counting_sort:
             self._starts.zero_()
             wp.launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], device=self.device)

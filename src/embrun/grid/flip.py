@@ -191,9 +191,8 @@ class FLIPLiquid(Solver):
         # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
         self.reseeder = Reseeder(capacity, self.grid, 1, 2 * ppc)
         self.reducer = Reducer(capacity, 2, device)
-        #: the particle speed in reducer slot 0 is that after step ``_speed_step`` (-1: none)
-        self._speed_step = -1
-        self._speed: float | None = None
+        #: the largest particle speed after step ``_speed_step`` (-1: not measured yet)
+        self._speed_step, self._speed = -1, 0.0
         #: the largest liquid face speed, over the fluid nodes (see :meth:`grid_speed`)
         self.grid_reducer = Reducer(self.grid.num_nodes, 1, device)
         self._grid_speed: float | None = None
@@ -239,10 +238,7 @@ class FLIPLiquid(Solver):
         (blocks of particles per thread) made that pass 1.5x slower (64^3, one core)."""
         if self._speed_step != self.steps:
             self.reducer.max_norm(self.particles.v, self.particles.n, 0)
-            self._speed_step = self.steps
-            self._speed = None
-        if self._speed is None:
-            self._speed = self.reducer.read(0)
+            self._speed, self._speed_step = self.reducer.read(0), self.steps
         return self._speed
 
     def grid_speed(self) -> float | None:
@@ -384,7 +380,7 @@ class FLIPLiquid(Solver):
             raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
         self.particles.load(x, data["v"], data["c"], data["id"])
         self.particles.next_id, self.steps = (int(a) for a in data["counters"])
-        self._speed_step, self._speed = -1, None
+        self._speed_step = -1
         self.time = float(np.asarray(data.get("time", [0.0]))[0])
         if "pressure" in data and len(data["pressure"]) == self.grid.num_cells:
             self.pressure.previous.assign(np.asarray(data["pressure"], dtype=np.float32))

@@ -568,7 +568,9 @@ class _Level:
     def clear_unknowns(self, extra: wp.array) -> None:
         """Zero x, r and ``extra`` on the unknowns (before they change): every kernel writes
         only there, so x and r stay zero off the unknowns, as restriction (r) and
-        prolongation (the coarse x) read them, without a pass over the whole level."""
+        prolongation (the coarse x) read them, without a pass over the whole level.
+        ``extra``: on the finest level the solver's pressure (zero off the unknowns for the
+        next warm start), on the others the scratch vector."""
         count = self.active.count
         if count > 0:
             launch_gather(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device)
@@ -707,7 +709,7 @@ class PressureSolver:
         self._dot(b, b, _BB)
         bnorm = red.read(_BB) ** 0.5
         if guess is None or bnorm == 0.0:
-            self._launch(_scaled_copy, lv0, [b, 0.0, x])
+            self._launch(_scaled_copy, lv0, [b, 0.0, x])  # x = 0 on the unknowns
             if bnorm == 0.0:
                 return 0, 0.0
             self._launch(_scaled_copy, lv0, [b, 1.0, self.r])
