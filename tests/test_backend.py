@@ -1,15 +1,19 @@
 """launch_gather contracts: a split launch runs every thread exactly once and gives
-bitwise the outputs of one launch, whatever the thread count, chunking or tuner choice."""
+bitwise the outputs of one launch, whatever the thread count, chunking or tuner choice,
+on the native worker threads (embrun.cpu_pool) and on the Python ones."""
 
 from __future__ import annotations
 
+import os
 import threading
+import time
 
 import numpy as np
 import pytest
 import warp as wp
 
-from embrun import backend
+from embrun import backend, cpu_pool
+from embrun.grid.mac import Grid
 
 backend.init()
 
@@ -28,10 +32,22 @@ def _wave(start: int, x: wp.array(dtype=float), scale: float, y: wp.array(dtype=
     y[i] = wp.vec3(wp.sin(s), wp.exp(-s * s), float(i) / (1.0 + s * s))
 
 
-@pytest.fixture(autouse=True)
-def _restore_threads():
+@wp.kernel
+def _cells_of(start: int, x: wp.array(dtype=float), g: Grid, shift: wp.vec3i, scale: float, y: wp.array(dtype=wp.vec3)):
+    i = wp.tid() + start
+    p = wp.vec3(x[i], x[i] * scale, float(shift[i % 3]))
+    y[i] = wp.cw_mul(p - g.origin, wp.vec3(float(g.dims[0]), float(g.dims[1]), float(g.dims[2]))) * g.h
+
+
+@pytest.fixture(autouse=True, params=["native", "python"])
+def splitter(request, monkeypatch):
+    """Every test on both ways of splitting (the native pool where it is available)."""
+    if request.param == "native" and cpu_pool.get() is None:
+        pytest.skip("no native pool on this platform")
+    if request.param == "python":
+        monkeypatch.setattr(cpu_pool, "get", lambda: None)
     threads = backend.cpu_threads()
-    yield
+    yield request.param
     backend.set_cpu_threads(threads)
 
 
@@ -120,3 +136,53 @@ def test_concurrent_callers_get_correct_outputs():
     for t in threads:
         t.join()
     assert errors == []
+
+
+def test_native_pool_is_built_on_linux_x86_64(splitter):
+    """Where it is meant to work, the pool builds (a silent fallback would cost 15-20 % of
+    a step on 2 cores)."""
+    if splitter == "python" or not cpu_pool.available():
+        pytest.skip("the native pool is for Linux on x86-64")
+    assert cpu_pool.get() is not None
+
+
+def test_native_pool_runs_kernels_with_struct_and_vector_arguments(splitter):
+    """A kernel of the solvers (its Grid struct, vec3i and float arguments) split in many
+    uneven chunks equals its single launch."""
+    from embrun.grid.mac import MACGrid
+
+    backend.set_cpu_threads(3)
+    grid = MACGrid((0.0, 0.0, 0.0), 0.1, (13, 7, 5), True, "cpu")
+    n = 20_011
+    x = wp.array(np.linspace(-3.0, 3.0, n, dtype=np.float32), device="cpu")
+    out = {}
+    for split in (False, True):
+        y = wp.zeros(n, dtype=wp.vec3, device="cpu")
+        backend.launch_gather(_cells_of, n, [x, grid.info, wp.vec3i(1, 2, 3), 0.25, y], "cpu", split=split)
+        out[split] = y.numpy()
+    assert np.array_equal(out[True], out[False]) and np.abs(out[False]).sum() > 0
+
+
+def test_split_launches_work_in_a_forked_child(splitter):
+    """A child forked from a process whose pool has run has none of its threads: its own
+    split launches must still finish and be right."""
+    backend.set_cpu_threads(2)
+    _visits(20_000, split=True)  # the parent's pool (or workers) running
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 only with correct outputs
+        code = 1
+        try:
+            visits, tid = _visits(20_000, split=True)
+            code = 0 if visits.min() == visits.max() == 1 and np.array_equal(tid, np.arange(20_000)) else 3
+        finally:
+            os._exit(code)
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            assert os.waitstatus_to_exitcode(status) == 0
+            return
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+    raise AssertionError("a split launch in the forked child did not finish in 60 s")

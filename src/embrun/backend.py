@@ -1,18 +1,19 @@
 """Warp device choice and the CPU multi-core launch helper.
 
 Warp runs one CPU launch on one thread. Gather-style kernels (each thread writes
-only its own outputs) can be split into chunks launched from Python threads,
-because Warp releases the GIL during a CPU launch. Kernels that use atomics must
-never be split: CPU atomics are not atomic across threads.
+only its own outputs) can be split into chunks that run on several threads at once.
+Kernels that use atomics must never be split: CPU atomics are not atomic across threads.
 
 Convention for splittable kernels: the first parameter is ``start: int`` and the
 thread index is ``i = wp.tid() + start``. Use :func:`launch_gather` to launch them.
 
-How a split launch is kept cheap (measured on 2 cores: a Future hand-off costs 77 us,
-a wp.launch of a 16-argument kernel 25 us, 22 us of it packing the arguments):
-  * the arguments are packed once (``wp.launch(..., record_cmd=True)``); each chunk is
-    a copy of that Launch with its own ``start`` and size;
-  * persistent worker threads are woken with plain locks, not Futures;
+How a split launch is kept cheap:
+  * the arguments are packed once (``wp.launch(..., record_cmd=True)``); each chunk
+    runs on a copy with its own ``start`` and size;
+  * the chunks run on native worker threads (:mod:`embrun.cpu_pool`: pthreads taking
+    chunks from an atomic counter, without the GIL; 45 us a split launch on 2 cores);
+    where those are not available, on persistent Python threads woken with plain locks
+    (Warp releases the GIL during a CPU launch; about 120 us a split launch);
   * the calling thread and the workers take chunks from one shared list: a worker that
     wakes late (or whose core is busy) finds the work done, and the caller waits only
     for a chunk a worker has started;
@@ -33,6 +34,8 @@ from collections import deque
 from typing import Any
 
 import warp as wp
+
+from embrun import cpu_pool
 
 _VALID_DEVICES = ("auto", "cpu", "cuda")
 _num_threads: int | None = None
@@ -83,6 +86,7 @@ def set_cpu_threads(n: int) -> None:
     if _workers is not None:
         _workers.shutdown()
         _workers = None
+    cpu_pool.resize_started(_num_threads - 1)
     _tuner.reset()
 
 
@@ -205,7 +209,13 @@ def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
         base.launch()
         return
     try:
-        _get_workers().run(_Job(base, n, (n + chunks - 1) // chunks))
+        size = (n + chunks - 1) // chunks
+        pool = cpu_pool.get()
+        if pool is not None and pool.supports(base):
+            pool.resize(cpu_threads() - 1)
+            pool.run(base, n, size)
+        else:
+            _get_workers().run(_Job(base, n, size))
     finally:
         _splitting.release()
 

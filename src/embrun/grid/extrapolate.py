@@ -32,12 +32,12 @@ from embrun.grid.mac import (
 
 
 @wp.func
-def _init_face(valid: wp.array(dtype=wp.int32), flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i):
+def _init_face(valid: wp.array(dtype=wp.int8), flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i):
     if face_exists(g, axis, f):
-        ok = wp.int32(0)
+        ok = wp.int8(0)
         if not face_solid(flags, g, axis, f):
             if cell_flag(flags, g, f - unit(axis)) == FLUID or cell_flag(flags, g, f) == FLUID:
-                ok = 1
+                ok = wp.int8(1)
         valid[flat(f, face_dims(g, axis))] = ok
 
 
@@ -47,9 +47,9 @@ def _init_valid(
     ids: wp.array(dtype=wp.int32),
     flags: wp.array(dtype=wp.int32),
     g: Grid,
-    valid_u: wp.array(dtype=wp.int32),
-    valid_v: wp.array(dtype=wp.int32),
-    valid_w: wp.array(dtype=wp.int32),
+    valid_u: wp.array(dtype=wp.int8),
+    valid_v: wp.array(dtype=wp.int8),
+    valid_w: wp.array(dtype=wp.int8),
 ):
     f = unflat(ids[wp.tid() + start], node_dims(g))
     _init_face(valid_u, flags, g, 0, f)
@@ -58,7 +58,7 @@ def _init_valid(
 
 
 @wp.func
-def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i,
+def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int8), g: Grid, axis: int, f: wp.vec3i,
                 layer: int):
     """Layer ``layer`` (1, 2, ...) in place: an invalid face takes the mean of its neighbours
     valid before this layer (0 < valid <= layer) and becomes valid = layer + 1. Faces set in
@@ -67,7 +67,7 @@ def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), g: Gr
     if not inside(f, d):
         return
     t = flat(f, d)
-    if valid[t] != 0:
+    if valid[t] != wp.int8(0):
         return
     s = wp.float32(0.0)
     n = wp.int32(0)
@@ -80,14 +80,14 @@ def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), g: Gr
                 k = t + stride
                 ok = f[a] < d[a] - 1
             if ok:
-                vk = valid[k]
+                vk = int(valid[k])
                 if vk > 0 and vk <= layer:
                     s += u[k]
                     n += 1
         stride = stride * d[a]
     if n > 0:
         u[t] = s / float(n)
-        valid[t] = layer + 1
+        valid[t] = wp.int8(layer + 1)
 
 
 @wp.kernel
@@ -99,9 +99,9 @@ def _layer(
     u: wp.array(dtype=float),
     v: wp.array(dtype=float),
     w: wp.array(dtype=float),
-    valid_u: wp.array(dtype=wp.int32),
-    valid_v: wp.array(dtype=wp.int32),
-    valid_w: wp.array(dtype=wp.int32),
+    valid_u: wp.array(dtype=wp.int8),
+    valid_v: wp.array(dtype=wp.int8),
+    valid_w: wp.array(dtype=wp.int8),
 ):
     f = unflat(ids[wp.tid() + start], node_dims(g))
     _layer_face(u, valid_u, g, 0, f, layer)
@@ -119,7 +119,7 @@ class Extrapolator:
         dev = grid.device
         #: scratch face arrays for the caller (the density correction's displacement)
         self.tmp = [wp.zeros(n, dtype=float, device=dev) for n in grid.face_counts]
-        self.valid = [wp.zeros(n, dtype=wp.int32, device=dev) for n in grid.face_counts]
+        self.valid = [wp.zeros(n, dtype=wp.int8, device=dev) for n in grid.face_counts]
 
     def clear_valid(self) -> None:
         """Zero the valid flags everywhere (the band kernels then write the band's)."""

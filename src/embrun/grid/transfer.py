@@ -203,7 +203,7 @@ def p2g_scatter(
 
 
 @wp.func
-def store_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), acc: wp.array(dtype=wp.vec2), g: Grid,
+def store_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int8), acc: wp.array(dtype=wp.vec2), g: Grid,
                axis: int, f: wp.vec3i):
     """u = sum w u / sum w and valid = 1 on a weighted face; the sums back to zero."""
     # faces without weight keep the zero velocity and flag the caller cleared
@@ -212,7 +212,7 @@ def store_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int32), acc: w
         a = acc[t]
         if a[0] > 0.0:
             u[t] = a[1] / a[0]
-            valid[t] = 1
+            valid[t] = wp.int8(1)
             acc[t] = wp.vec2(0.0)
 
 
@@ -230,9 +230,9 @@ def p2g_finish(
     u: wp.array(dtype=float),
     uv: wp.array(dtype=float),
     uw: wp.array(dtype=float),
-    valid_u: wp.array(dtype=wp.int32),
-    valid_v: wp.array(dtype=wp.int32),
-    valid_w: wp.array(dtype=wp.int32),
+    valid_u: wp.array(dtype=wp.int8),
+    valid_v: wp.array(dtype=wp.int8),
+    valid_w: wp.array(dtype=wp.int8),
     phi: wp.array(dtype=float),
 ):
     """Per band node: the face velocities from the sums, and the liquid level set of its cell
