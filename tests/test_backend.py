@@ -42,10 +42,10 @@ def _cells_of(start: int, x: wp.array(dtype=float), g: Grid, shift: wp.vec3i, sc
 @pytest.fixture(autouse=True, params=["native", "python"])
 def splitter(request, monkeypatch):
     """Every test on both ways of splitting (the native pool where it is available)."""
-    if request.param == "native" and cpu_pool.get() is None:
+    if request.param == "native" and cpu_pool.get(backend.cpu_spin_us()) is None:
         pytest.skip("no native pool on this platform")
     if request.param == "python":
-        monkeypatch.setattr(cpu_pool, "get", lambda: None)
+        monkeypatch.setattr(cpu_pool, "get", lambda spin_us: None)
     threads = backend.cpu_threads()
     yield request.param
     backend.set_cpu_threads(threads)
@@ -143,7 +143,7 @@ def test_native_pool_is_built_on_linux_x86_64(splitter):
     a step on 2 cores)."""
     if splitter == "python" or not cpu_pool.available():
         pytest.skip("the native pool is for Linux on x86-64")
-    assert cpu_pool.get() is not None
+    assert cpu_pool.get(backend.cpu_spin_us()) is not None
 
 
 def test_native_pool_runs_kernels_with_struct_and_vector_arguments(splitter):

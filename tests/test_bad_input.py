@@ -131,3 +131,11 @@ def test_malformed_thread_count_in_the_environment(tmp_path, monkeypatch):
     result, out = run_cli(tmp_path, json.dumps(GOOD))
     assert result.exit_code == 2 and "EMBRUN_THREADS='two'" in result.output
     assert "Traceback" not in result.output and not out.exists()
+
+
+@pytest.mark.parametrize("value", ["fast", "-5", "nan"])
+def test_malformed_worker_spin_time_in_the_environment(tmp_path, monkeypatch, value):
+    monkeypatch.setenv("EMBRUN_SPIN_US", value)
+    result, out = run_cli(tmp_path, json.dumps(GOOD))
+    assert result.exit_code == 2 and f"EMBRUN_SPIN_US={value!r}" in result.output
+    assert "Traceback" not in result.output and not out.exists()

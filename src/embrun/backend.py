@@ -79,6 +79,26 @@ def cpu_threads() -> int:
     return _num_threads
 
 
+#: how long a native worker spins for the next launch before it sleeps, in microseconds
+#: (the Python between two launches of a step takes 20-200 us)
+SPIN_US = 300.0
+
+
+def cpu_spin_us() -> float:
+    """The native workers' spin time: EMBRUN_SPIN_US or :data:`SPIN_US` (0 where several
+    runs share the cores: the workers then sleep at once, as OpenMP's passive wait)."""
+    env = os.environ.get("EMBRUN_SPIN_US")
+    if env is None:
+        return SPIN_US
+    try:
+        value = float(env)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1e6:
+        raise DeviceError(f"EMBRUN_SPIN_US={env!r}: give the CPU workers' spin time in microseconds, 0 to 1000000")
+    return value
+
+
 def set_cpu_threads(n: int) -> None:
     """Set the number of CPU threads used by :func:`launch_gather`."""
     global _num_threads, _workers
@@ -86,7 +106,8 @@ def set_cpu_threads(n: int) -> None:
     if _workers is not None:
         _workers.shutdown()
         _workers = None
-    cpu_pool.resize_started(_num_threads - 1)
+    with _splitting:  # not while a split launch runs
+        cpu_pool.resize_started(_num_threads - 1)
     _tuner.reset()
 
 
@@ -199,18 +220,18 @@ CHUNKS_PER_THREAD = 4
 MIN_CHUNK = 256
 
 
-def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk: int) -> None:
     """The arguments packed once (a recorded launch), then the chunks on all threads."""
     base = wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device, record_cmd=True)
     if base is None:  # nothing to run (wp.launch would run nothing)
         return
-    chunks = max(1, min(cpu_threads() * CHUNKS_PER_THREAD, n // MIN_CHUNK))
+    chunks = max(1, min(cpu_threads() * CHUNKS_PER_THREAD, n // min_chunk))
     if chunks == 1 or not _splitting.acquire(blocking=False):  # or another thread splits now
         base.launch()
         return
     try:
         size = (n + chunks - 1) // chunks
-        pool = cpu_pool.get()
+        pool = cpu_pool.get(cpu_spin_us())
         if pool is not None and pool.supports(base):
             pool.resize(cpu_threads() - 1)
             pool.run(base, n, size)
@@ -220,7 +241,7 @@ def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
         _splitting.release()
 
 
-def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk: int = 0) -> None:
     wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
 
 
@@ -258,7 +279,7 @@ class _Tuner:
     def reset(self) -> None:
         self.choices.clear()
 
-    def launch(self, kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+    def launch(self, kernel: Any, n: int, inputs: list[Any], device: str, min_chunk: int) -> None:
         key = (kernel, n.bit_length())
         if kernel.is_generic:
             key += tuple(getattr(a, "dtype", type(a)) for a in inputs)
@@ -271,7 +292,7 @@ class _Tuner:
         explore = warm and c.budget <= 0.0
         use_split = c.use_split != explore if warm else len(c.split) <= len(c.single)
         t0 = time.perf_counter()
-        (_launch_split if use_split else _launch_single)(kernel, n, inputs, device)
+        (_launch_split if use_split else _launch_single)(kernel, n, inputs, device, min_chunk)
         dt = time.perf_counter() - t0
         (c.split if use_split else c.single).append(dt / n)
         if not warm or explore:
@@ -287,22 +308,27 @@ class _Tuner:
 _tuner = _Tuner()
 
 
-def launch_gather(kernel: Any, n: int, inputs: list[Any], device: str, split: bool | None = None) -> None:
+def launch_gather(
+    kernel: Any, n: int, inputs: list[Any], device: str, split: bool | None = None, min_chunk: int | None = None
+) -> None:
     """Launch a gather kernel (first parameter ``start: int``) over ``n`` threads.
 
     On CUDA this is one launch. On the CPU with several threads the range is split
     into chunks that run concurrently, where that was measured to be faster for this
     kernel and size (``split`` forces one way). Only for kernels without atomics.
+    ``min_chunk``: fewest threads in a chunk (default :data:`MIN_CHUNK`; fewer for
+    kernels whose threads each do a block of work, as the reductions' partial passes).
     """
     if n <= 0:
         return
+    min_chunk = MIN_CHUNK if min_chunk is None else max(1, int(min_chunk))
     if device != "cpu" or cpu_threads() == 1 or split is False:
         _launch_single(kernel, n, inputs, device)
         return
     if split:
-        _launch_split(kernel, n, inputs, device)
+        _launch_split(kernel, n, inputs, device, min_chunk)
         return
-    if n < 2 * MIN_CHUNK:
+    if n < 2 * min_chunk:
         _launch_single(kernel, n, inputs, device)
         return
-    _tuner.launch(kernel, n, inputs, device)
+    _tuner.launch(kernel, n, inputs, device, min_chunk)

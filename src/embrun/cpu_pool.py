@@ -33,10 +33,6 @@ import threading
 import time
 from typing import Any
 
-#: spin this long for the next launch before sleeping (the Python between two launches of
-#: one step takes 20-200 us)
-SPIN_SECONDS = 300e-6
-
 _SOURCE = r"""
 // Freestanding (Warp's clang, no system headers): declarations of what is used.
 typedef unsigned long size_t;
@@ -62,7 +58,7 @@ struct Job {
 };
 
 static Job job;
-static int gen;            // even: the job is ready to take (or there is none); odd: being written
+static unsigned gen;       // even: the job is ready to take (or there is none); odd: being written
 static int active;         // workers inside the job
 static int alive;          // worker threads running
 static int sleepers;       // workers waiting on the futex
@@ -91,9 +87,9 @@ static void take_chunks() {
 }
 
 static void* worker(void*) {
-    int seen = __atomic_load_n(&gen, SEQ);
+    unsigned seen = __atomic_load_n(&gen, SEQ);
     for (;;) {
-        int g;
+        unsigned g;
         unsigned long t0 = __builtin_ia32_rdtsc();
         for (;;) {
             if (__atomic_load_n(&stopping, SEQ)) {
@@ -169,7 +165,7 @@ extern "C" void embrun_pool_after_fork() {
 extern "C" void embrun_pool_run(kernel_fn fn, const char* bounds, long bounds_size, long shape_offset,
                                 long size_offset, const char* args, long args_size, long start_offset,
                                 long n, long chunk) {
-    int g = __atomic_load_n(&gen, SEQ);  // only the calling thread writes gen
+    unsigned g = __atomic_load_n(&gen, SEQ);  // only the calling thread writes gen (it wraps)
     __atomic_store_n(&gen, g + 1, SEQ);
     while (__atomic_load_n(&active, SEQ) != 0)
         __builtin_ia32_pause();
@@ -196,7 +192,7 @@ MAX_BOUNDS = 64
 class NativePool:
     """The loaded native pool: ``run`` splits one recorded Warp CPU launch."""
 
-    def __init__(self, lookup) -> None:
+    def __init__(self, lookup, spin_us: float) -> None:
         u64, i64, ptr = ctypes.c_uint64, ctypes.c_long, ctypes.c_void_p
         self._rdtsc = ctypes.CFUNCTYPE(u64)(lookup("embrun_pool_rdtsc"))
         self._start = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int, u64)(lookup("embrun_pool_start"))
@@ -204,7 +200,7 @@ class NativePool:
         self._after_fork = ctypes.CFUNCTYPE(None)(lookup("embrun_pool_after_fork"))
         self._run = ctypes.CFUNCTYPE(None, ptr, ptr, i64, i64, i64, ptr, i64, i64, i64, i64)(lookup("embrun_pool_run"))
         self.workers = 0
-        self._spin = int(SPIN_SECONDS * self._tsc_hz())
+        self._spin = int(spin_us * 1e-6 * self._tsc_hz())
         self._structs: dict[tuple, tuple[type, int]] = {}
 
     def _tsc_hz(self) -> float:
@@ -264,7 +260,7 @@ _tried = False
 _lock = threading.Lock()
 
 
-def _build() -> NativePool:
+def _build(spin_us: float) -> NativePool:
     import warp as wp
     from warp._src import build, context
 
@@ -292,7 +288,7 @@ def _build() -> NativePool:
             raise RuntimeError(f"{name} missing from the native pool")
         return addr
 
-    return NativePool(lookup)
+    return NativePool(lookup, spin_us)
 
 
 def available() -> bool:
@@ -301,8 +297,9 @@ def available() -> bool:
             and platform.machine().lower() in ("x86_64", "amd64"))
 
 
-def get() -> NativePool | None:
-    """The native pool, built on first use; None where it is not available or cannot be
+def get(spin_us: float) -> NativePool | None:
+    """The native pool, built on first use with workers that spin ``spin_us`` microseconds
+    for the next launch before they sleep; None where it is not available or cannot be
     built (the backend's Python workers split then)."""
     global _pool, _tried
     if _tried:
@@ -311,7 +308,7 @@ def get() -> NativePool | None:
         if not _tried:
             if available():
                 try:
-                    _pool = _build()
+                    _pool = _build(spin_us)
                 except Exception:  # any failure: the Python workers split instead
                     _pool = None
             _tried = True

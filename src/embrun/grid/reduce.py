@@ -18,6 +18,8 @@ wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 #: elements summed by one thread of the partial pass
 _CHUNK = 256
+#: fewest partial-pass threads in one chunk of a split launch (4 x 256 elements)
+_MIN_SPLIT = 4
 
 
 @wp.kernel
@@ -93,14 +95,14 @@ class Reducer:
         """sum a[i] b[i] over i < n, or over i = ids[k], k < n."""
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
         if ids is None:
-            launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device)
+            launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
         else:
-            launch_gather(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device)
+            launch_gather(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
         wp.launch(_finish_sum, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
 
     def max_norm(self, v: wp.array, n: int, slot: int) -> None:
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
-        launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device)
+        launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
         wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
 
     def max_blocks(self, partial_kernel, inputs: list, n: int, slot: int) -> None:
@@ -109,7 +111,7 @@ class Reducer:
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
         if nblk > len(self.partial):
             raise ValueError(f"{n} entries exceed the reducer's capacity of {len(self.partial) * _CHUNK}")
-        launch_gather(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device)
+        launch_gather(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
         wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
 
     def read(self, slot: int) -> float:
