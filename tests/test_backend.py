@@ -186,3 +186,31 @@ def test_split_launches_work_in_a_forked_child(splitter):
     os.kill(pid, 9)
     os.waitpid(pid, 0)
     raise AssertionError("a split launch in the forked child did not finish in 60 s")
+
+
+_SLEEPY_CHILD = """
+import numpy as np, warp as wp
+from embrun import backend, cpu_pool
+from tests.test_backend import _visits
+backend.set_cpu_threads(3)
+assert cpu_pool.get(backend.cpu_spin_us()) is not None
+for _ in range(200):  # the workers sleep between launches: every launch wakes them
+    visits, tid = _visits(30_000, split=True)
+    assert visits.min() == visits.max() == 1 and np.array_equal(tid, np.arange(30_000))
+print("ok")
+"""
+
+
+def test_native_workers_that_never_spin_still_finish_every_launch(splitter):
+    """EMBRUN_SPIN_US=0: the workers sleep at once after each launch and are woken by the
+    next (the futex path), in a fresh process (the pool's spin time is set when it starts)."""
+    import subprocess
+    import sys
+
+    if splitter == "python" or not cpu_pool.available():
+        pytest.skip("the native pool is for Linux on x86-64")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, EMBRUN_SPIN_US="0")
+    done = subprocess.run([sys.executable, "-c", _SLEEPY_CHILD], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
