@@ -10,7 +10,7 @@ size / 2) with the ratio of the two solvers' wall times per simulated second.
 
     uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
     uv run python benchmarks/flip.py --res 64 --end 0.5
-    uv run python benchmarks/flip.py --res 64 128 --ends 2 0.1
+    uv run python benchmarks/flip.py --res 64 128 --ends 2 2 --dfsph-ends 2 0.1 --repeat 3 1   # the committed run
 """
 
 from __future__ import annotations
@@ -100,6 +100,9 @@ def main() -> None:
     ap.add_argument("--dfsph-ends", type=float, nargs="*", default=None,
                     help="simulated seconds of the DFSPH run at matching detail, one per --res "
                          "(default: as FLIP up to 64^3, at most 0.1 s above; 0 skips it)")
+    ap.add_argument("--repeat", type=int, nargs="*", default=None,
+                    help="multigrid runs per resolution, one per --res (default 1 each): the fastest is compared "
+                         "with mantaflow and every run's wall time is kept (this VM's speed swings by 20-40 %%)")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args()
     device = backend.resolve_device(args.device)
@@ -110,9 +113,14 @@ def main() -> None:
     dfsph_ends = args.dfsph_ends or [e if r <= 64 else min(e, 0.1) for r, e in zip(resolutions, ends, strict=True)]
     if len(dfsph_ends) != len(resolutions):
         ap.error(f"--dfsph-ends: give one time per resolution ({len(resolutions)}), got {len(dfsph_ends)}")
+    repeats = args.repeat or [1] * len(resolutions)
+    if len(repeats) != len(resolutions) or min(repeats) < 1:
+        ap.error(f"--repeat: give one count of 1 or more per resolution ({len(resolutions)}), got {repeats}")
     results = []
-    for res, end, dfsph_end in zip(resolutions, ends, dfsph_ends, strict=True):
-        mg = run(res, end, "multigrid", device)
+    for res, end, dfsph_end, repeat in zip(resolutions, ends, dfsph_ends, repeats, strict=True):
+        runs = [run(res, end, "multigrid", device) for _ in range(repeat)]
+        mg = min(runs, key=lambda r: r["wall_s"])
+        mg["all_runs_wall_per_sim_s"] = [r["wall_per_sim_s"] for r in runs]
         jac = run(res, min(end, 0.2), "jacobi", device)
         entry = {"multigrid": mg, "jacobi": jac}
         if dfsph_end > 0:
