@@ -10,7 +10,7 @@ size / 2) with the ratio of the two solvers' wall times per simulated second.
 
     uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
     uv run python benchmarks/flip.py --res 64 --end 0.5
-    uv run python benchmarks/flip.py --res 64 128 --ends 2 2 --dfsph-ends 2 0.1 --repeat 3 1   # the committed run
+    uv run python benchmarks/flip.py --res 64 128 --ends 2 2 --dfsph-ends 2 0.1 --repeat 3 2   # the committed run
 """
 
 from __future__ import annotations
