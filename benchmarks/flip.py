@@ -22,6 +22,7 @@ from pathlib import Path
 
 from embrun import backend
 from embrun.grid.flip import estimate_bytes
+from embrun.memory import device_bytes
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
 
@@ -86,7 +87,10 @@ def run(res: int, end: float, preconditioner: str, device: str) -> dict:
         "steps_per_frame": steps / (t * FPS), "wall_per_sim_s": wall / t,
         "cg_iterations_per_step": sum(iters) / len(iters),
         "phase_s": dict(s.timer.totals),
-        "bytes_per_cell": estimate_bytes(cells, s.particles.capacity) / cells,
+        # the Warp allocations the solver holds (particle slots included), and the estimate
+        # the solver refuses too large grids by
+        "bytes_per_cell": device_bytes(s) / cells,
+        "bytes_per_cell_estimate": estimate_bytes(cells, s.particles.capacity) / cells,
     }
 
 

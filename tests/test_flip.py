@@ -686,3 +686,16 @@ def test_zero_cell_size_is_refused_by_the_schema():
     with pytest.raises(SceneError, match="cell_size"):
         scene_from_dict({"fluids": [{"shape": "box", "min": [0, 0, 0], "max": [1, 1, 1]}],
                          "solver": {"type": "flip", "cell_size": 0.0}}, check_geometry=False)
+
+
+def test_memory_estimate_bounds_what_the_solver_holds():
+    """The estimate that refuses too large grids is an upper bound of the Warp memory a FLIP
+    solver holds after a step, and close to it (within 15 %), so the refusal means something."""
+    from embrun.grid.flip import estimate_bytes
+    from embrun.memory import device_bytes
+
+    s = _solver(_dam(0.25, 6))
+    s.step(1e-3)
+    held = device_bytes(s)
+    estimate = estimate_bytes(s.grid.num_cells, s.particles.capacity)
+    assert 0.85 * estimate <= held <= estimate, (held, estimate)
