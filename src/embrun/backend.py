@@ -232,16 +232,15 @@ def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk
     try:
         size = (n + chunks - 1) // chunks
         pool = cpu_pool.get(cpu_spin_us())
-        if pool is not None and pool.supports(base):
+        if pool is not None:
             pool.resize(cpu_threads() - 1)
-            pool.run(base, n, size)
-        else:
+        if pool is None or not pool.run(base, n, size):
             _get_workers().run(_Job(base, n, size))
     finally:
         _splitting.release()
 
 
-def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk: int = 0) -> None:
+def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
     wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
 
 
@@ -292,7 +291,10 @@ class _Tuner:
         explore = warm and c.budget <= 0.0
         use_split = c.use_split != explore if warm else len(c.split) <= len(c.single)
         t0 = time.perf_counter()
-        (_launch_split if use_split else _launch_single)(kernel, n, inputs, device, min_chunk)
+        if use_split:
+            _launch_split(kernel, n, inputs, device, min_chunk)
+        else:
+            _launch_single(kernel, n, inputs, device)
         dt = time.perf_counter() - t0
         (c.split if use_split else c.single).append(dt / n)
         if not warm or explore:

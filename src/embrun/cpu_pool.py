@@ -201,7 +201,7 @@ class NativePool:
         self._run = ctypes.CFUNCTYPE(None, ptr, ptr, i64, i64, i64, ptr, i64, i64, i64, i64)(lookup("embrun_pool_run"))
         self.workers = 0
         self._spin = int(spin_us * 1e-6 * self._tsc_hz())
-        self._structs: dict[tuple, tuple[type, int]] = {}
+        self._structs: dict[tuple, tuple[type, int, bool]] = {}
 
     def _tsc_hz(self) -> float:
         t0, c0 = time.perf_counter(), self._rdtsc()
@@ -220,30 +220,29 @@ class NativePool:
         self._after_fork()
         self.workers = 0
 
-    def _args_type(self, launch: Any) -> tuple[type, int]:
+    def _layout(self, launch: Any) -> tuple[type, int, bool]:
         """The kernel's C argument struct for these parameter types (as Warp's invoke
-        builds it) and the offset of ``start`` in it."""
+        builds it), the offset of ``start`` in it, and whether the native copies can run
+        it: a plain (not cooperative) launch whose first parameter is ``start: int`` and
+        whose bounds and arguments fit. Built once per kernel and parameter types."""
         params = launch.params
         key = (launch.kernel, tuple(type(p) for p in params[1:]))
         found = self._structs.get(key)
         if found is None:
             fields = [(a.label, type(params[1 + i])) for i, a in enumerate(launch.kernel.adj.args)]
             struct = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})
-            found = (struct, getattr(struct, fields[0][0]).offset)
+            ok = (launch.block_dim <= 1 and fields[0][1] is ctypes.c_int32 and ctypes.sizeof(struct) <= MAX_ARGS
+                  and ctypes.sizeof(params[0]) <= MAX_BOUNDS)
+            found = (struct, getattr(struct, fields[0][0]).offset, ok)
             self._structs[key] = found
         return found
 
-    def supports(self, launch: Any) -> bool:
-        """A plain (not cooperative) launch whose first parameter is ``start: int`` and
-        whose bounds and arguments fit the native copies."""
-        if launch.block_dim > 1 or self._args_type(launch)[0]._fields_[0][1] is not ctypes.c_int32:
+    def run(self, launch: Any, n: int, chunk: int) -> bool:
+        """The recorded CPU launch ``launch`` (``n`` threads) in chunks of ``chunk``;
+        False (nothing run) for a launch the native copies cannot run."""
+        struct, start_offset, ok = self._layout(launch)
+        if not ok:
             return False
-        struct, _ = self._args_type(launch)
-        return ctypes.sizeof(struct) <= MAX_ARGS and ctypes.sizeof(launch.params[0]) <= MAX_BOUNDS
-
-    def run(self, launch: Any, n: int, chunk: int) -> None:
-        """The recorded CPU launch ``launch`` (``n`` threads) in chunks of ``chunk``."""
-        struct, start_offset = self._args_type(launch)
         params = launch.params
         args = struct()
         for (name, _), value in zip(struct._fields_, params[1:], strict=True):
@@ -253,6 +252,7 @@ class NativePool:
         fn = ctypes.cast(launch.hooks.forward, ctypes.c_void_p).value
         self._run(fn, ctypes.addressof(bounds), ctypes.sizeof(bounds), btype.shape.offset, btype.size.offset,
                   ctypes.addressof(args), ctypes.sizeof(args), start_offset, n, chunk)
+        return True
 
 
 _pool: NativePool | None = None
