@@ -1,7 +1,8 @@
 """FLIP benchmark in mantaflow's setup; writes benchmarks/results/flip.json (not a test).
 
 Setup (mantaflow's flip example): unit-cube domain, liquid block x in [0, 0.25],
-y in [0, 0.5], full depth, 8 particles per cell, CFL 1.5 cells per step, FLIP ratio
+y in [0, 0.5], full depth, in mantaflow's res^3 grid with its one-cell solid walls (see
+scene()), 8 particles per cell, CFL 1.5 cells per step, FLIP ratio
 0.97, pressure tolerance 1e-3, 30 fps, 2 s, at 64^3 and 128^3. Reports wall time per
 simulated second, time per phase, CG iterations per step with the multigrid and the
 Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numbers,
@@ -35,17 +36,27 @@ FPS = 30.0
 
 
 def scene(res: int, preconditioner: str = "multigrid", solver: str = "flip"):
-    """The dam break at res^3 cells; solver "dfsph": the same liquid at matching detail,
-    particle radius = cell size / 2 (its default tolerances, CFL, kernel and max dt)."""
+    """The dam break in mantaflow's res^3 grid; solver "dfsph": the same liquid at matching
+    detail, particle radius = cell size / 2 (its default tolerances, CFL, kernel and max dt).
+
+    mantaflow's flip examples wall the grid in with solid cells one cell thick
+    (``flags.initDomain(boundaryWidth=1)``) and sample the block gs * (0, 0, 0) to
+    gs * (0.25, 0.5, 1) into its fluid cells only. So its res^3 grid simulates the
+    (res - 2)^3 cells inside the walls, and the block is (res/4 - 1) x (res/2 - 1) x
+    (res - 2) cells: at 64^3 15 x 31 x 62 cells, 230,640 particles (mantaflow: "230k"),
+    at 128^3 1,968,624 (mantaflow: "2.0M"). embrun's domain walls are the faces of its
+    grid, so the same space is a (res - 2)^3 grid of cell size 1 / res from 1 / res to
+    1 - 1 / res."""
+    wall = 1.0 / res
     if solver == "dfsph":
         cfg = {"type": "dfsph", "particle_radius": 0.5 / res}
     else:
-        cfg = {"type": "flip", "resolution": res, "transfer": "blend", "flip_ratio": 0.97,
+        cfg = {"type": "flip", "resolution": res - 2, "transfer": "blend", "flip_ratio": 0.97,
                "particles_per_cell": 8, "cfl": 1.5, "pressure_tolerance": 1e-3,
                "preconditioner": preconditioner, "max_dt": 1.0 / FPS}
     return scene_from_dict({
-        "domain": {"min": [0, 0, 0], "max": [1, 1, 1]},
-        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.25, 0.5, 1.0]}],
+        "domain": {"min": [wall] * 3, "max": [1.0 - wall] * 3},
+        "fluids": [{"shape": "box", "min": [wall] * 3, "max": [0.25, 0.5, 1.0 - wall]}],
         "solver": cfg,
         "output": {"fps": FPS},
     }, check_geometry=False)
@@ -80,7 +91,7 @@ def run_dfsph(res: int, end: float, device: str) -> dict:
 def run(res: int, end: float, preconditioner: str, device: str) -> dict:
     s = make_solver(scene(res, preconditioner), device)
     t, steps, iters, wall = timed_run(s, end)
-    cells = res**3
+    cells = s.grid.num_cells  # (res - 2)^3, inside mantaflow's walls
     return {
         "resolution": res, "preconditioner": preconditioner, "particles": s.num_particles(),
         "simulated_s": t, "steps": steps, "wall_s": wall, "s_per_step": wall / steps,
