@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from embrun import backend, cpu_pool
+from embrun import backend, cpu_launch, cpu_pool
 from embrun.grid.mac import Grid
 
 backend.init()
@@ -39,11 +39,14 @@ def _cells_of(start: int, x: wp.array(dtype=float), g: Grid, shift: wp.vec3i, sc
     y[i] = wp.cw_mul(p - g.origin, wp.vec3(float(g.dims[0]), float(g.dims[1]), float(g.dims[2]))) * g.h
 
 
-@pytest.fixture(autouse=True, params=["native", "python"])
+@pytest.fixture(autouse=True, params=["native", "native-recorded", "python"])
 def splitter(request, monkeypatch):
-    """Every test on both ways of splitting (the native pool where it is available)."""
-    if request.param == "native" and cpu_pool.get(backend.cpu_spin_us()) is None:
+    """Every test on both ways of splitting (the native pool where it is available), the
+    native one with the arguments packed by embrun.cpu_launch and by wp.launch."""
+    if request.param.startswith("native") and cpu_pool.get(backend.cpu_spin_us()) is None:
         pytest.skip("no native pool on this platform")
+    if request.param == "native-recorded":
+        monkeypatch.setattr(cpu_launch, "ENABLED", False)
     if request.param == "python":
         monkeypatch.setattr(cpu_pool, "get", lambda spin_us: None)
     threads = backend.cpu_threads()
@@ -190,7 +193,7 @@ def test_split_launches_work_in_a_forked_child(splitter):
 
 _SLEEPY_CHILD = """
 import numpy as np, warp as wp
-from embrun import backend, cpu_pool
+from embrun import backend, cpu_launch, cpu_pool
 from tests.test_backend import _visits
 backend.set_cpu_threads(3)
 assert cpu_pool.get(backend.cpu_spin_us()) is not None

@@ -8,8 +8,9 @@ Convention for splittable kernels: the first parameter is ``start: int`` and the
 thread index is ``i = wp.tid() + start``. Use :func:`launch_gather` to launch them.
 
 How a split launch is kept cheap:
-  * the arguments are packed once (``wp.launch(..., record_cmd=True)``); each chunk
-    runs on a copy with its own ``start`` and size;
+  * the arguments are packed once (:mod:`embrun.cpu_launch`, or ``wp.launch(...,
+    record_cmd=True)`` for what it does not pack); each chunk runs on a copy with its own
+    ``start`` and size;
   * the chunks run on native worker threads (:mod:`embrun.cpu_pool`: pthreads taking
     chunks from an atomic counter, without the GIL; 45 us a split launch on 2 cores);
     where those are not available, on persistent Python threads woken with plain locks
@@ -35,7 +36,7 @@ from typing import Any
 
 import warp as wp
 
-from embrun import cpu_pool
+from embrun import cpu_launch, cpu_pool
 
 _VALID_DEVICES = ("auto", "cpu", "cuda")
 _num_threads: int | None = None
@@ -221,19 +222,22 @@ MIN_CHUNK = 256
 
 
 def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk: int) -> None:
-    """The arguments packed once (a recorded launch), then the chunks on all threads."""
-    base = wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device, record_cmd=True)
-    if base is None:  # nothing to run (wp.launch would run nothing)
-        return
+    """The arguments packed once, then the chunks on all threads."""
     chunks = max(1, min(cpu_threads() * CHUNKS_PER_THREAD, n // min_chunk))
     if chunks == 1 or not _splitting.acquire(blocking=False):  # or another thread splits now
-        base.launch()
+        _launch_single(kernel, n, inputs, device)
         return
     try:
         size = (n + chunks - 1) // chunks
         pool = cpu_pool.get(cpu_spin_us())
         if pool is not None:
             pool.resize(cpu_threads() - 1)
+            packed = cpu_launch.pack(kernel, n, [0, *inputs])
+            if packed is not None and pool.run_packed(packed, n, size):
+                return
+        base = wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device, record_cmd=True)
+        if base is None:  # nothing to run (wp.launch would run nothing)
+            return
         if pool is None or not pool.run(base, n, size):
             _get_workers().run(_Job(base, n, size))
     finally:
@@ -241,7 +245,17 @@ def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk
 
 
 def _launch_single(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
-    wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device)
+    launch(kernel, n, [0, *inputs], device)
+
+
+def launch(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+    """One launch of ``kernel`` over ``n`` threads (``inputs``: all its parameters): on
+    the CPU with the arguments packed directly (:mod:`embrun.cpu_launch`, about 10 us
+    instead of 25 us), else through ``wp.launch``."""
+    if device == "cpu":
+        cpu_launch.launch(kernel, n, inputs)
+    else:
+        wp.launch(kernel, dim=n, inputs=inputs, device=device)
 
 
 class _Choice:

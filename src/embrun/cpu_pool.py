@@ -247,12 +247,24 @@ class NativePool:
         args = struct()
         for (name, _), value in zip(struct._fields_, params[1:], strict=True):
             setattr(args, name, value)
-        bounds = params[0]
+        self._go(launch.hooks.forward, params[0], args, start_offset, n, chunk)
+        return True
+
+    def run_packed(self, packed: Any, n: int, chunk: int) -> bool:
+        """A launch packed by :func:`embrun.cpu_launch.pack` in chunks of ``chunk``;
+        False (nothing run) where its first parameter is no ``start: int`` or it is too large."""
+        args, bounds = packed.args, packed.bounds
+        if packed.start_offset < 0 or ctypes.sizeof(args) > MAX_ARGS or ctypes.sizeof(bounds) > MAX_BOUNDS:
+            return False
+        self._go(packed.forward, bounds, args, packed.start_offset, n, chunk)
+        return True
+
+    def _go(self, forward: Any, bounds: ctypes.Structure, args: ctypes.Structure, start_offset: int, n: int,
+            chunk: int) -> None:
         btype = type(bounds)
-        fn = ctypes.cast(launch.hooks.forward, ctypes.c_void_p).value
+        fn = ctypes.cast(forward, ctypes.c_void_p).value
         self._run(fn, ctypes.addressof(bounds), ctypes.sizeof(bounds), btype.shape.offset, btype.size.offset,
                   ctypes.addressof(args), ctypes.sizeof(args), start_offset, n, chunk)
-        return True
 
 
 _pool: NativePool | None = None

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.backend import launch, launch_gather
 
 
 @wp.func
@@ -275,7 +275,7 @@ class CellGrid:
             launch_gather(_cell_keys, n, inputs, self.device)
         if self.counting_sort:
             self._starts.zero_()
-            wp.launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], device=self.device)
+            launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], self.device)
             return
         if n > 0:
             wp.utils.radix_sort_pairs(self.keys, self.values, n)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.backend import launch, launch_gather
 from embrun.grid.mac import FLUID, Grid, MACGrid, NodeList, flat, inside, node_dims, unflat, unit
 from embrun.neighbors import GridInfo
 
@@ -173,7 +173,7 @@ class ActiveList:
             return 0
         wp.utils.array_scan(mask[:n], self.scan[:n], inclusive=False)
         launch_gather(_scatter, n, [mask, self.scan, self.indices], self.device)
-        wp.launch(_count, dim=1, inputs=[mask, self.scan, n, self._total], device=self.device)
+        launch(_count, 1, [mask, self.scan, n, self._total], self.device)
         self.count = int(self._total.numpy()[0])
         return self.count
 
@@ -222,7 +222,7 @@ class Band:
         dilate(self.mask, self.tmp, self.bdims, -(-self.radius // b), dev)
         launch_gather(_block_counts, nb, [self.mask, g.info, b, bd, self.counts], dev)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
-        wp.launch(_count, dim=1, inputs=[self.counts, self.offsets, nb, self._total], device=dev)
+        launch(_count, 1, [self.counts, self.offsets, nb, self._total], dev)
         launch_gather(_block_nodes, nb, [self.mask, self.offsets, g.info, b, bd, self.nodes.indices], dev)
         self.nodes.count = int(self._total.numpy()[0])
         return self.nodes

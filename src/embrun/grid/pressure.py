@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.backend import launch, launch_gather
 from embrun.grid.active import ActiveList
 from embrun.grid.mac import (
     AIR,
@@ -663,7 +663,7 @@ class PressureSolver:
         if k == len(self.levels) - 1:
             inputs = [lv.active.indices, lv.active.count, lv.x, b, lv.diag, lv.nbr, lv.strides, SMOOTH_OMEGA,
                       COARSEST_SWEEPS, lv.tmp]
-            wp.launch(_jacobi_sweeps, dim=1, inputs=inputs, device=self.device)
+            launch(_jacobi_sweeps, 1, inputs, self.device)
             return
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=True)
         coarse = self.levels[k + 1]
@@ -737,7 +737,7 @@ class PressureSolver:
             z = self._precondition(self.r)
             self._dot(self.r, z, _RZ_NEW)
             self._launch(_update_d, lv0, [self.d, z, red.scalars])
-            wp.launch(_shift_rz, dim=1, inputs=[red.scalars], device=dev)
+            launch(_shift_rz, 1, [red.scalars], dev)
         self.iterations, self.residual = it, rel
         return it, rel
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.backend import launch, launch_gather
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import nonneg
 
@@ -98,12 +98,12 @@ class Reducer:
             launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
         else:
             launch_gather(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
-        wp.launch(_finish_sum, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+        launch(_finish_sum, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def max_norm(self, v: wp.array, n: int, slot: int) -> None:
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
         launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
-        wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+        launch(_finish_max, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def max_blocks(self, partial_kernel, inputs: list, n: int, slot: int) -> None:
         """Largest of the per-block values of ``partial_kernel(start, *inputs, chunk, n,
@@ -112,7 +112,7 @@ class Reducer:
         if nblk > len(self.partial):
             raise ValueError(f"{n} entries exceed the reducer's capacity of {len(self.partial) * _CHUNK}")
         launch_gather(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
-        wp.launch(_finish_max, dim=1, inputs=[self.partial, nblk, self.scalars, slot], device=self.device)
+        launch(_finish_max, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def read(self, slot: int) -> float:
         """Host copy of one scalar (a device sync)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.backend import launch, launch_gather
 from embrun.grid.mac import (
     FLUID,
     Grid,
@@ -202,7 +202,7 @@ class Reseeder:
             wp.utils.array_scan(self.keep[:n], self.keep_scan[:n], inclusive=False)
         wp.utils.array_scan(self.n_add, self.add_scan, inclusive=False)
         totals_in = [int(remove), self.keep, self.keep_scan, n, self.n_add, self.add_scan, m, self.totals]
-        wp.launch(_totals, dim=1, inputs=totals_in, device=dev)
+        launch(_totals, 1, totals_in, dev)
         n_keep, n_new = (int(a) for a in self.totals.numpy())
         n_new = min(n_new, self.capacity - n_keep)
         if n_keep == n and n_new == 0:
