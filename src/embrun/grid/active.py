@@ -8,6 +8,8 @@ per-step kernels run over lists of active indices instead of every cell:
   dilation along x, y and z;
 - the nodes owning a face next to a fluid cell (:class:`FluidNodes`), where the forces
   and the projection act;
+- the nodes owning a solid face (:class:`SolidNodes`), where the solid boundary condition
+  acts;
 - the fluid cells of each multigrid level (see :mod:`embrun.grid.pressure`).
 
 A list is built by an exclusive scan of a 0/1 mask and a conflict-free scatter; its
@@ -19,7 +21,19 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.backend import launch, launch_gather
-from embrun.grid.mac import FLUID, Grid, MACGrid, NodeList, flat, inside, node_dims, unflat, unit
+from embrun.grid.mac import (
+    FLUID,
+    Grid,
+    MACGrid,
+    NodeList,
+    face_exists,
+    face_solid,
+    flat,
+    inside,
+    node_dims,
+    unflat,
+    unit,
+)
 from embrun.neighbors import GridInfo
 
 
@@ -154,6 +168,19 @@ def _fluid_nodes(
     mask[t] = m
 
 
+@wp.kernel
+def _solid_nodes(start: int, flags: wp.array(dtype=wp.int32), g: Grid, mask: wp.array(dtype=wp.int32)):
+    """mask = 1 on the nodes owning a solid face (a solid cell or wall on either side)."""
+    t = wp.tid() + start
+    n = unflat(t, node_dims(g))
+    m = wp.int32(0)
+    for a in range(3):
+        if face_exists(g, a, n):
+            if face_solid(flags, g, a, n):
+                m = 1
+    mask[t] = m
+
+
 class ActiveList:
     """Indices of the nonzero entries of a 0/1 mask of up to ``capacity`` entries."""
 
@@ -242,5 +269,21 @@ class FluidNodes:
         g = self.grid
         self.mask.zero_()
         launch_gather(_fluid_nodes, band.count, [band.indices, g.flags, g.info, self.mask], g.device)
+        self.nodes.build(self.mask, g.num_nodes)
+        return self.nodes
+
+
+class SolidNodes:
+    """The grid nodes owning a solid face (the domain walls, obstacles): where free slip is
+    imposed after the extrapolation. Built from the cell flags; for static solids once."""
+
+    def __init__(self, grid: MACGrid) -> None:
+        self.grid = grid
+        self.mask = wp.zeros(grid.num_nodes, dtype=wp.int32, device=grid.device)
+        self.nodes = ActiveList(grid.num_nodes, grid.device)
+
+    def build(self) -> ActiveList:
+        g = self.grid
+        launch_gather(_solid_nodes, g.num_nodes, [g.flags, g.info, self.mask], g.device)
         self.nodes.build(self.mask, g.num_nodes)
         return self.nodes

@@ -41,7 +41,7 @@ from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
-from embrun.grid.active import Band, FluidNodes
+from embrun.grid.active import Band, FluidNodes, SolidNodes
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
 from embrun.grid.particles import ParticleArrays
@@ -182,6 +182,10 @@ class FLIPLiquid(Solver):
         # the trilinear stencil); the extrapolation is cut off at its edge
         self.band = Band(self.grid, int(math.ceil(cfg.cfl)) + 2)
         self.fluid_nodes = FluidNodes(self.grid)
+        #: static solids: the nodes owning a solid face, built at the first step (the cell
+        #: flags' solids never change); moving solids impose free slip over the band
+        self.solid_nodes = SolidNodes(self.grid)
+        self._solid_nodes_built = False
         self.p2g = transfer.ParticleToGrid(self.grid)
         #: no-slip friction on solid walls (scene material.boundary_viscosity, m^2/s)
         self.wall_viscosity = float(scene.material.boundary_viscosity)
@@ -289,6 +293,18 @@ class FLIPLiquid(Solver):
         levelset.mark(g)
         self.fluid_nodes.build(band)
 
+    def _free_slip_nodes(self, band):
+        """Where free slip is imposed after the extrapolation: the band's solid faces. With
+        static solids all the nodes owning a solid face (off the band their faces hold the
+        zero velocity P2G left and get the static solid's zero again: measured at 64^3, 1.5
+        -> 0.2 ms a step); with moving ones the whole band."""
+        if self.solids.moving:
+            return band
+        if not self._solid_nodes_built:
+            self.solid_nodes.build()
+            self._solid_nodes_built = True
+        return self.solid_nodes.nodes
+
     def step(self, dt: float) -> None:
         p, g = self.particles, self.grid
         apic = self.mode == transfer.MODE_APIC
@@ -314,7 +330,7 @@ class FLIPLiquid(Solver):
             self.prev_dt = float(dt)
         with self.timer.phase("extrapolation"):
             self.extrapolator.run(from_flags=True, nodes=band, valid_nodes=wet)
-            g.enforce_solid(band)
+            g.enforce_solid(self._free_slip_nodes(band))
             self.grid_reducer.max_blocks(
                 mac.max_face_speed_partial, [wet.indices, *g.vel, g.flags, g.info], wet.count, 0)
             self._grid_speed_pending = True
