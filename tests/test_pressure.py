@@ -100,3 +100,29 @@ def test_projection_with_a_moving_solid_keeps_its_velocity_on_its_faces():
         faces = lo ^ hi
         assert faces.sum() > 50
         np.testing.assert_allclose(u[faces], v[a], rtol=0, atol=1e-6)
+
+
+def test_multigrid_preconditioner_is_symmetric_positive_definite():
+    """CG needs a symmetric positive definite preconditioner: <M a, b> = <a, M b> and
+    <M a, a> > 0 for the V-cycle (which leaves out the residual of the cells its last
+    pre-smoothing half-sweep solved and the coarse correction of the cells its first
+    post-smoothing half-sweep overwrites). (That its coarse correction works shows in the
+    iteration counts above.)"""
+    g, ps, _ = _random_problem(32, "multigrid", 1e-3, seed=5)
+    ps.build()
+    lv = ps.levels[0]
+    ids = lv.active.indices.numpy()[: lv.active.count]
+    rng = np.random.default_rng(7)
+
+    def vec():
+        v = np.zeros(lv.n, dtype=np.float32)
+        v[ids] = rng.standard_normal(len(ids))
+        return v
+
+    def precondition(v):
+        return ps._precondition(wp.array(v, dtype=float, device="cpu")).numpy().astype(np.float64)
+
+    a, b = vec(), vec()
+    ma, mb = precondition(a), precondition(b)
+    assert abs(ma @ b - a @ mb) <= 1e-4 * np.sqrt((ma @ ma) * (b @ b)), (ma @ b, a @ mb)
+    assert ma @ a > 0.0 and mb @ b > 0.0

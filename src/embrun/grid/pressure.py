@@ -667,10 +667,18 @@ class PressureSolver:
             return
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=True)
         coarse = self.levels[k + 1]
-        self._launch(_residual, lv, [lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r])
+        red, dev = lv.colours[0], self.device
+        # the pre-smoothing ends with a black half-sweep, which solves the black cells'
+        # equations: their residual is zero, and only the red cells' is computed (lv.r stays
+        # zero on the black ones from clear_unknowns on)
+        launch_gather(_residual, len(red), [red, lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r], dev)
         self._launch(_restrict, coarse, [lv.r, lv.vdims, coarse.vdims, coarse.b])
         self._vcycle(k + 1, coarse.b)
-        self._launch(_prolong_add, lv, [coarse.x, coarse.vdims, lv.vdims, lv.x])
+        # the post-smoothing begins with a black half-sweep, which overwrites the black cells
+        # (a Gauss-Seidel update does not read the cell's own value): the coarse correction
+        # goes into the red cells only (measured at 64^3: the residual and prolongation
+        # passes 4.1 -> 2.1 ms a step)
+        launch_gather(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev)
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=False)
 
     def _precondition(self, r: wp.array) -> wp.array:
