@@ -17,12 +17,12 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.grid.mac import (
     FLUID,
+    SOLID,
     Grid,
     MACGrid,
     cell_flag,
     face_dims,
     face_exists,
-    face_solid,
     flat,
     inside,
     node_dims,
@@ -34,10 +34,11 @@ from embrun.grid.mac import (
 @wp.func
 def _init_face(valid: wp.array(dtype=wp.int8), flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i):
     if face_exists(g, axis, f):
+        lo = cell_flag(flags, g, f - unit(axis))
+        hi = cell_flag(flags, g, f)
         ok = wp.int8(0)
-        if not face_solid(flags, g, axis, f):
-            if cell_flag(flags, g, f - unit(axis)) == FLUID or cell_flag(flags, g, f) == FLUID:
-                ok = wp.int8(1)
+        if lo != SOLID and hi != SOLID and (lo == FLUID or hi == FLUID):  # not solid, next to fluid
+            ok = wp.int8(1)
         valid[flat(f, face_dims(g, axis))] = ok
 
 

@@ -39,7 +39,6 @@ from embrun.grid.mac import (
     cell_flag,
     face_dims,
     face_exists,
-    face_solid,
     flat,
     inside,
     node_dims,
@@ -114,15 +113,15 @@ def _build_operator(
             e = unit(a)
             for side in range(2):
                 n = c - e
-                f = c
                 if side == 1:
                     n = c + e
-                    f = c + e
-                if not face_solid(flags, g, a, f):
-                    if cell_flag(flags, g, n) == FLUID:
-                        dsum += 1.0
-                        mask = mask | (1 << (2 * a + side))
-                    elif ghost != 0:
+                # the face to n is solid iff n is (the cell itself is fluid): one flag read
+                fn = cell_flag(flags, g, n)
+                if fn == FLUID:
+                    dsum += 1.0
+                    mask = mask | (1 << (2 * a + side))
+                elif fn != SOLID:
+                    if ghost != 0:
                         dsum += 1.0 / ghost_theta(phi[t], neighbor_phi(phi, g, n))
                     else:
                         dsum += 1.0
@@ -485,12 +484,12 @@ def _project_face(
     scale: float,
 ):
     """u -= scale grad P on a face next to fluid, with the ghost-fluid pressure on the air side."""
-    if not face_exists(g, axis, f) or face_solid(flags, g, axis, f):
+    if not face_exists(g, axis, f):
         return
     lo = f - unit(axis)
     fl = cell_flag(flags, g, lo)
     fr = cell_flag(flags, g, f)
-    if fl != FLUID and fr != FLUID:
+    if fl == SOLID or fr == SOLID or (fl != FLUID and fr != FLUID):  # a solid face, or none next to fluid
         return
     pl = wp.float32(0.0)
     pr = wp.float32(0.0)
