@@ -12,7 +12,8 @@ How a split launch is kept cheap:
     record_cmd=True)`` for what it does not pack); each chunk runs on a copy with its own
     ``start`` and size;
   * the chunks run on native worker threads (:mod:`embrun.cpu_pool`: pthreads taking
-    chunks from an atomic counter, without the GIL; 45 us a split launch on 2 cores);
+    chunks from an atomic counter, without the GIL; on 2 cores a split launch of an
+    8-argument kernel costs 17 us, one unsplit launch 8 us);
     where those are not available, on persistent Python threads woken with plain locks
     (Warp releases the GIL during a CPU launch; about 120 us a split launch);
   * the calling thread and the workers take chunks from one shared list: a worker that
