@@ -25,6 +25,7 @@ from embrun import backend
 from embrun.grid.flip import estimate_bytes
 from embrun.memory import device_bytes
 from embrun.scene import scene_from_dict
+from embrun.simulation import frame_dt_split
 from embrun.solver import make_solver
 
 #: mantaflow, measured on a 2-core machine of this kind (numbers given in issue #3)
@@ -63,18 +64,19 @@ def scene(res: int, preconditioner: str = "multigrid", solver: str = "flip"):
 
 
 def timed_run(s, end: float) -> tuple[float, int, list[float], float]:
-    """Step solver s to ``end`` with frame-aligned CFL steps, as the driver does (output
-    left out); returns simulated time, steps, pressure iterations per step, wall seconds."""
+    """Step solver s to ``end`` with frame-aligned CFL steps as the driver takes them (its
+    frame split, no sliver of a last step; output left out); returns simulated time,
+    steps, pressure iterations per step, wall seconds."""
     s.step(1e-4)  # compile and warm up outside the timing
     s.timer.reset()
     t, steps, iters = 0.0, 0, []
     frame = 1.0 / FPS
     t0 = time.perf_counter()
     while t < end - 1e-9:
-        next_frame = (int(t / frame + 1e-9) + 1) * frame
-        dt = min(s.max_stable_dt(), next_frame - t, end - t)
+        next_frame = min((int(t / frame + 1e-9) + 1) * frame, end)
+        dt = frame_dt_split(t, next_frame, s.max_stable_dt())
         s.step(dt)
-        t += dt
+        t = next_frame if t + dt >= next_frame - 1e-12 else t + dt
         steps += 1
         iters.append(s.step_stats["pressure_iterations"])
     return t, steps, iters, time.perf_counter() - t0

@@ -79,7 +79,7 @@ def _kinetic_energy(state: dict[str, np.ndarray]) -> float | None:
     return 0.5 * float(np.sum(state["mass"].astype(np.float64) * np.einsum("ij,ij->i", v, v)))
 
 
-def _frame_dt_split(t: float, t_next: float, dt: float) -> float:
+def frame_dt_split(t: float, t_next: float, dt: float) -> float:
     """Clamp dt to land exactly on the next frame time without a sliver of a last step."""
     remaining = t_next - t
     if dt >= remaining:
@@ -254,7 +254,7 @@ class Simulation:
         try:
             while frame < n_frames:
                 t_next = (frame + 1) / fps
-                dt = _frame_dt_split(t, t_next, solver.max_stable_dt())
+                dt = frame_dt_split(t, t_next, solver.max_stable_dt())
                 with self.timer.phase("step"):
                     solver.step(dt)
                 self._check(t, step, dt)
