@@ -25,7 +25,7 @@ from embrun import backend
 from embrun.grid.flip import estimate_bytes
 from embrun.memory import device_bytes
 from embrun.scene import scene_from_dict
-from embrun.simulation import frame_dt_split
+from embrun.simulation import frame_dt_split, time_after
 from embrun.solver import make_solver
 
 #: mantaflow, measured on a 2-core machine of this kind (numbers given in issue #3)
@@ -76,7 +76,7 @@ def timed_run(s, end: float) -> tuple[float, int, list[float], float]:
         next_frame = min((int(t / frame + 1e-9) + 1) * frame, end)
         dt = frame_dt_split(t, next_frame, s.max_stable_dt())
         s.step(dt)
-        t = next_frame if t + dt >= next_frame - 1e-12 else t + dt
+        t = time_after(t, next_frame, dt)
         steps += 1
         iters.append(s.step_stats["pressure_iterations"])
     return t, steps, iters, time.perf_counter() - t0

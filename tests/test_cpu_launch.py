@@ -95,6 +95,18 @@ def test_packed_arguments_are_warps_bytes():
     assert packed.start_offset == 0
 
 
+def test_a_recorded_launch_packs_to_the_same_bytes():
+    """What Warp packed (the path for arguments cpu_launch leaves to wp.launch) becomes the
+    same struct, bounds and start offset for the native workers."""
+    inputs = _inputs()
+    direct = cpu_launch.pack(_every_kind, 37, inputs)
+    recorded = cpu_launch.from_recorded(wp.launch(_every_kind, dim=37, inputs=inputs, device="cpu", record_cmd=True))
+    assert recorded is not None
+    assert bytes(recorded.args) == bytes(direct.args)
+    assert bytes(recorded.bounds) == bytes(direct.bounds)
+    assert recorded.start_offset == direct.start_offset == 0
+
+
 def test_numbers_are_converted_as_warp_converts_them():
     inputs = _inputs()
     inputs[10], inputs[11], inputs[12] = np.float32(0.75), 2, True  # float, float64 and int parameters

@@ -230,17 +230,22 @@ def _launch_split(kernel: Any, n: int, inputs: list[Any], device: str, min_chunk
         return
     try:
         size = (n + chunks - 1) // chunks
-        pool = cpu_pool.get(cpu_spin_us())
-        if pool is not None:
-            pool.resize(cpu_threads() - 1)
-            packed = cpu_launch.pack(kernel, n, [0, *inputs])
-            if packed is not None and pool.run_packed(packed, n, size):
+        args = [0, *inputs]
+        pool = cpu_pool.get(cpu_spin_us)  # the spin time is read only when the pool is built
+        packed = cpu_launch.pack(kernel, n, args) if pool is not None else None
+        base = None
+        if packed is None:  # no native pool, or what cpu_launch leaves to wp.launch: Warp packs it
+            base = wp.launch(kernel, dim=n, inputs=args, device=device, record_cmd=True)
+            if base is None:  # nothing to run (wp.launch would run nothing)
                 return
-        base = wp.launch(kernel, dim=n, inputs=[0, *inputs], device=device, record_cmd=True)
-        if base is None:  # nothing to run (wp.launch would run nothing)
-            return
-        if pool is None or not pool.run(base, n, size):
-            _get_workers().run(_Job(base, n, size))
+            packed = cpu_launch.from_recorded(base) if pool is not None else None
+        if packed is not None:
+            pool.resize(cpu_threads() - 1)
+            if pool.run(packed, n, size):
+                return
+        if base is None:  # packed directly, but too large for the native copies
+            base = wp.launch(kernel, dim=n, inputs=args, device=device, record_cmd=True)
+        _get_workers().run(_Job(base, n, size))
     finally:
         _splitting.release()
 

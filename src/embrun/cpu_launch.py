@@ -15,7 +15,9 @@ launch. Anything else (an array of the wrong dtype, a tuple for a vector, a tape
 graph capture recording launches, Warp's launch diagnostics switched on) makes
 :func:`pack` return None, and the caller launches through ``wp.launch``, which converts
 it or raises its own error. Results are bitwise those of ``wp.launch``: the same
-compiled kernel runs on the same bytes. ``EMBRUN_DIRECT_LAUNCH=0`` switches this off.
+compiled kernel runs on the same bytes. :func:`from_recorded` packs what Warp recorded
+instead, so that the native workers (:mod:`embrun.cpu_pool`) run every launch from a
+:class:`Packed`. ``EMBRUN_DIRECT_LAUNCH=0`` switches this off.
 """
 
 from __future__ import annotations
@@ -67,9 +69,7 @@ class _Signature:
             fields.append((arg.label, ctype))
         self.kinds, self.expected = tuple(kinds), tuple(expected)
         self.struct = type(f"{kernel.key}_args", (ctypes.Structure,), {"_fields_": fields})
-        #: offset of the first parameter (``start`` of a gather kernel), when it is an int32
-        first = fields[0] if fields else None
-        self.start_offset = getattr(self.struct, first[0]).offset if first and first[1] is ctypes.c_int32 else -1
+        self.start_offset = _start_offset(self.struct, fields)
 
     def pack(self, values: list[Any]) -> ctypes.Structure | None:
         if len(values) != len(self.kinds):
@@ -169,6 +169,34 @@ def pack(kernel: Any, n: int, inputs: list[Any]) -> Packed | None:
     return Packed(forward, _bounds_1d(n), args, sig.start_offset)
 
 
+_recorded_structs: dict[tuple, tuple[type, int]] = {}
+
+
+def from_recorded(launch: Any) -> Packed | None:
+    """A launch ``wp.launch(..., record_cmd=True)`` packed (what :func:`pack` left to Warp),
+    its struct built as Warp's own ``invoke`` builds it from the packed parameters, once
+    per kernel and parameter types; None for a cooperative (block) launch."""
+    if launch.block_dim > 1:
+        return None
+    params = launch.params
+    key = (launch.kernel, tuple(type(p) for p in params[1:]))
+    found = _recorded_structs.get(key)
+    if found is None:
+        fields = [(a.label, type(params[1 + i])) for i, a in enumerate(launch.kernel.adj.args)]
+        struct = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})
+        found = (struct, _start_offset(struct, fields))
+        _recorded_structs[key] = found
+    struct, start_offset = found
+    return Packed(launch.hooks.forward, params[0], struct(*params[1:]), start_offset)
+
+
+def _start_offset(struct: type, fields: list) -> int:
+    """Offset of the first parameter (``start`` of a gather kernel) when it is an int32, else -1."""
+    if fields and fields[0][1] is ctypes.c_int32:
+        return getattr(struct, fields[0][0]).offset
+    return -1
+
+
 def launch(kernel: Any, n: int, inputs: list[Any]) -> None:
     """Launch ``kernel`` on the CPU over ``n`` threads: packed here where it can be,
     else through ``wp.launch``."""
@@ -179,4 +207,4 @@ def launch(kernel: Any, n: int, inputs: list[Any]) -> None:
         wp.launch(kernel, dim=n, inputs=inputs, device="cpu")
 
 
-__all__ = ["Packed", "launch", "pack"]
+__all__ = ["Packed", "from_recorded", "launch", "pack"]

@@ -31,6 +31,7 @@ import os
 import platform
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 _SOURCE = r"""
@@ -190,7 +191,7 @@ MAX_BOUNDS = 64
 
 
 class NativePool:
-    """The loaded native pool: ``run`` splits one recorded Warp CPU launch."""
+    """The loaded native pool: ``run`` splits one packed Warp CPU launch."""
 
     def __init__(self, lookup, spin_us: float) -> None:
         u64, i64, ptr = ctypes.c_uint64, ctypes.c_long, ctypes.c_void_p
@@ -201,7 +202,6 @@ class NativePool:
         self._run = ctypes.CFUNCTYPE(None, ptr, ptr, i64, i64, i64, ptr, i64, i64, i64, i64)(lookup("embrun_pool_run"))
         self.workers = 0
         self._spin = int(spin_us * 1e-6 * self._tsc_hz())
-        self._structs: dict[tuple, tuple[type, int, bool]] = {}
 
     def _tsc_hz(self) -> float:
         t0, c0 = time.perf_counter(), self._rdtsc()
@@ -220,51 +220,18 @@ class NativePool:
         self._after_fork()
         self.workers = 0
 
-    def _layout(self, launch: Any) -> tuple[type, int, bool]:
-        """The kernel's C argument struct for these parameter types (as Warp's invoke
-        builds it), the offset of ``start`` in it, and whether the native copies can run
-        it: a plain (not cooperative) launch whose first parameter is ``start: int`` and
-        whose bounds and arguments fit. Built once per kernel and parameter types."""
-        params = launch.params
-        key = (launch.kernel, tuple(type(p) for p in params[1:]))
-        found = self._structs.get(key)
-        if found is None:
-            fields = [(a.label, type(params[1 + i])) for i, a in enumerate(launch.kernel.adj.args)]
-            struct = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})
-            ok = (launch.block_dim <= 1 and fields[0][1] is ctypes.c_int32 and ctypes.sizeof(struct) <= MAX_ARGS
-                  and ctypes.sizeof(params[0]) <= MAX_BOUNDS)
-            found = (struct, getattr(struct, fields[0][0]).offset, ok)
-            self._structs[key] = found
-        return found
-
-    def run(self, launch: Any, n: int, chunk: int) -> bool:
-        """The recorded CPU launch ``launch`` (``n`` threads) in chunks of ``chunk``;
-        False (nothing run) for a launch the native copies cannot run."""
-        struct, start_offset, ok = self._layout(launch)
-        if not ok:
-            return False
-        params = launch.params
-        args = struct()
-        for (name, _), value in zip(struct._fields_, params[1:], strict=True):
-            setattr(args, name, value)
-        self._go(launch.hooks.forward, params[0], args, start_offset, n, chunk)
-        return True
-
-    def run_packed(self, packed: Any, n: int, chunk: int) -> bool:
-        """A launch packed by :func:`embrun.cpu_launch.pack` in chunks of ``chunk``;
-        False (nothing run) where its first parameter is no ``start: int`` or it is too large."""
+    def run(self, packed: Any, n: int, chunk: int) -> bool:
+        """A launch packed by :mod:`embrun.cpu_launch` (``n`` threads) in chunks of
+        ``chunk``; False (nothing run) where its first parameter is no ``start: int`` or
+        its bounds or arguments do not fit the native copies."""
         args, bounds = packed.args, packed.bounds
         if packed.start_offset < 0 or ctypes.sizeof(args) > MAX_ARGS or ctypes.sizeof(bounds) > MAX_BOUNDS:
             return False
-        self._go(packed.forward, bounds, args, packed.start_offset, n, chunk)
-        return True
-
-    def _go(self, forward: Any, bounds: ctypes.Structure, args: ctypes.Structure, start_offset: int, n: int,
-            chunk: int) -> None:
         btype = type(bounds)
-        fn = ctypes.cast(forward, ctypes.c_void_p).value
+        fn = ctypes.cast(packed.forward, ctypes.c_void_p).value
         self._run(fn, ctypes.addressof(bounds), ctypes.sizeof(bounds), btype.shape.offset, btype.size.offset,
-                  ctypes.addressof(args), ctypes.sizeof(args), start_offset, n, chunk)
+                  ctypes.addressof(args), ctypes.sizeof(args), packed.start_offset, n, chunk)
+        return True
 
 
 _pool: NativePool | None = None
@@ -309,10 +276,11 @@ def available() -> bool:
             and platform.machine().lower() in ("x86_64", "amd64"))
 
 
-def get(spin_us: float) -> NativePool | None:
+def get(spin_us: float | Callable[[], float]) -> NativePool | None:
     """The native pool, built on first use with workers that spin ``spin_us`` microseconds
-    for the next launch before they sleep; None where it is not available or cannot be
-    built (the backend's Python workers split then)."""
+    (or what the callable returns, asked only then) for the next launch before they
+    sleep; None where it is not available or cannot be built (the backend's Python
+    workers split then)."""
     global _pool, _tried
     if _tried:
         return _pool
@@ -320,7 +288,7 @@ def get(spin_us: float) -> NativePool | None:
         if not _tried:
             if available():
                 try:
-                    _pool = _build(spin_us)
+                    _pool = _build(spin_us() if callable(spin_us) else spin_us)
                 except Exception:  # any failure: the Python workers split instead
                     _pool = None
             _tried = True

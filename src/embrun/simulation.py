@@ -89,6 +89,11 @@ def frame_dt_split(t: float, t_next: float, dt: float) -> float:
     return dt
 
 
+def time_after(t: float, t_next: float, dt: float) -> float:
+    """The time after a step of dt from t (a step that reaches t_next lands on it exactly)."""
+    return t_next if t + dt >= t_next - 1e-12 else t + dt
+
+
 def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     """The scene a resumed run continues: the stored one, with a new end time if given."""
     stored_scene = scene_from_dict(stored, source="stored scene", check_geometry=False)
@@ -258,7 +263,7 @@ class Simulation:
                 with self.timer.phase("step"):
                     solver.step(dt)
                 self._check(t, step, dt)
-                t = t_next if t + dt >= t_next - 1e-12 else t + dt
+                t = time_after(t, t_next, dt)
                 step += 1
                 run_steps += 1
                 total_dt += dt
