@@ -139,3 +139,13 @@ def test_malformed_worker_spin_time_in_the_environment(tmp_path, monkeypatch, va
     result, out = run_cli(tmp_path, json.dumps(GOOD))
     assert result.exit_code == 2 and f"EMBRUN_SPIN_US={value!r}" in result.output
     assert "Traceback" not in result.output and not out.exists()
+
+
+@pytest.mark.parametrize("name", ["EMBRUN_DIRECT_LAUNCH", "EMBRUN_NATIVE_POOL"])
+@pytest.mark.parametrize("value", ["off", "yes", "2"])
+def test_malformed_cpu_switch_in_the_environment(tmp_path, monkeypatch, name, value):
+    monkeypatch.setenv(name, value)
+    result, out = run_cli(tmp_path, json.dumps(GOOD))
+    assert result.exit_code == 2 and f"{name}={value!r}: give 0 (off) or 1 (on)" in result.output
+    assert "Traceback" not in result.output and not out.exists()
+

@@ -101,6 +101,19 @@ def cpu_spin_us() -> float:
     return value
 
 
+#: on/off switches of the CPU launch machinery (unset: on)
+CPU_SWITCHES = ("EMBRUN_NATIVE_POOL", "EMBRUN_DIRECT_LAUNCH")
+
+
+def check_cpu_switches() -> None:
+    """Refuse a CPU switch set to anything but 0 (off) or 1 (on): a misspelt "off" would
+    otherwise leave it on without a word."""
+    for name in CPU_SWITCHES:
+        env = os.environ.get(name)
+        if env is not None and env not in ("0", "1"):
+            raise DeviceError(f"{name}={env!r}: give 0 (off) or 1 (on)")
+
+
 def set_cpu_threads(n: int) -> None:
     """Set the number of CPU threads used by :func:`launch_gather`."""
     global _num_threads, _workers

@@ -71,8 +71,10 @@ def execute_run(
         if threads < 1:
             raise UsageError(f"--threads {threads}: give 1 or more CPU threads")
         backend.set_cpu_threads(threads)
-    backend.cpu_threads()  # a malformed EMBRUN_THREADS or EMBRUN_SPIN_US is refused here, before anything is written
+    # a malformed EMBRUN_THREADS, EMBRUN_SPIN_US or CPU switch is refused here, before anything is written
+    backend.cpu_threads()
     backend.cpu_spin_us()
+    backend.check_cpu_switches()
     scene = load_scene(scene_path, overrides) if scene_path is not None else None
     sim = Simulation(scene, output, device=device, end_time=end_time, resume=resume, force=force)
     try:
