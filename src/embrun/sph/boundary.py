@@ -27,7 +27,8 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, support_row_range
-from embrun.sph.kernels import kernel_w_dwr
+from embrun.sph.kernels import KERNEL_IDS, kernel_w_dwr
+from embrun.sph.native_lists import cubic_boundary_sums
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
 BOUNDARY_PRESSURE_WEIGHT = wp.constant(2.0)
@@ -106,6 +107,10 @@ class Boundary:
         #: The boundary is static, so most fluid particles (those away from solids) skip their
         #: 9-row scan of empty cells (measured: the boundary pass 25 % shorter on the 59k dam break).
         self.near = wp.array(self._near_cells(), dtype=wp.uint8, device=device)
+        #: the boundary positions as flat floats, for the native sums
+        self.xf = self.x.view(float).flatten()
+        #: False: Warp's own kernel on the CPU as well (the reference of the native sums)
+        self.native = True
 
     def _near_cells(self) -> np.ndarray:
         nx, ny, nz = self.grid.dims
@@ -122,6 +127,10 @@ class Boundary:
         """rho_i += sum_b psi_b W_ib, gb_i = sum_b psi_b grad W_ib, count_i += #boundary neighbours."""
         if self.n == 0:
             gb.zero_()
+            return
+        if self.native and self.device == "cpu" and self.kind == KERNEL_IDS["cubic"]:
+            inputs = [x, self.grid.info, self.xf, self.psi, self.near, self.H, rho, gb, count]
+            launch_gather(cubic_boundary_sums, n, inputs, self.device)  # see embrun.sph.native_lists
             return
         launch_gather(
             _boundary_sums,

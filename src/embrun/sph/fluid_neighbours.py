@@ -19,6 +19,10 @@ than ``range``: Warp specialises contiguous top-level arrays to constant strides
 arrays inside structs, and its ``range`` iterator adds work per entry. Measured on the
 59k-particle dam break (one core): 29 % less time per pressure-apply pass, 36 % less per
 stiffness-update pass.
+
+On the CPU with the cubic spline the build runs native inner loops instead of
+``_build_lists`` (the same lists: :mod:`embrun.sph.native_lists`); the particle itself is
+then never written to its list, so its slot is free (the capacity keeps it all the same).
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
-from embrun.sph.kernels import kernel_w, kernel_w_dwr
+from embrun.sph.kernels import KERNEL_IDS, kernel_w, kernel_w_dwr
+from embrun.sph.native_lists import build_cubic_lists
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -198,6 +203,11 @@ class FluidNeighbours:
         self.grad_sq = wp.zeros(n, dtype=float, device=device)
         #: sum_j m_j (v_i - v_j) . grad W_ij over fluid neighbours, when build() is given v
         self.divergence = wp.zeros(n, dtype=float, device=device)
+        self._flat_of: tuple[wp.array, wp.array] | None = None
+        #: the native build's SIMD candidate scan where the CPU has AVX-512 (False: its scalar loop)
+        self.simd = True
+        #: False: Warp's own kernel on the CPU as well (the reference of the native build)
+        self.native = True
 
     def _allocate(self, capacity: int) -> None:
         self.capacity = int(capacity)
@@ -225,18 +235,36 @@ class FluidNeighbours:
         """Fill the lists of particles sorted by ``grid`` and write their fluid density into rho
         (growing the lists if a particle has more neighbours than they hold). Given the
         velocities' flat float view vf, also the fluid part of the velocity divergence into ``divergence`` (what
-        DFSPH's divergence warm start needs, without a pass of its own)."""
+        DFSPH's divergence warm start needs, without a pass of its own; without vf it is undefined).
+        On the CPU with the cubic spline, the native loops of :mod:`embrun.sph.native_lists`."""
+        native = self.native and self.device == "cpu" and kind == KERNEL_IDS["cubic"]
         while True:
-            launch_gather(
-                _build_lists,
-                n,
-                [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.gx, self.gy, self.gz,
-                 rho, self.grad_sum, self.grad_sq, self.total, self.divergence if vf is None else vf,
-                 int(vf is not None), self.divergence],
-                self.device,
-            )
+            if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
+                launch_gather(
+                    build_cubic_lists,
+                    n,
+                    [x, self._flat(x), self._flat(x) if vf is None else vf, mass, grid.info, H, self.capacity,
+                     self.count, self.index, self.gx, self.gy, self.gz, rho, self.grad_sum, self.grad_sq,
+                     self.total, self.divergence, int(self.simd)],
+                    self.device,
+                )
+            else:
+                launch_gather(
+                    _build_lists,
+                    n,
+                    [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.gx, self.gy,
+                     self.gz, rho, self.grad_sum, self.grad_sq, self.total,
+                     self.divergence if vf is None else vf, int(vf is not None), self.divergence],
+                    self.device,
+                )
             # the build needs a slot for the particle itself as well
             most = int(self.total.numpy()[:n].max()) + 1 if n else 0
             if most <= self.capacity:
                 return
             self._allocate(int(1.25 * most) + 1)
+
+    def _flat(self, x: wp.array) -> wp.array:
+        """The flat float view of the vec3 array x (kept while x is the same array)."""
+        if self._flat_of is None or self._flat_of[0] is not x:
+            self._flat_of = (x, x.view(float).flatten())
+        return self._flat_of[1]
