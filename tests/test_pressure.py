@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from embrun import backend
-from embrun.grid.mac import FLUID, SOLID, MACGrid
+from embrun.grid.mac import FLUID, SOLID, Grid, MACGrid, cell_at, divisor, make_grid, node_at
 from embrun.grid.pressure import PressureSolver
 
 
@@ -126,3 +126,39 @@ def test_multigrid_preconditioner_is_symmetric_positive_definite():
     ma, mb = precondition(a), precondition(b)
     assert abs(ma @ b - a @ mb) <= 1e-4 * np.sqrt((ma @ ma) * (b @ b)), (ma @ b, a @ mb)
     assert ma @ a > 0.0 and mb @ b > 0.0
+
+
+
+@wp.kernel
+def _coords(g: Grid, nodes: int, out: wp.array(dtype=wp.vec3i)):
+    t = wp.tid()
+    if nodes != 0:
+        out[t] = node_at(g, t)
+    else:
+        out[t] = cell_at(g, t)
+
+
+def test_multiply_shift_unflat_equals_division():
+    """node_at / cell_at (multiply-shift divisions) equal the divisions on every index of
+    odd-sized grids; the divisor is exact up to the largest dividend it accepts and refused
+    (0: the kernels divide) beyond."""
+    for dims in [(7, 5, 3), (61, 1, 33), (127, 126, 125)]:
+        g = make_grid((0, 0, 0), 1.0, dims, 1)
+        assert g.node_mz != 0 and g.cell_my != 0
+        for nodes, d in ((1, [n + 1 for n in dims]), (0, list(dims))):
+            n = d[0] * d[1] * d[2]
+            out = wp.zeros(n, dtype=wp.vec3i)
+            wp.launch(_coords, n, [g, nodes, out])
+            t = np.arange(n)
+            want = np.stack([t % d[0], (t // d[0]) % d[1], t // (d[0] * d[1])], axis=1)
+            np.testing.assert_array_equal(out.numpy(), want)
+    rng = np.random.default_rng(1)
+    for d in [3, 127, 4097, 16641, 66049, 262143]:
+        largest = min(2**31 - 1, 2**48 // d - 2, d * (2**16 - 1) - 1)  # exact, and t m within 64 bits
+        m = divisor(d, largest)
+        assert m != 0
+        t = np.concatenate([rng.integers(0, largest, 100000), np.arange(largest - 5000, largest + 1)]).astype(np.uint64)
+        np.testing.assert_array_equal((t * np.uint64(m)) >> np.uint64(48), t // np.uint64(d))
+        assert divisor(d, largest + max(2**48 // d, d * 2**16)) == 0
+    g = make_grid((0, 0, 0), 1.0, (4000, 4000, 200), 1)  # 3.2e9 nodes: past int32, divides
+    assert g.node_mz == 0 and g.cell_mz == 0

@@ -30,6 +30,7 @@ from embrun.grid.mac import (
     face_solid,
     flat,
     inside,
+    node_at,
     node_dims,
     unflat,
     unit,
@@ -156,7 +157,7 @@ def _fluid_nodes(
 ):
     """mask = 1 on the nodes owning a face next to a fluid cell (cell n or n - e_a fluid)."""
     t = ids[wp.tid() + start]
-    n = unflat(t, node_dims(g))
+    n = node_at(g, t)
     m = wp.int32(0)
     for a in range(4):
         c = n
@@ -172,7 +173,7 @@ def _fluid_nodes(
 def _solid_nodes(start: int, flags: wp.array(dtype=wp.int32), g: Grid, mask: wp.array(dtype=wp.int32)):
     """mask = 1 on the nodes owning a solid face (a solid cell or wall on either side)."""
     t = wp.tid() + start
-    n = unflat(t, node_dims(g))
+    n = node_at(g, t)
     m = wp.int32(0)
     for a in range(3):
         if face_exists(g, a, n):

@@ -25,8 +25,7 @@ from embrun.grid.mac import (
     face_exists,
     flat,
     inside,
-    node_dims,
-    unflat,
+    node_at,
     unit,
 )
 
@@ -52,7 +51,7 @@ def _init_valid(
     valid_v: wp.array(dtype=wp.int8),
     valid_w: wp.array(dtype=wp.int8),
 ):
-    f = unflat(ids[wp.tid() + start], node_dims(g))
+    f = node_at(g, ids[wp.tid() + start])
     _init_face(valid_u, flags, g, 0, f)
     _init_face(valid_v, flags, g, 1, f)
     _init_face(valid_w, flags, g, 2, f)
@@ -104,7 +103,7 @@ def _layer(
     valid_v: wp.array(dtype=wp.int8),
     valid_w: wp.array(dtype=wp.int8),
 ):
-    f = unflat(ids[wp.tid() + start], node_dims(g))
+    f = node_at(g, ids[wp.tid() + start])
     _layer_face(u, valid_u, g, 0, f, layer)
     _layer_face(v, valid_v, g, 1, f, layer)
     _layer_face(w, valid_w, g, 2, f, layer)

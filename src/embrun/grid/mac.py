@@ -30,6 +30,43 @@ class Grid:
     dims: wp.vec3i
     #: 1 when the grid boundary is a solid wall, 0 when it is open (air)
     walls: int
+    #: multiply-shift divisors (see :func:`divisor`) of the cell grid by its xy slice and x row,
+    #: and of the node grid likewise (0: divide)
+    cell_mz: wp.uint64
+    cell_my: wp.uint64
+    node_mz: wp.uint64
+    node_my: wp.uint64
+
+
+#: the shift of the multiply-shift division
+DIVISION_SHIFT = wp.constant(48)
+
+
+def divisor(d: int, largest: int) -> int:
+    """m = ceil(2^48 / d), so that t // d == (t m) >> 48 for every 0 <= t <= largest, or 0
+    where that is not guaranteed (the kernels then divide). With e = m d - 2^48 (0 <= e < d),
+    t m / 2^48 = t / d + t e / (d 2^48), which keeps the floor of t / d while t e < 2^48:
+    guaranteed by largest * d < 2^48. t m stays within 64 bits while t / d < 2^16."""
+    s = int(DIVISION_SHIFT)
+    if d <= 0 or largest >= 2**31 or (largest + 1) * d >= 2**s or largest // d >= 2 ** (64 - s) - 1:
+        return 0
+    return -(-(2**s) // d)
+
+
+def make_grid(origin, h: float, dims, walls: bool | int) -> Grid:
+    """The Grid struct of a grid of ``dims`` cells, with its division constants."""
+    g = Grid()
+    g.origin = wp.vec3(*[float(o) for o in origin])
+    g.h = float(h)
+    nx, ny, nz = (int(d) for d in dims)
+    g.dims = wp.vec3i(nx, ny, nz)
+    g.walls = int(walls)
+    cells, nodes = nx * ny * nz, (nx + 1) * (ny + 1) * (nz + 1)
+    g.cell_mz, g.cell_my = divisor(nx * ny, cells - 1), divisor(nx, nx * ny - 1)
+    g.node_mz, g.node_my = divisor((nx + 1) * (ny + 1), nodes - 1), divisor(nx + 1, (nx + 1) * (ny + 1) - 1)
+    if 0 in (g.cell_mz, g.cell_my, g.node_mz, g.node_my):
+        g.cell_mz = g.cell_my = g.node_mz = g.node_my = 0
+    return g
 
 
 @wp.func
@@ -56,6 +93,20 @@ def flat(c: wp.vec3i, d: wp.vec3i) -> int:
 @wp.func
 def unflat(t: int, d: wp.vec3i) -> wp.vec3i:
     return wp.vec3i(t % d[0], (t // d[0]) % d[1], t // (d[0] * d[1]))
+
+
+@wp.func
+def _unflat_by(t: int, d: wp.vec3i, mz: wp.uint64, my: wp.uint64) -> wp.vec3i:
+    # unflat with the divisions as multiply-shifts (Granlund & Montgomery 1994): z = t // (nx ny)
+    # then y = r // nx on the remainder. Measured over 152k band nodes, one core: 0.28 ms
+    # against 0.84 ms for unflat's signed (Python-style) divisions.
+    if mz == wp.uint64(0):
+        return unflat(t, d)
+    shift = wp.uint64(DIVISION_SHIFT)
+    z = int((wp.uint64(t) * mz) >> shift)
+    r = t - z * (d[0] * d[1])
+    y = int((wp.uint64(r) * my) >> shift)
+    return wp.vec3i(r - y * d[0], y, z)
 
 
 @wp.func
@@ -215,6 +266,18 @@ def node_dims(g: Grid) -> wp.vec3i:
 
 
 @wp.func
+def node_at(g: Grid, t: int) -> wp.vec3i:
+    """Node of flat index t: ``unflat(t, node_dims(g))`` without divisions."""
+    return _unflat_by(t, node_dims(g), g.node_mz, g.node_my)
+
+
+@wp.func
+def cell_at(g: Grid, t: int) -> wp.vec3i:
+    """Cell of flat index t: ``unflat(t, g.dims)`` without divisions."""
+    return _unflat_by(t, g.dims, g.cell_mz, g.cell_my)
+
+
+@wp.func
 def face_exists(g: Grid, axis: int, f: wp.vec3i) -> bool:
     return inside(f, face_dims(g, axis))
 
@@ -286,7 +349,7 @@ def apply_forces(
     accel: wp.vec3,
     friction: float,
 ):
-    f = unflat(ids[wp.tid() + start], node_dims(g))
+    f = node_at(g, ids[wp.tid() + start])
     face_forces(u, flags, solid_vel, g, 0, f, accel[0], friction)
     face_forces(v, flags, solid_vel, g, 1, f, accel[1], friction)
     face_forces(w, flags, solid_vel, g, 2, f, accel[2], friction)
@@ -318,7 +381,7 @@ def divergence(
     if flags[t] != FLUID:
         out[t] = 0.0
         return
-    out[t] = cell_divergence(u, v, w, g, unflat(t, g.dims))
+    out[t] = cell_divergence(u, v, w, g, cell_at(g, t))
 
 
 @wp.func
@@ -349,7 +412,7 @@ def max_face_speed_partial(
     blk = wp.tid() + start
     s = wp.float64(0.0)
     for k in range(blk * chunk, wp.min(n, blk * chunk + chunk)):
-        f = unflat(ids[k], node_dims(g))
+        f = node_at(g, ids[k])
         vel = wp.vec3(
             liquid_face_speed(u, flags, g, 0, f), liquid_face_speed(v, flags, g, 1, f),
             liquid_face_speed(w, flags, g, 2, f),
@@ -378,12 +441,7 @@ class MACGrid:
         self.origin = tuple(float(o) for o in origin)
         nx, ny, nz = self.dims
         self.num_cells = nx * ny * nz
-        g = Grid()
-        g.origin = wp.vec3(*self.origin)
-        g.h = self.h
-        g.dims = wp.vec3i(*self.dims)
-        g.walls = int(walls)
-        self.info = g
+        self.info = make_grid(self.origin, self.h, self.dims, walls)
         self.face_counts = tuple(
             (nx + (a == 0)) * (ny + (a == 1)) * (nz + (a == 2)) for a in range(3)
         )

@@ -35,13 +35,15 @@ from embrun.grid.mac import (
     SOLID,
     Grid,
     MACGrid,
+    cell_at,
     cell_divergence,
     cell_flag,
     face_dims,
     face_exists,
     flat,
     inside,
-    node_dims,
+    make_grid,
+    node_at,
     unflat,
     unit,
 )
@@ -108,7 +110,7 @@ def _build_operator(
     dsum = wp.float32(0.0)
     mask = wp.int32(0)
     if flags[t] == FLUID:
-        c = unflat(t, g.dims)
+        c = cell_at(g, t)
         for a in range(3):
             e = unit(a)
             for side in range(2):
@@ -469,7 +471,7 @@ def _rhs(
 ):
     """b = -h^2 div u on the unknowns."""
     t = nonneg(ids[wp.tid() + start])
-    b[t] = -g.h * g.h * cell_divergence(u, v, w, g, unflat(t, g.dims))
+    b[t] = -g.h * g.h * cell_divergence(u, v, w, g, cell_at(g, t))
 
 
 @wp.func
@@ -518,7 +520,7 @@ def _project(
     g: Grid,
     scale: float,
 ):
-    f = unflat(ids[wp.tid() + start], node_dims(g))
+    f = node_at(g, ids[wp.tid() + start])
     _project_face(u, p, flags, phi, g, 0, f, scale)
     _project_face(v, p, flags, phi, g, 1, f, scale)
     _project_face(w, p, flags, phi, g, 2, f, scale)
@@ -530,12 +532,7 @@ class _Level:
         self.vdims = wp.vec3i(*self.dims)
         self.strides = wp.vec3i(1, self.dims[0], self.dims[0] * self.dims[1])
         self.n = self.dims[0] * self.dims[1] * self.dims[2]
-        g = Grid()
-        g.origin = wp.vec3(0.0)
-        g.h = 1.0
-        g.dims = self.vdims
-        g.walls = walls
-        self.info = g
+        self.info = make_grid((0.0, 0.0, 0.0), 1.0, self.dims, walls)
         z = wp.zeros
         self.flags = z(self.n, dtype=wp.int32, device=device)
         self.diag = z(self.n, dtype=float, device=device)

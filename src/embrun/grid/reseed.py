@@ -21,10 +21,9 @@ from embrun.grid.mac import (
     cell_flag,
     flat,
     inside,
-    node_dims,
+    node_at,
     sample_cell,
     sample_velocity,
-    unflat,
     unit,
 )
 from embrun.grid.reduce import Reducer
@@ -50,7 +49,7 @@ def _count_missing(
     blk = wp.tid() + start
     most = wp.int32(0)
     for k in range(blk * chunk, wp.min(n, blk * chunk + chunk)):
-        c = unflat(ids[k], node_dims(g))
+        c = node_at(g, ids[k])
         if inside(c, g.dims):
             t = flat(c, g.dims)
             count = cells.cell_end[t] - cells.cell_start[t]
@@ -143,7 +142,7 @@ def _seed(
     c2: wp.array(dtype=wp.mat33),
     pid2: wp.array(dtype=wp.int32),
 ):
-    c = unflat(ids[wp.tid() + start], node_dims(g))
+    c = node_at(g, ids[wp.tid() + start])
     if not inside(c, g.dims):
         return
     t = flat(c, g.dims)

@@ -25,7 +25,7 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
-from embrun.grid.mac import Grid, MACGrid, cell_center, flat, sample_cell, unflat
+from embrun.grid.mac import Grid, MACGrid, cell_center, flat, make_grid, sample_cell, unflat
 
 #: cells of the local grid around a moving obstacle's bounds (push-out looks up to about a
 #: cell into the solid level set)
@@ -111,12 +111,7 @@ class _Moving:
         sdf = sdf_grid(through_walls(shape, domain, h), origin, h, dims, grid.device)  # [i, j, k]
         a = np.asarray(sdf.numpy(), dtype=np.float32).transpose(2, 1, 0).ravel()  # x fastest
         self.local = wp.array(np.ascontiguousarray(a), dtype=float, device=grid.device)
-        lg = Grid()
-        lg.origin = wp.vec3(*origin)
-        lg.h = h
-        lg.dims = wp.vec3i(*dims)
-        lg.walls = 0
-        self.local_grid = lg
+        self.local_grid = make_grid(origin, h, dims, 0)
         size = np.asarray(dims, dtype=np.float64) * h
         #: the corners of the local grid, as placed in the scene
         self.corners = origin + size * np.array([[i & 1, (i >> 1) & 1, i >> 2] for i in range(8)], dtype=np.float64)

@@ -48,7 +48,7 @@ from embrun.grid.mac import (
     face_exists,
     flat,
     inside,
-    node_dims,
+    node_at,
     sample_face,
     sample_face_gradient,
     sample_faces3,
@@ -238,7 +238,7 @@ def p2g_finish(
     """Per band node: the face velocities from the sums, and the liquid level set of its cell
     (cells holding a particle are liquid, see :func:`embrun.grid.levelset.zhu_bridson_phi`);
     the sums are left zero for the next P2G."""
-    f = unflat(ids[wp.tid() + start], node_dims(g))
+    f = node_at(g, ids[wp.tid() + start])
     store_face(u, valid_u, acc_u, g, 0, f)
     store_face(uv, valid_v, acc_v, g, 1, f)
     store_face(uw, valid_w, acc_w, g, 2, f)
