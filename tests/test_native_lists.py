@@ -114,3 +114,26 @@ def test_native_boundary_sums_equal_the_warp_kernel_and_brute_force():
     np.testing.assert_allclose(ra, 7.0 + (psi[None, :] * w_numpy(r, H, "cubic") * inside).sum(1), rtol=1e-4)
     g = (psi[None, :, None] * grad_numpy(d.reshape(-1, 3), H, "cubic").reshape(d.shape) * inside[..., None]).sum(1)
     np.testing.assert_allclose(ga, g, rtol=1e-3, atol=1e-4 * np.abs(g).max())
+
+
+def test_native_loops_without_avx512():
+    """Compiled for a CPU without AVX-512 (the features switched off: its scan loop is left
+    out at compile time), the native build still equals the Warp kernels (a fresh process:
+    the module's compile flags are read when it is imported)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = Path(__file__).parent
+    code = (
+        f"import sys; sys.path.insert(0, {str(tests)!r})\n"
+        "import embrun.cpu_flags as cf\n"
+        "cf.REASSOCIATE += ' -target-feature -avx512f -target-feature -avx512dq'\n"
+        "import embrun.sph.native_lists as nl, test_native_lists as t\n"
+        "assert '-avx512f' in nl.wp.get_module(nl.__name__).options['cpu_compiler_flags']\n"
+        "t.test_native_lists_equal_the_warp_kernel(True)\n"
+        "t.test_native_boundary_sums_equal_the_warp_kernel_and_brute_force()\n"
+        "print('ok')\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]
