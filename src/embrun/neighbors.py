@@ -221,6 +221,20 @@ def _gather(
     dst[k] = src[order[k]]
 
 
+_GATHERS: dict[Any, Any] = {}
+
+
+def _gather_of(dtype: Any) -> Any:
+    """The concrete ``_gather`` of one dtype: a generic kernel's launch resolves its types
+    each time (46 us on the CPU, against 8 us for a concrete one, packed directly)."""
+    k = _GATHERS.get(dtype)
+    if k is None:
+        arr = wp.array(dtype=dtype)
+        k = _GATHERS[dtype] = wp.overload(_gather, {"start": int, "order": wp.array(dtype=wp.int32), "src": arr,
+                                                    "dst": arr})
+    return k
+
+
 class CellGrid:
     """Cell grid over ``lo..hi`` for up to ``capacity`` particles (see module docs)."""
 
@@ -293,7 +307,7 @@ class CellGrid:
         ``into`` (one array per array), into those, the sources left as they were."""
         if into is not None:
             for a, out in zip(arrays, into, strict=True):
-                launch_gather(_gather, self.n, [self.order, a, out], self.device)
+                launch_gather(_gather_of(a.dtype), self.n, [self.order, a, out], self.device)
             return
         for a in arrays:
             key = (a.dtype, a.shape[0])
@@ -301,5 +315,5 @@ class CellGrid:
             if tmp is None:
                 tmp = wp.empty_like(a)
                 self._scratch[key] = tmp
-            launch_gather(_gather, self.n, [self.order, a, tmp], self.device)
+            launch_gather(_gather_of(a.dtype), self.n, [self.order, a, tmp], self.device)
             wp.copy(a, tmp, count=self.n)
