@@ -137,3 +137,25 @@ def test_native_loops_without_avx512():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]
+
+
+def test_warp_kernels_where_the_native_loops_do_not_compile(monkeypatch):
+    """If the native module fails to compile, the lists and boundary sums come from the Warp
+    kernels (the same values), not an error."""
+    import embrun.sph.fluid_neighbours as fn
+    import embrun.sph.native_lists as nl
+
+    H = 0.1
+    grid, x, m, v, n = _particles(6**3, H, seed=8)
+    want, rho_want = _build(grid, x, m, v, n, H, native=False, simd=True)
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("CPU kernel build failed")
+
+    monkeypatch.setattr(nl, "_available", None)
+    monkeypatch.setattr(nl.wp, "load_module", refuse)
+    monkeypatch.setattr(fn, "build_cubic_lists", None)  # a launch of it would fail
+    got, rho = _build(grid, x, m, v, n, H, native=True, simd=True)
+    assert nl.available() is False
+    np.testing.assert_array_equal(got.count.numpy(), want.count.numpy())
+    np.testing.assert_array_equal(rho.numpy(), rho_want.numpy())

@@ -33,6 +33,7 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
+from embrun.sph import native_lists
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.kernels import KERNEL_IDS, kernel_w, kernel_w_dwr
 from embrun.sph.native_lists import build_cubic_lists
@@ -237,7 +238,7 @@ class FluidNeighbours:
         velocities' flat float view vf, also the fluid part of the velocity divergence into ``divergence`` (what
         DFSPH's divergence warm start needs, without a pass of its own; without vf it is undefined).
         On the CPU with the cubic spline, the native loops of :mod:`embrun.sph.native_lists`."""
-        native = self.native and self.device == "cpu" and kind == KERNEL_IDS["cubic"]
+        native = self.native and self.device == "cpu" and kind == KERNEL_IDS["cubic"] and native_lists.available()
         while True:
             if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
                 launch_gather(

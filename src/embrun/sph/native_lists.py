@@ -30,12 +30,30 @@ smoothing kernels.
 
 from __future__ import annotations
 
+import sys
+
 import warp as wp
 
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
+
+_available: bool | None = None
+
+
+def available() -> bool:
+    """Whether this module's native loops compile here (tried once, on first use). Where
+    they do not (a compiler that refuses a builtin, say), the callers keep to the Warp
+    kernels: the same lists, a slower build."""
+    global _available
+    if _available is None:
+        try:
+            wp.load_module(sys.modules[__name__], device="cpu")
+            _available = True
+        except Exception:  # noqa: BLE001 - any compile failure means: use the Warp kernels
+            _available = False
+    return _available
 
 _SCAN_ROW = r"""
 const float* X = (const float*)xf.data;
