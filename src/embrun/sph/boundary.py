@@ -28,7 +28,7 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, support_row_range
 from embrun.sph import native_lists
-from embrun.sph.kernels import KERNEL_IDS, kernel_w_dwr
+from embrun.sph.kernels import kernel_w_dwr
 from embrun.sph.native_lists import cubic_boundary_sums
 
 #: weight of the mirrored boundary pressure (p_b = p_i): 2 = the symmetric fluid form
@@ -129,7 +129,7 @@ class Boundary:
         if self.n == 0:
             gb.zero_()
             return
-        if self.native and self.device == "cpu" and self.kind == KERNEL_IDS["cubic"] and native_lists.available():
+        if self.native and native_lists.applies(self.device, self.kind):
             inputs = [x, self.grid.info, self.xf, self.psi, self.near, self.H, rho, gb, count]
             launch_gather(cubic_boundary_sums, n, inputs, self.device)  # see embrun.sph.native_lists
             return

@@ -35,7 +35,7 @@ from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph import native_lists
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
-from embrun.sph.kernels import KERNEL_IDS, kernel_w, kernel_w_dwr
+from embrun.sph.kernels import kernel_w, kernel_w_dwr
 from embrun.sph.native_lists import build_cubic_lists
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
@@ -204,7 +204,6 @@ class FluidNeighbours:
         self.grad_sq = wp.zeros(n, dtype=float, device=device)
         #: sum_j m_j (v_i - v_j) . grad W_ij over fluid neighbours, when build() is given v
         self.divergence = wp.zeros(n, dtype=float, device=device)
-        self._flat_of: tuple[wp.array, wp.array] | None = None
         #: the native build's SIMD candidate scan where the CPU has AVX-512 (False: its scalar loop)
         self.simd = True
         #: False: Warp's own kernel on the CPU as well (the reference of the native build)
@@ -238,13 +237,14 @@ class FluidNeighbours:
         velocities' flat float view vf, also the fluid part of the velocity divergence into ``divergence`` (what
         DFSPH's divergence warm start needs, without a pass of its own; without vf it is undefined).
         On the CPU with the cubic spline, the native loops of :mod:`embrun.sph.native_lists`."""
-        native = self.native and self.device == "cpu" and kind == KERNEL_IDS["cubic"] and native_lists.available()
+        native = self.native and native_lists.applies(self.device, kind)
+        xf = x.view(float).flatten() if native else None  # the native loops read x as flat floats
         while True:
             if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
                 launch_gather(
                     build_cubic_lists,
                     n,
-                    [x, self._flat(x), self._flat(x) if vf is None else vf, mass, grid.info, H, self.capacity,
+                    [x, xf, xf if vf is None else vf, mass, grid.info, H, self.capacity,
                      self.count, self.index, self.gx, self.gy, self.gz, rho, self.grad_sum, self.grad_sq,
                      self.total, self.divergence, int(self.simd)],
                     self.device,
@@ -263,9 +263,3 @@ class FluidNeighbours:
             if most <= self.capacity:
                 return
             self._allocate(int(1.25 * most) + 1)
-
-    def _flat(self, x: wp.array) -> wp.array:
-        """The flat float view of the vec3 array x (kept while x is the same array)."""
-        if self._flat_of is None or self._flat_of[0] is not x:
-            self._flat_of = (x, x.view(float).flatten())
-        return self._flat_of[1]

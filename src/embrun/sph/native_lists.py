@@ -36,6 +36,7 @@ import warp as wp
 
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
+from embrun.sph.kernels import KERNEL_IDS
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -54,6 +55,13 @@ def available() -> bool:
         except Exception:  # noqa: BLE001 - any compile failure means: use the Warp kernels
             _available = False
     return _available
+
+
+def applies(device: str, kind: int) -> bool:
+    """Whether the native loops serve a build on ``device`` with smoothing kernel ``kind``:
+    the CPU, the cubic spline, and a module that compiles."""
+    return device == "cpu" and kind == KERNEL_IDS["cubic"] and available()
+
 
 _SCAN_ROW = r"""
 const float* X = (const float*)xf.data;
