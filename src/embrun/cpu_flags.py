@@ -16,3 +16,9 @@ from __future__ import annotations
 import warp as wp
 
 REASSOCIATE = (wp.config.cpu_compiler_flags or "-march=native") + " -mreassociate -fno-signed-zeros"
+#: fused multiply-adds across statements (Warp's code puts each operation in its own
+#: statement, so the default contraction within an expression never applies); the rounding
+#: of a * b + c changes, as it does on CUDA, which contracts by default. Measured on the
+#: FLIP grid-to-particle pass with advection (64^3, 230k particles, one core): 24.1-24.3 ->
+#: 21.7-22.3 ms.
+CONTRACT = (wp.config.cpu_compiler_flags or "-march=native") + " -ffp-contract=fast"

@@ -7,8 +7,11 @@ from __future__ import annotations
 
 import warp as wp
 
+from embrun.cpu_flags import CONTRACT
 from embrun.grid.mac import Grid, flat, sample_cell, sample_velocity
 from embrun.grid.transfer import grid_to_particle
+
+wp.set_module_options({"cpu_compiler_flags": CONTRACT})
 
 #: most sub-steps one particle takes in one step
 MAX_SUBSTEPS = 16
@@ -48,9 +51,8 @@ def push_out(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: floa
 
 
 @wp.func
-def keep_inside(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: float, lo: wp.vec3, hi: wp.vec3):
-    """p pushed out of solids and clamped into the domain, ``margin`` clear of both."""
-    q = push_out(p, solid_phi, g, margin)
+def in_domain(q: wp.vec3, margin: float, lo: wp.vec3, hi: wp.vec3):
+    """q clamped into the domain, ``margin`` clear of its walls."""
     return wp.vec3(
         wp.clamp(q[0], lo[0] + margin, hi[0] - margin),
         wp.clamp(q[1], lo[1] + margin, hi[1] - margin),
@@ -76,6 +78,7 @@ def transfer_and_advect(
     dv: wp.array(dtype=float),
     dw: wp.array(dtype=float),
     max_shift: float,
+    solids: int,
     solid_phi: wp.array(dtype=float),
     g: Grid,
     dt: float,
@@ -86,21 +89,31 @@ def transfer_and_advect(
 ):
     """G2P, then RK2 through u, v, w (the first stage is G2P's grid velocity), plus the
     density correction's shift (du, dv, dw) sampled at the start (at most ``max_shift``
-    metres; 0: none), then out of solids and into the domain."""
+    metres; 0: none), then out of the solids (``solids`` 0: there are none, solid_phi is
+    not read) and into the domain."""
     i = wp.tid() + start
     p = x[i]
     k1, shift = grid_to_particle(i, p, v, c, u, uv, uw, u0, uv0, uw0, du, dv, dw, g, mode, flip_ratio)
     if max_shift > 0.0:
-        length = wp.length(shift)
-        if length > max_shift:
-            shift = shift * (max_shift / length)
+        # the square root only where the shift is cut (see the sub-steps below)
+        if wp.dot(shift, shift) > max_shift * max_shift:
+            shift = shift * (max_shift / wp.length(shift))
     else:  # (du, dv, dw) hold no shift
         shift = wp.vec3(0.0)
     n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
-    ds = dt / float(n)
-    for s in range(n):
-        if s > 0:
-            k1 = sample_velocity(u, uv, uw, g, p)
-        k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
-        p = p + ds * k2
-    x[i] = keep_inside(p + shift, solid_phi, g, margin, lo, hi)
+    if n == 1:
+        # nearly every particle: the midpoint does not wait for n (a square root, two
+        # divisions and a rounding), the branch is predicted (measured at 64^3, 230k
+        # particles, one core: 17.3 -> 12.6 ms for the pass, the same positions)
+        p = p + dt * sample_velocity(u, uv, uw, g, p + 0.5 * dt * k1)
+    else:
+        ds = dt / float(n)
+        for s in range(n):
+            if s > 0:
+                k1 = sample_velocity(u, uv, uw, g, p)
+            k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
+            p = p + ds * k2
+    p = p + shift
+    if solids != 0:
+        p = push_out(p, solid_phi, g, margin)
+    x[i] = in_domain(p, margin, lo, hi)

@@ -289,7 +289,7 @@ class FLIPLiquid(Solver):
         # off the band the grid is empty: zero velocities, no valid faces, no liquid
         self.p2g.run(band, p.x, p.v, p.c, self.cells, self.mode == transfer.MODE_APIC,
                      levelset.KERNEL_RADIUS * self.spacing, levelset.SURFACE_OFFSET * self.spacing,
-                     self.extrapolator.valid)
+                     self.extrapolator.valid, self.extrapolator.node_valid)
         levelset.mark(g)
         self.fluid_nodes.build(band)
 
@@ -346,8 +346,8 @@ class FLIPLiquid(Solver):
                 self.pressure.subtract_gradient(self.density_potential, 1.0, shift, wet)
                 max_shift = DENSITY_MAX_CELLS * self.h
             self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
-            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift, g.solid_phi,
-                      g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
+            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift,
+                      int(self.solids.any), g.solid_phi, g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
             launch_gather(advect_mod.transfer_and_advect, p.n, inputs, self.device)
         self.steps += 1
         self.time += float(dt)

@@ -152,24 +152,36 @@ def face_solid(flags: wp.array(dtype=wp.int32), g: Grid, axis: int, f: wp.vec3i)
 def trilinear(
     a: wp.array(dtype=float), base: int, sx: int, sy: int, sz: int, fx: float, fy: float, fz: float
 ) -> float:
-    """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz)."""
+    """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz).
+
+    Each blend as a + f (b - a), one subtraction and one multiply-add, rather than
+    ``wp.lerp``'s a (1 - f) + b f: measured on the FLIP grid-to-particle pass with advection
+    (64^3, 230k particles, one core, multiply-adds contracted): 20.3-20.4 -> 18.5 ms."""
     base = nonneg(base)
     sx = nonneg(sx)
     sy = nonneg(sy)
     sz = nonneg(sz)
-    c00 = wp.lerp(a[base], a[base + sx], fx)
-    c10 = wp.lerp(a[base + sy], a[base + sy + sx], fx)
-    c01 = wp.lerp(a[base + sz], a[base + sz + sx], fx)
-    c11 = wp.lerp(a[base + sy + sz], a[base + sy + sz + sx], fx)
-    return wp.lerp(wp.lerp(c00, c10, fy), wp.lerp(c01, c11, fy), fz)
+    a0 = a[base]
+    a1 = a[base + sy]
+    a2 = a[base + sz]
+    a3 = a[base + sy + sz]
+    c00 = a0 + fx * (a[base + sx] - a0)
+    c10 = a1 + fx * (a[base + sy + sx] - a1)
+    c01 = a2 + fx * (a[base + sz + sx] - a2)
+    c11 = a3 + fx * (a[base + sy + sz + sx] - a3)
+    e0 = c00 + fy * (c10 - c00)
+    e1 = c01 + fy * (c11 - c01)
+    return e0 + fz * (e1 - e0)
 
 
 @wp.func
 def stencil_corner(s: wp.vec3, d: wp.vec3i) -> wp.vec3i:
-    """Lower corner of the 2x2x2 trilinear stencil at grid coordinate s (clamped into d)."""
-    return wp.vec3i(wp.clamp(int(wp.floor(s[0])), 0, wp.max(d[0] - 2, 0)),
-                    wp.clamp(int(wp.floor(s[1])), 0, wp.max(d[1] - 2, 0)),
-                    wp.clamp(int(wp.floor(s[2])), 0, wp.max(d[2] - 2, 0)))
+    """Lower corner of the 2x2x2 trilinear stencil at grid coordinate s (clamped into d).
+    Truncation, not floor: the two differ only for s < 0, which the clamp takes to 0 either
+    way (a floor's rounding is on the G2P pass's critical path)."""
+    return wp.vec3i(wp.clamp(int(s[0]), 0, wp.max(d[0] - 2, 0)),
+                    wp.clamp(int(s[1]), 0, wp.max(d[1] - 2, 0)),
+                    wp.clamp(int(s[2]), 0, wp.max(d[2] - 2, 0)))
 
 
 @wp.func

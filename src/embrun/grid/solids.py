@@ -139,6 +139,9 @@ class Solids:
         grid.solid_phi.assign(np.ascontiguousarray(a))
         grid.solid_vel.zero_()
         self.moving = [_Moving(s, scene.domain, grid) for s in moving]
+        #: whether there is any obstacle (without, advection skips the push-out, which would
+        #: find every cell far from a solid)
+        self.any = bool(scene.obstacles)
         #: the static part (only kept when something moves)
         self.static_phi = wp.clone(grid.solid_phi) if self.moving else None
         #: the time solid_phi and solid_vel were last written for (None: not yet)

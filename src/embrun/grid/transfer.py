@@ -204,8 +204,9 @@ def p2g_scatter(
 
 @wp.func
 def store_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int8), acc: wp.array(dtype=wp.vec2), g: Grid,
-               axis: int, f: wp.vec3i):
-    """u = sum w u / sum w and valid = 1 on a weighted face; the sums back to zero."""
+               axis: int, f: wp.vec3i) -> int:
+    """u = sum w u / sum w and valid = 1 on a weighted face; the sums back to zero.
+    Returns 1 on a weighted face."""
     # faces without weight keep the zero velocity and flag the caller cleared
     if face_exists(g, axis, f):
         t = flat(f, face_dims(g, axis))
@@ -214,6 +215,8 @@ def store_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int8), acc: wp
             u[t] = a[1] / a[0]
             valid[t] = wp.int8(1)
             acc[t] = wp.vec2(0.0)
+            return 1
+    return 0
 
 
 @wp.kernel
@@ -233,15 +236,17 @@ def p2g_finish(
     valid_u: wp.array(dtype=wp.int8),
     valid_v: wp.array(dtype=wp.int8),
     valid_w: wp.array(dtype=wp.int8),
+    node_valid: wp.array(dtype=wp.int8),
     phi: wp.array(dtype=float),
 ):
-    """Per band node: the face velocities from the sums, and the liquid level set of its cell
-    (cells holding a particle are liquid, see :func:`embrun.grid.levelset.zhu_bridson_phi`);
-    the sums are left zero for the next P2G."""
-    f = node_at(g, ids[wp.tid() + start])
-    store_face(u, valid_u, acc_u, g, 0, f)
-    store_face(uv, valid_v, acc_v, g, 1, f)
-    store_face(uw, valid_w, acc_w, g, 2, f)
+    """Per band node: the face velocities from the sums (node_valid: 1 when one of its
+    faces is weighted), and the liquid level set of its cell (cells holding a particle are
+    liquid, see :func:`embrun.grid.levelset.zhu_bridson_phi`); the sums are left zero for
+    the next P2G."""
+    node = ids[wp.tid() + start]
+    f = node_at(g, node)
+    weighted = store_face(u, valid_u, acc_u, g, 0, f) | store_face(uv, valid_v, acc_v, g, 1, f)
+    node_valid[node] = wp.int8(weighted | store_face(uw, valid_w, acc_w, g, 2, f))
     if inside(f, g.dims):
         t = flat(f, g.dims)
         k = acc_k[t]
@@ -273,15 +278,18 @@ class ParticleToGrid:
         self.near_open = wp.ones(nb, dtype=wp.int32, device=dev)
         self._open_tmp = wp.zeros(nb, dtype=wp.int32, device=dev)
 
-    def run(self, band, x, v, c, cells, apic: bool, radius: float, offset: float, valid) -> None:
-        """Face velocities (``grid.vel``, zero and not ``valid`` where no particle weighs)
-        and the liquid level set (``grid.phi``, h far from particles) of the particles
+    def run(self, band, x, v, c, cells, apic: bool, radius: float, offset: float, valid, node_valid) -> None:
+        """Face velocities (``grid.vel``, zero and not ``valid`` where no particle weighs;
+        ``node_valid`` 1 on the nodes owning a weighted face, as
+        :class:`embrun.grid.extrapolate.Extrapolator` reads them) and the liquid level set
+        (``grid.phi``, h far from particles) of the particles
         (x, v, c; c unused without ``apic``) binned in ``cells``; ``band`` must hold every
         node within one cell of a particle's cell (there the sums are read and zeroed)."""
         g, dev = self.grid, self.grid.device
         for a in range(3):
             g.vel[a].zero_()
             valid[a].zero_()
+        node_valid.zero_()
         g.phi.fill_(g.h)
         # the level set's kernel reaches the cells of a 2-node stencil up to a radius of h
         width = 2 if radius <= g.h else 3
@@ -298,7 +306,7 @@ class ParticleToGrid:
                       wp.vec3i(*self.bdims), self.near_open, *self.face_sums, self.kernel_sums]
             launch_gather(p2g_scatter, nb[0] * nb[1] * nb[2], inputs, dev)
         inputs = [band.indices, cells.info, g.info, float(offset), *self.face_sums, self.kernel_sums, *g.vel, *valid,
-                  g.phi]
+                  node_valid, g.phi]
         launch_gather(p2g_finish, band.count, inputs, dev)
 
 
