@@ -65,9 +65,11 @@ THETA_MIN = wp.constant(0.5)
 #: coarse-grid correction (measured at 64^3 against 4 damped Jacobi sweeps: see
 #: benchmarks/flip.py)
 SMOOTH_SWEEPS = 2
-#: damped Jacobi weight and sweeps (even) on the coarsest level
+#: damped Jacobi weight and sweeps (even) on the coarsest level (measured in the 64^3
+#: benchmark's dam break over 60 steps from t = 0.7 and 1.1 s: 4.18 MGPCG iterations a
+#: step with 48 or 16 sweeps, 4.17 with 24, 4.53 with 8; a V-cycle 1.30 -> 1.24 ms with 24)
 SMOOTH_OMEGA = 0.8
-COARSEST_SWEEPS = 48
+COARSEST_SWEEPS = 24
 #: stop coarsening at this many cells along the longest axis
 COARSEST_DIM = 16
 

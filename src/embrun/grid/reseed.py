@@ -6,7 +6,10 @@ in the cell, with the grid velocity there (and the APIC affine matrix); cells
 holding more than ``max_count`` lose the extras. Kept particles keep their order;
 new ones are appended with fresh ids. The cells are visited over the liquid's band, not
 the whole grid, and the particles only when a cell is over-full (the band pass finds the
-fullest cell): at 128^3 in the benchmark's dam break (t = 0.4 s) 30 -> 8 ms a step.
+fullest cell): at 128^3 in the benchmark's dam break (t = 0.4 s) 30 -> 8 ms a step. The
+same band pass marks the extras of the over-full cells (the particles are sorted by cell,
+so they are the slots after a cell's first ``max_count``); the particles are then
+compacted once.
 """
 
 from __future__ import annotations
