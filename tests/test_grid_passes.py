@@ -96,18 +96,16 @@ def test_extrapolation_equals_the_layered_reference():
     # the layers reached beyond the first (the test is not vacuous) but not everywhere
     reached = np.concatenate([ex.valid[a].numpy() for a in range(3)])
     assert (reached == 4).any() and (reached == 0).any()
-    # per node: the smallest nonzero flag of its faces
-    nodes = np.zeros(g.num_nodes, dtype=np.int64)
+    # per node: the smallest nonzero flag of its faces (none: 0)
+    none = 99
     nx, ny, nz = g.node_dims
+    nodes = np.full((nz, ny, nx), none, dtype=np.int64)
     for a in range(3):
-        d = [DIMS[0], DIMS[1], DIMS[2]]
+        d = list(DIMS)
         d[a] += 1
         v = ex.valid[a].numpy().reshape(d[2], d[1], d[0]).astype(np.int64)
-        v = np.where(v == 0, 99, v)
-        full = np.full((nz, ny, nx), 99, dtype=np.int64)
-        full[: d[2], : d[1], : d[0]] = v
-        nodes = np.minimum(nodes if a else full.ravel(), full.ravel())
-    np.testing.assert_array_equal(ex.node_valid.numpy(), np.where(nodes == 99, 0, nodes))
+        nodes[: d[2], : d[1], : d[0]] = np.minimum(nodes[: d[2], : d[1], : d[0]], np.where(v == 0, none, v))
+    np.testing.assert_array_equal(ex.node_valid.numpy(), np.where(nodes == none, 0, nodes).ravel())
 
 
 def _rotation_grid(omega: float):

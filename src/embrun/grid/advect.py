@@ -62,6 +62,13 @@ def push_out(p: wp.vec3, solid_phi: wp.array(dtype=float), g: Grid, margin: floa
 
 
 @wp.func
+def midpoint_step(u: wp.array(dtype=float), uv: wp.array(dtype=float), uw: wp.array(dtype=float), g: Grid,
+                  p: wp.vec3, k1: wp.vec3, ds: float) -> wp.vec3:
+    """One RK2 (midpoint) step of ds from p, k1 the grid velocity at p."""
+    return p + ds * sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
+
+
+@wp.func
 def in_domain(q: wp.vec3, margin: float, lo: wp.vec3, hi: wp.vec3):
     """q clamped into the domain, ``margin`` clear of its walls."""
     return wp.vec3(
@@ -116,14 +123,13 @@ def transfer_and_advect(
         # nearly every particle: the midpoint does not wait for n (a square root, two
         # divisions and a rounding), the branch is predicted (measured at 64^3, 230k
         # particles, one core: 17.3 -> 12.6 ms for the pass, the same positions)
-        p = p + dt * sample_velocity(u, uv, uw, g, p + 0.5 * dt * k1)
+        p = midpoint_step(u, uv, uw, g, p, k1, dt)
     else:
         ds = dt / float(n)
         for s in range(n):
             if s > 0:
                 k1 = sample_velocity(u, uv, uw, g, p)
-            k2 = sample_velocity(u, uv, uw, g, p + 0.5 * ds * k1)
-            p = p + ds * k2
+            p = midpoint_step(u, uv, uw, g, p, k1, ds)
     p = p + shift
     if solids != 0:
         p = push_out(p, solid_phi, g, margin)

@@ -31,6 +31,7 @@ from embrun.grid.mac import (
     flat,
     inside,
     node_at,
+    node_dims,
     unit,
 )
 from embrun.neighbors import nonneg
@@ -71,7 +72,7 @@ def _init_valid(
 def _near_valid(node_valid: wp.array(dtype=wp.int8), g: Grid, t: int, f: wp.vec3i, layer: int) -> bool:
     """Whether one of the six neighbours of node t (at f) holds a face valid before
     ``layer`` (0 < node_valid <= layer)."""
-    d = g.dims + wp.vec3i(1)
+    d = node_dims(g)
     stride = 1
     for a in range(3):
         if f[a] > 0:
