@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import martin_moyce
 
 from embrun import backend
 from embrun.scene import SceneError, scene_from_dict
 from embrun.solver import make_solver
+from embrun.validation import martin_moyce
 
 
 def _solver(spec: dict):

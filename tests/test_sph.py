@@ -1,12 +1,12 @@
 """SPH solvers: contracts (mass, domain, determinism, bitwise resume), the boundary's rest
-state, hydrostatics, and the Martin & Moyce dam break (../shared/reference/dam_break_front.csv)."""
+state, hydrostatics, and the Martin & Moyce dam break (src/embrun/validation/data/dam_break_front.csv)."""
 
 import numpy as np
 import pytest
-from conftest import martin_moyce
 
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
+from embrun.validation import martin_moyce
 
 
 def _tank(kind: str, viscosity: float = 0.01, **solver):
