@@ -1,5 +1,6 @@
-"""Shared pieces of the benchmarks: runs in subprocesses (clean peak memory), machine facts,
-surge-front and density-error metrics applied the same way to embrun and its peers, JSON results."""
+"""Shared pieces of the benchmarks: runs in subprocesses (clean peak memory), embrun and its
+peers run in turn (fastest of each kept), machine facts, surge-front and density-error metrics
+applied the same way to embrun and its peers, result tables and JSON results."""
 
 from __future__ import annotations
 
@@ -11,13 +12,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dam_break_front.csv"
 
 
 def machine() -> dict[str, Any]:
@@ -73,15 +74,62 @@ print("EMBRUN_RESULT " + json.dumps({"summary": summary.to_dict(), "baseline_rss
 """
 
 
+def run_process(cmd: list[str], what: str, env: dict[str, str] | None = None) -> tuple[str, str, float]:
+    """Run ``cmd`` to completion; return its stdout, its stderr and its wall seconds. Raises
+    RuntimeError naming ``what`` with the tails of both streams when it fails."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what} failed (exit code {proc.returncode}):\n"
+                           f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc.stdout, proc.stderr, wall
+
+
+def tagged_json(text: str, tag: str) -> dict[str, Any]:
+    """The JSON object on the line of ``text`` that starts with ``tag`` and a space."""
+    prefix = tag + " "
+    for line in text.splitlines():
+        if line.startswith(prefix):
+            return json.loads(line[len(prefix):])
+    raise RuntimeError(f"no {tag} line in the output:\n{text[-3000:]}")
+
+
 def run_embrun(scene: dict[str, Any], out: Path, threads: int, device: str = "cpu") -> dict[str, Any]:
     """Run one embrun simulation in a fresh process; return its summary and memory use."""
     arg = json.dumps({"scene": scene, "out": str(out), "threads": threads, "device": device})
     env = dict(os.environ, EMBRUN_THREADS=str(threads))
-    proc = subprocess.run([sys.executable, "-c", _EMBRUN_CHILD, arg], capture_output=True, text=True, env=env)
-    if proc.returncode != 0:
-        raise RuntimeError(f"embrun run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("EMBRUN_RESULT "))
-    return json.loads(line[len("EMBRUN_RESULT "):])
+    stdout, _, _ = run_process([sys.executable, "-c", _EMBRUN_CHILD, arg], "embrun run", env=env)
+    return tagged_json(stdout, "EMBRUN_RESULT")
+
+
+def fastest(runs: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """The run with the smallest ``key``, with every run's ``key`` added as ``all_runs_<key>``."""
+    best = dict(min(runs, key=lambda r: r[key]))
+    best[f"all_runs_{key}"] = [r[key] for r in runs]
+    return best
+
+
+def alternate(repeats: int, sides: dict[str, Callable[[], dict[str, Any]]], labels: dict[str, str],
+              key: str) -> dict[str, dict[str, Any]]:
+    """Run the sides in turn ``repeats`` times (a, b, a, b, ...), so that a machine whose speed
+    drifts during the benchmark slows every side alike; return each side's fastest run by ``key``
+    (see :func:`fastest`)."""
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
+    for k in range(repeats):
+        for name, run in sides.items():
+            print(f"[{k + 1}/{repeats}] {labels[name]} ...", flush=True)
+            runs[name].append(run())
+    return {name: fastest(rs, key) for name, rs in runs.items()}
+
+
+def print_table(columns: dict[str, dict[str, Any]], rows: list[tuple[str, str, str]]) -> None:
+    """One column per side (title -> its result), one row per (label, key, format); '-' where a
+    side lacks the key or has None."""
+    print(f"\n  {'':34s}" + "".join(f"{title:>16s}" for title in columns))
+    for label, key, fmt in rows:
+        vals = [side.get(key) for side in columns.values()]
+        print(f"  {label:34s}" + "".join(f"{fmt.format(v) if v is not None else '-':>16s}" for v in vals))
 
 
 def scratch(prefix: str) -> Path:
@@ -98,29 +146,6 @@ def surge_front(position: np.ndarray, x_back: float, floor_y: float, band: float
     if len(near) == 0:
         return float("nan")
     return float(np.percentile(near[:, 0], 99.0) - x_back)
-
-
-def martin_moyce() -> np.ndarray:
-    """Martin & Moyce (1952) surge front, rows (T, Z) (see ../shared/reference)."""
-    rows = []
-    for line in REFERENCE.read_text().splitlines():
-        if line.startswith("#") or line.startswith("T") or not line.strip():
-            continue
-        rows.append([float(v) for v in line.split(",")])
-    return np.asarray(rows)
-
-
-def front_error_vs_reference(times: np.ndarray, fronts: np.ndarray, a: float, g: float = 9.81,
-                             t_max: float = 3.0) -> dict[str, float]:
-    """Relative error of a surge-front curve against Martin & Moyce for 0 < T < t_max."""
-    ref = martin_moyce()
-    ref = ref[ref[:, 0] < t_max]
-    T = times * np.sqrt(2 * g / a)
-    Z = fronts / a
-    sim = np.interp(ref[:, 0], T, Z)
-    rel = np.abs(sim - ref[:, 1]) / ref[:, 1]
-    return {"max_relative_error": float(rel.max()), "mean_relative_error": float(rel.mean()),
-            "points": int(len(ref))}
 
 
 def density_error(density: np.ndarray, rest_density: float) -> float:

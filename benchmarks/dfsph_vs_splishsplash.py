@@ -21,17 +21,21 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.common import (
+    alternate,
     density_error,
+    print_table,
     run_embrun,
     scratch,
     surge_front,
     write_result,
 )
+from benchmarks.peers import PeerMissing
 
 # SPlisHSPlasH's DamBreakModel: box x in [-2, 2], y in [0, 3], z in [-0.75, 0.75];
 # fluid block [-1.95, -0.95] x [0.05, 1.05] x [-0.5, 0.5].
@@ -176,19 +180,20 @@ def main() -> None:
 
     result: dict = {"setup": {"radius": args.radius, "duration": args.duration, "threads": args.threads,
                               "device": args.device}}
-    runs: dict[str, list[dict]] = {"embrun": [], "splishsplash": []}
-    for k in range(max(1, args.repeats)):
-        print(f"[{k + 1}/{args.repeats}] embrun DFSPH, r = {args.radius}, {args.duration} s, "
-              f"{args.threads} threads on {args.device} ...")
-        runs["embrun"].append(embrun_side(args.radius, args.duration, args.threads, args.device))
-        if not args.skip_peer:
-            print(f"[{k + 1}/{args.repeats}] SPlisHSPlasH DFSPH, r = {args.radius}, {args.duration} s, "
-                  f"{args.threads} OpenMP threads ...")
-            runs["splishsplash"].append(peer_side(args.radius, args.duration, args.threads))
-    for side, rs in runs.items():
-        if rs:
-            result[side] = min(rs, key=lambda r: r["wall_per_simulated_second"])
-            result[side]["all_runs_wall_per_simulated_second"] = [r["wall_per_simulated_second"] for r in rs]
+    sides = {"embrun": lambda: embrun_side(args.radius, args.duration, args.threads, args.device)}
+    labels = {"embrun": f"embrun DFSPH, r = {args.radius}, {args.duration} s, {args.threads} threads on {args.device}"}
+    if not args.skip_peer:
+        from benchmarks.peers import splishsplash
+
+        try:
+            splishsplash.require()
+        except PeerMissing as e:
+            print(f"DFSPH benchmark: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        sides["splishsplash"] = lambda: peer_side(args.radius, args.duration, args.threads)
+        labels["splishsplash"] = (f"SPlisHSPlasH DFSPH, r = {args.radius}, {args.duration} s, "
+                                  f"{args.threads} OpenMP threads")
+    result.update(alternate(max(1, args.repeats), sides, labels, "wall_per_simulated_second"))
     emb = result["embrun"]
     if not args.skip_peer:
         peer = result["splishsplash"]
@@ -202,17 +207,13 @@ def main() -> None:
         result["scaling"] = scaling(args.scaling_radii, args.scaling_duration, args.threads, args.device)
     path = write_result("dfsph_vs_splishsplash", result)
 
-    def row(name: str, key: str, fmt: str = "{:.3f}") -> None:
-        vals = [result[s].get(key) for s in ("embrun", "splishsplash") if s in result]
-        print(f"  {name:34s}" + "".join(f"{fmt.format(v) if v is not None else '-':>16s}" for v in vals))
-
-    print(f"\n  {'':34s}{'embrun':>16s}{'SPlisHSPlasH':>16s}")
-    row("particles", "particles", "{:,}")
-    row("steps", "steps", "{}")
-    row("wall s per simulated s", "wall_per_simulated_second")
-    row("particle-steps per s", "particle_steps_per_second", "{:,.0f}")
-    row("mean pressure iterations", "mean_pressure_iterations", "{:.2f}")
-    row("density error (frames)", "frame_density_error", "{:.5f}")
+    print_table({title: result[side] for side, title in (("embrun", "embrun"), ("splishsplash", "SPlisHSPlasH"))
+                 if side in result},
+                [("particles", "particles", "{:,}"), ("steps", "steps", "{}"),
+                 ("wall s per simulated s", "wall_per_simulated_second", "{:.3f}"),
+                 ("particle-steps per s", "particle_steps_per_second", "{:,.0f}"),
+                 ("mean pressure iterations", "mean_pressure_iterations", "{:.2f}"),
+                 ("density error (frames)", "frame_density_error", "{:.5f}")])
     if "surge_front_difference" in result:
         e = result["surge_front_difference"]
         print(f"  surge front, embrun vs SPlisHSPlasH: max {100 * e['max_relative_difference']:.1f} %, "

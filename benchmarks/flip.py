@@ -1,26 +1,37 @@
-"""FLIP benchmark in mantaflow's setup; writes benchmarks/results/flip.json (not a test).
+"""FLIP: embrun against mantaflow on mantaflow's dam break, side by side; writes
+benchmarks/results/flip.json (not a test).
 
 Setup (mantaflow's flip example): unit-cube domain, liquid block x in [0, 0.25],
 y in [0, 0.5], full depth, in mantaflow's res^3 grid with its one-cell solid walls (see
 scene()), 8 particles per cell, CFL 1.5 cells per step, FLIP ratio
-0.97, pressure tolerance 1e-3, 30 fps, 2 s, at 64^3 and 128^3. Reports wall time per
-simulated second, time per phase, CG iterations per step with the multigrid and the
-Jacobi preconditioner, and memory per cell, with ratios against mantaflow's numbers,
-and the same dam break in embrun's DFSPH at matching detail (particle radius = cell
-size / 2) with the ratio of the two solvers' wall times per simulated second.
+0.97, pressure tolerance 1e-3, 30 fps, 2 s, at 64^3 and 128^3. mantaflow runs in the
+benchmark, in turn with embrun (embrun, mantaflow, embrun, mantaflow, ... for --repeat), on
+as many OpenMP threads as embrun uses cores, so that both meet the machine in the same
+state: every run's wall time is kept, the fastest of each side compared. Reports per
+resolution both solvers' wall time per simulated second, time per step, steps per frame and
+pressure iterations per step (embrun's multigrid-preconditioned CG, mantaflow's MIC(0)-CG)
+and their ratios; embrun's time per phase, memory per cell and CG iterations with the Jacobi
+preconditioner; and the same dam break in embrun's DFSPH at matching detail (particle radius
+= cell size / 2) with the ratio of the two embrun solvers' wall times per simulated second.
 
-    uv run python benchmarks/flip.py --quick          # 32^3, 0.2 s
-    uv run python benchmarks/flip.py --res 64 --end 0.5
-    uv run python benchmarks/flip.py --res 64 128 --ends 2 2 --dfsph-ends 2 0.1 --repeat 3 2   # the committed run
+mantaflow comes from a peer folder outside the repository (see benchmarks/peers/mantaflow.py):
+shared/peers/mantaflow beside the checkout, $EMBRUN_MANTAFLOW or --mantaflow; without it the
+benchmark says so and exits with code 2 (--skip-peer times embrun alone).
+
+    uv run python -m benchmarks.flip --quick          # 32^3, 0.2 s, both solvers
+    uv run python -m benchmarks.flip --res 64 --end 0.5
+    uv run python -m benchmarks.flip --res 64 128 --ends 2 2 --dfsph-ends 2 0.1 --repeat 3 2   # the committed run
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
-from pathlib import Path
 
+from benchmarks.common import alternate, print_table, write_result
+from benchmarks.peers import PeerMissing
+from benchmarks.peers import mantaflow as peer
 from embrun import backend
 from embrun.grid.flip import estimate_bytes
 from embrun.memory import device_bytes
@@ -28,11 +39,6 @@ from embrun.scene import scene_from_dict
 from embrun.simulation import frame_dt_split, time_after
 from embrun.solver import make_solver
 
-#: mantaflow, measured on a 2-core machine of this kind (numbers given in issue #3)
-MANTAFLOW = {
-    64: {"s_per_step": 0.122, "steps_per_frame": 5.5, "wall_per_sim_s": 20.1, "cg_iterations": 18.5},
-    128: {"s_per_step": 1.31, "wall_per_sim_s": 456.0, "cg_iterations": 32.8},
-}
 FPS = 30.0
 
 
@@ -107,6 +113,49 @@ def run(res: int, end: float, preconditioner: str, device: str) -> dict:
     }
 
 
+def compare(res: int, end: float, dfsph_end: float, repeat: int, device: str, threads: int,
+            manta: tuple | None) -> dict:
+    """One resolution: embrun's multigrid FLIP and mantaflow in turn ``repeat`` times (the fastest
+    of each compared), embrun's Jacobi-PCG and its DFSPH at matching detail once each."""
+    sides = {"multigrid": lambda: run(res, end, "multigrid", device)}
+    labels = {"multigrid": f"embrun FLIP {res}^3, {end} s on {device}"}
+    if manta:
+        sides["mantaflow"] = lambda: peer.run_dam_break(*manta, res, end, threads)
+        labels["mantaflow"] = f"mantaflow FLIP {res}^3, {end} s, {threads} OpenMP threads"
+    entry = alternate(repeat, sides, labels, "wall_per_sim_s")
+    mg = entry["multigrid"]
+    print(f"embrun FLIP {res}^3, Jacobi-PCG, {min(end, 0.2)} s ...", flush=True)
+    entry["jacobi"] = run(res, min(end, 0.2), "jacobi", device)
+    if dfsph_end > 0:
+        print(f"embrun DFSPH at matching detail, {dfsph_end} s ...", flush=True)
+        sph = entry["dfsph_matching_detail"] = run_dfsph(res, dfsph_end, device)
+        # over different simulated spans (the start of a dam break is cheaper) when the ends differ
+        entry["flip_over_dfsph_wall_per_sim_s"] = mg["wall_per_sim_s"] / sph["wall_per_sim_s"]
+    if manta:
+        ref = entry["mantaflow"]
+        entry["ratio_vs_mantaflow"] = {  # embrun / mantaflow: below 1 is faster (or fewer)
+            key: mg[key] / ref[key] for key in ("wall_per_sim_s", "s_per_step", "steps_per_frame",
+                                                 "cg_iterations_per_step")}
+        entry["speedup_vs_mantaflow"] = ref["wall_per_sim_s"] / mg["wall_per_sim_s"]
+    return entry
+
+
+def report(entry: dict) -> None:
+    columns = {"embrun FLIP": entry["multigrid"]}
+    if "mantaflow" in entry:
+        columns["mantaflow"] = entry["mantaflow"]
+    print(f"\n{entry['multigrid']['resolution']}^3:", end="")
+    print_table(columns, [("wall s per simulated s (fastest)", "wall_per_sim_s", "{:.2f}"),
+                          ("s per step", "s_per_step", "{:.4f}"),
+                          ("steps per frame", "steps_per_frame", "{:.2f}"),
+                          ("CG iterations per step", "cg_iterations_per_step", "{:.1f}")])
+    for title, side in columns.items():
+        print(f"  {title} runs (wall s per simulated s): "
+              + ", ".join(f"{v:.2f}" for v in side["all_runs_wall_per_sim_s"]))
+    if "speedup_vs_mantaflow" in entry:
+        print(f"  speed-up (mantaflow time / embrun time): {entry['speedup_vs_mantaflow']:.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="32^3 for 0.2 s")
@@ -118,9 +167,16 @@ def main() -> None:
                     help="simulated seconds of the DFSPH run at matching detail, one per --res "
                          "(default: as FLIP up to 64^3, at most 0.1 s above; 0 skips it)")
     ap.add_argument("--repeat", type=int, nargs="*", default=None,
-                    help="multigrid runs per resolution, one per --res (default 1 each): the fastest is compared "
-                         "with mantaflow and every run's wall time is kept (this VM's speed swings by 20-40 %%)")
+                    help="runs of each solver per resolution, one count per --res (default 1 each), embrun and "
+                         "mantaflow in turn: the fastest of each is compared, every run's wall time is kept "
+                         "(this machine's speed swings by 20-40 %% within a day, and more between days)")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="CPU threads of embrun and OpenMP threads of mantaflow (default: EMBRUN_THREADS or all cores)")
+    ap.add_argument("--mantaflow", default=None, metavar="DIR",
+                    help=f"mantaflow peer folder (default: ${peer.ENV}, else shared/peers/mantaflow beside the "
+                         "checkout)")
+    ap.add_argument("--skip-peer", action="store_true", help="time embrun alone")
     args = ap.parse_args()
     device = backend.resolve_device(args.device)
     resolutions, end = ([32], 0.2) if args.quick else (args.res, args.end)
@@ -133,32 +189,28 @@ def main() -> None:
     repeats = args.repeat or [1] * len(resolutions)
     if len(repeats) != len(resolutions) or min(repeats) < 1:
         ap.error(f"--repeat: give one count of 1 or more per resolution ({len(resolutions)}), got {repeats}")
+    if args.threads is not None:
+        if args.threads < 1:
+            ap.error(f"--threads: give 1 or more, got {args.threads}")
+        backend.set_cpu_threads(args.threads)
+    threads = backend.cpu_threads()
+    manta = None
+    if not args.skip_peer:
+        try:
+            folder = peer.peer_dir(args.mantaflow)
+            manta = (peer.executable(folder), folder)
+        except PeerMissing as e:
+            print(f"flip benchmark: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
     results = []
     for res, end, dfsph_end, repeat in zip(resolutions, ends, dfsph_ends, repeats, strict=True):
-        runs = [run(res, end, "multigrid", device) for _ in range(repeat)]
-        mg = min(runs, key=lambda r: r["wall_s"])
-        mg["all_runs_wall_per_sim_s"] = [r["wall_per_sim_s"] for r in runs]
-        jac = run(res, min(end, 0.2), "jacobi", device)
-        entry = {"multigrid": mg, "jacobi": jac}
-        if dfsph_end > 0:
-            sph = run_dfsph(res, dfsph_end, device)
-            entry["dfsph_matching_detail"] = sph
-            # over different simulated spans (the start of a dam break is cheaper) when the ends differ
-            entry["flip_over_dfsph_wall_per_sim_s"] = mg["wall_per_sim_s"] / sph["wall_per_sim_s"]
-        ref = MANTAFLOW.get(res)
-        if ref:
-            entry["mantaflow"] = ref
-            entry["ratio_vs_mantaflow"] = {
-                "wall_per_sim_s": mg["wall_per_sim_s"] / ref["wall_per_sim_s"],
-                "s_per_step": mg["s_per_step"] / ref["s_per_step"],
-                "cg_iterations": mg["cg_iterations_per_step"] / ref["cg_iterations"],
-            }
+        entry = compare(res, end, dfsph_end, repeat, device, threads, manta)
         results.append(entry)
-        print(json.dumps(entry, indent=1))
-    out = Path(__file__).parent / "results" / "flip.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"device": device, "quick": args.quick, "results": results}, indent=1))
-    print(f"wrote {out}")
+        report(entry)
+    path = write_result("flip", {"device": device, "threads": threads, "quick": args.quick,
+                                 "peer": "mantaflow 0.13 (tum-pbs/mantaflow 1f380bb)" if manta else None,
+                                 "results": results})
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

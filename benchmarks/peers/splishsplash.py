@@ -8,15 +8,18 @@ end; its particles are read back from its legacy VTK export.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.common import run_process
+from benchmarks.peers import PeerMissing
 
 _RUNNER = r"""
 import sys, time
@@ -32,6 +35,8 @@ print("EMBRUN_PEER_WALL", time.perf_counter() - t0, flush=True)
 
 def package_root() -> Path:
     """Folder where pysplishsplash installs its data (bin/data/Scenes, bin/data/models)."""
+    if importlib.util.find_spec("pysplishsplash") is None:
+        raise PeerMissing("pysplishsplash is not installed: uv sync --extra peers (or pass --skip-peer)")
     return Path(sys.prefix) / "bin" / "data"
 
 
@@ -40,7 +45,14 @@ def gl_preload() -> str:
     for line in out.splitlines():
         if "libGLdispatch.so.0 " in line and "=>" in line:
             return line.split("=>")[-1].strip()
-    raise RuntimeError("libGLdispatch.so.0 not found: apt-get install libglvnd0 (see shared/PEERS.md)")
+    raise PeerMissing("libGLdispatch.so.0 not found: apt-get install libglvnd0 (see shared/PEERS.md)")
+
+
+def require() -> None:
+    """Raise PeerMissing, saying what to install, unless pysplishsplash and the GL library its
+    import needs are there."""
+    package_root()
+    gl_preload()
 
 
 def dam_break_scene(particle_radius: float, fps: float = 30.0) -> dict:
@@ -129,13 +141,9 @@ def run_dam_break(particle_radius: float, stop_at: float, work: Path, threads: i
     runner = work / "run_peer.py"
     runner.write_text(_RUNNER)
     env = dict(os.environ, LD_PRELOAD=gl_preload(), OMP_NUM_THREADS=str(threads))
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, str(runner), str(scene_path), str(work / "out"), str(stop_at)],
-                          capture_output=True, text=True, env=env, check=False)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"SPlisHSPlasH failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
-    timing = parse_timing(proc.stdout + proc.stderr)
+    stdout, stderr, wall = run_process(
+        [sys.executable, str(runner), str(scene_path), str(work / "out"), str(stop_at)], "SPlisHSPlasH", env=env)
+    timing = parse_timing(stdout + stderr)
     timing["process_wall"] = wall
     frames = sorted((work / "out" / "vtk").glob("ParticleData_Fluid_*.vtk"),
                     key=lambda p: int(re.findall(r"(\d+)", p.stem)[-1]))
