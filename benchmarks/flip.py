@@ -158,7 +158,7 @@ def report(entry: dict) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="32^3 for 0.2 s")
+    ap.add_argument("--quick", action="store_true", help="32^3 for 0.2 s (both solvers, one run each)")
     ap.add_argument("--res", type=int, nargs="*", default=[64, 128])
     ap.add_argument("--end", type=float, default=2.0)
     ap.add_argument("--ends", type=float, nargs="*", default=None,
