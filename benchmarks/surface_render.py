@@ -22,7 +22,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]  # benchmarks.common; the synthe
 from synthetic_sequences import falling_sphere  # noqa: E402
 
 from benchmarks.common import write_result  # noqa: E402
-from embrun.io.surface import SurfaceParams, reconstruct_frame, write_mesh_ply, write_obj  # noqa: E402
+from embrun.io.surface_mesh import write_mesh_ply, write_obj  # noqa: E402
+from embrun.post.surface import SurfaceParams, reconstruct_frame  # noqa: E402
 from embrun.render.frame import render_frame  # noqa: E402
 from embrun.render.preview import make_view, speed_scale  # noqa: E402
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from embrun.io.sequence import Frame, Sequence, create_sequence, write_frame
+from embrun.io.sequence import Frame, Sequence
+from embrun.io.sequence_writer import SequenceMeta, SequenceWriter
 
 G = 9.81
 
@@ -35,18 +36,17 @@ def falling_sphere(path: str | Path, frames: int = 4, particle_radius: float = 0
     scene = {"name": "falling sphere", "up_axis": up_axis,
              "obstacles": [{"shape": "box", "min": [0.1, 0.0, 0.1], "max": [0.3, 0.15, 0.3]},
                            {"shape": "sphere", "center": [0.75, 0.15, 0.7], "radius": 0.08}]}
-    meta = {"scene": scene, "solver": "synthetic", "fps": fps,
-            "particle_radius": particle_radius,
-            "domain": {"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0]},
-            "up_axis": up_axis, "attributes": ["position", "velocity", "density", "id", "mass"]}
-    seq = create_sequence(path, meta)
+    meta = SequenceMeta(scene=scene, solver="synthetic", fps=fps, particle_radius=particle_radius,
+                        domain={"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0]}, up_axis=up_axis,
+                        attributes=["position", "velocity", "density", "id", "mass"])
+    writer = SequenceWriter.create(path, meta)
     rng = np.random.default_rng(0)
     for i in range(frames):
         t = i / fps
         vel = v0 - G * t * up
         pos = x0 + v0 * t - 0.5 * G * t * t * up
         dts = np.full(3, 1.0 / (3 * fps))
-        write_frame(seq.path, Frame(
+        writer.write_frame(Frame(
             index=i, time=t,
             attributes={
                 "position": pos.astype(np.float32),
@@ -60,5 +60,4 @@ def falling_sphere(path: str | Path, frames: int = 4, particle_radius: float = 0
                    "pressure_iterations": np.array([3, 4, 5]),
                    "density_error": np.array([4e-4, 3e-4, 5e-4])},
             step=3 * i))
-    seq.refresh()
-    return seq
+    return writer.sequence()

@@ -18,7 +18,8 @@ from embrun.io.bgeo import read_bgeo
 from embrun.io.export_ply import read_ply
 from embrun.io.export_vtk import read_pvd, read_vtu_points
 from embrun.io.exporters import export_sequence
-from embrun.io.surface import mesh_sequence, read_surface_mesh, surface_mesh_path
+from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
+from embrun.post.surface import mesh_sequence
 
 runner = CliRunner()
 

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 import embrun.cli.render  # noqa: F401  (registers the command)
 from embrun.cli.common import EXIT_BAD_INPUT, app
 from embrun.io.sequence import Frame
-from embrun.io.surface import mesh_sequence
+from embrun.post.surface import mesh_sequence
 from embrun.render.camera import Camera, camera_for_bounds
 from embrun.render.diagnostics import plot_diagnostics
 from embrun.render.frame import background, render_frame

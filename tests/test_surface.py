@@ -9,13 +9,8 @@ from typer.testing import CliRunner
 
 import embrun.cli.surface  # noqa: F401  (registers the command)
 from embrun.cli.common import EXIT_BAD_INPUT, app
-from embrun.io.surface import (
-    SurfaceParams,
-    mesh_sequence,
-    read_surface_mesh,
-    reconstruct_frame,
-    surface_mesh_path,
-)
+from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
+from embrun.post.surface import SurfaceParams, mesh_sequence, reconstruct_frame
 
 runner = CliRunner()
 
@@ -85,7 +80,7 @@ def test_resume_skips_meshed_frames_and_checks_parameters(tmp_path):
     assert mesh_sequence(seq, resume=True) == [1]
     assert surface_mesh_path(seq.path, 0).stat().st_mtime_ns == before
     r = runner.invoke(app, ["surface", str(seq.path), "--resume", "--iso", "0.5"])
-    assert r.exit_code == EXIT_BAD_INPUT and "--resume" in r.output
+    assert r.exit_code == EXIT_BAD_INPUT and "iso=0.6, not iso=0.5" in r.output
 
 
 @pytest.mark.parametrize("damage", ["corrupt", "missing"])
@@ -106,4 +101,4 @@ def test_bad_frame_exits_2_naming_it_and_keeps_earlier_meshes(tmp_path, damage):
 def test_bad_parameter_exits_2(tmp_path):
     seq = falling_sphere(tmp_path / "s", frames=1)
     r = runner.invoke(app, ["surface", str(seq.path), "--cube-size", "0"])
-    assert r.exit_code == EXIT_BAD_INPUT and "--cube-size" in r.output
+    assert r.exit_code == EXIT_BAD_INPUT and "cube_size" in r.output

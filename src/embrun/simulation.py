@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from embrun import __version__
 from embrun.backend import resolve_device
 from embrun.io.atomic import write_json_atomic
+from embrun.io.owned_outputs import owned_folders
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
     FRAMES_DIR,
@@ -26,11 +26,9 @@ from embrun.io.sequence import (
     Frame,
     Sequence,
     SequenceError,
-    create_sequence,
     is_sequence,
-    write_checkpoint,
-    write_frame,
 )
+from embrun.io.sequence_writer import SequenceMeta, SequenceWriter
 from embrun.scene import Scene, SceneError, scene_from_dict
 from embrun.solver import PhaseTimer, Solver, make_solver
 
@@ -112,6 +110,22 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     return scene
 
 
+def clear_previous_run(out: Path) -> None:
+    """Remove what an earlier run into ``out`` wrote (for ``force``): its Sequence, its
+    summary, and the folders that renders, exports and post-processes of it claimed (each
+    holds an :mod:`embrun.io.owned_outputs` manifest)."""
+    for folder in owned_folders(out):
+        shutil.rmtree(folder, ignore_errors=True)
+        for parent in folder.parents:  # e.g. export/ once export/ply/ is gone
+            if parent == out or not parent.is_relative_to(out) or any(parent.iterdir()):
+                break
+            parent.rmdir()
+    for sub in (FRAMES_DIR, CHECKPOINTS_DIR):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    for f in (META_FILE, "summary.json"):
+        (out / f).unlink(missing_ok=True)
+
+
 class Simulation:
     """A run of one scene into one Sequence folder."""
 
@@ -176,23 +190,23 @@ class Simulation:
         data["__time"] = np.float64(t)
         data["__step"] = np.int64(step)
         data["__frame"] = np.int64(frame)
-        write_checkpoint(self.out, frame, data)
+        self._writer.write_checkpoint(frame, data)
 
     # ----------------------------------------------------------------- output
-    def _meta(self) -> dict[str, Any]:
+    _writer: SequenceWriter  # set by _prepare_output
+
+    def _meta(self) -> SequenceMeta:
         s = self.scene
-        return {
-            "embrun_version": __version__,
-            "solver": s.solver.type,
-            "fps": s.output.fps,
-            "particle_radius": self.solver.particle_radius,
-            "domain": {"min": list(s.domain.min), "max": list(s.domain.max)},
-            "up_axis": s.up_axis,
-            "attributes": self._attribute_names(),
-            "device": self.device,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "scene": s.model_dump(mode="json"),
-        }
+        return SequenceMeta(
+            solver=s.solver.type,
+            fps=s.output.fps,
+            particle_radius=self.solver.particle_radius,
+            domain={"min": list(s.domain.min), "max": list(s.domain.max)},
+            up_axis=s.up_axis,
+            attributes=self._attribute_names(),
+            device=self.device,
+            scene=s.model_dump(mode="json"),
+        )
 
     def _attribute_names(self) -> list[str]:
         names = list(dict.fromkeys(["position", "id", *self.scene.output.attributes]))
@@ -202,17 +216,16 @@ class Simulation:
         state = self.solver.state()
         attrs = {k: state[k] for k in self._attribute_names() if k in state}
         step_arrays = {k: np.asarray(v, dtype=np.float64) for k, v in steps.items()}
-        write_frame(self.out, Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step,
-                                    kinetic_energy=_kinetic_energy(state)))
+        self._writer.write_frame(Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step,
+                                       kinetic_energy=_kinetic_energy(state)))
 
     def _prepare_output(self) -> None:
         if self.force:
-            for sub in (FRAMES_DIR, CHECKPOINTS_DIR, "render", "surface", "export"):
-                shutil.rmtree(self.out / sub, ignore_errors=True)
-            for f in (META_FILE, "summary.json"):
-                (self.out / f).unlink(missing_ok=True)
+            clear_previous_run(self.out)
         if self.resume_from is None:
-            create_sequence(self.out, self._meta())
+            self._writer = SequenceWriter.create(self.out, self._meta())
+        else:
+            self._writer = SequenceWriter.resume(self.out)
 
     # ----------------------------------------------------------------- guards
     def _check(self, t: float, step: int, dt: float) -> None:

@@ -11,7 +11,8 @@ from embrun.cli.common import app, console, handles_bad_input
 from embrun.cli.progress import frame_progress
 from embrun.io.exporters import parse_frames
 from embrun.io.sequence import read_sequence
-from embrun.io.surface import SurfaceParams, mesh_sequence, surface_dir
+from embrun.io.surface_mesh import surface_dir
+from embrun.post.surface import SurfaceParams, mesh_sequence
 
 
 @app.command()

@@ -6,6 +6,10 @@ belongs to someone else: claiming it raises :class:`OutputCollisionError` and no
 is written. Files we wrote before (for the same frames) may be overwritten. Paths are
 recorded before they are written, so an interrupted run never leaves files we would
 later refuse to replace.
+
+The manifests also say which folders inside a run hold what renderers, exporters and
+post-processes made of it: :func:`owned_folders` finds them (to clear them when the run
+is made again), so no one keeps a list of their names.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
             owned = set(json.loads(manifest.read_text(encoding="utf-8")).get("files", []))
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
-                                       "--output folder") from None
+                                       "output folder") from None
     paths = [Path(p) for p in paths]
     names = []
     for p in paths:
@@ -45,8 +49,20 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
         if p.exists() and name not in owned:
             raise OutputCollisionError(
                 f"'{p}' already exists and was not written by embrun; move it away or pick "
-                "another --output folder")
+                "another output folder")
         names.append(name)
     if not set(names) <= owned:
         write_json_atomic(manifest, {"files": sorted(owned | set(names))})
     return paths
+
+
+def owned_folders(root: str | Path) -> list[Path]:
+    """The folders below ``root`` (not ``root`` itself) that hold an embrun manifest,
+    outermost first; a folder inside another one found is left out."""
+    root = Path(root)
+    found = sorted(m.parent for m in root.rglob(MANIFEST) if m.parent != root)
+    outer: list[Path] = []
+    for folder in found:
+        if not any(folder.is_relative_to(o) for o in outer):
+            outer.append(folder)
+    return outer

@@ -11,7 +11,8 @@ Layout::
 
 Frames and checkpoints are written atomically (temporary name, then rename), so a
 killed run never leaves a partial frame. Post-processors and the learner read and
-write Sequences and nothing else.
+write Sequences and nothing else. This module reads them; :mod:`embrun.io.sequence_writer`
+writes them (and defines the metadata).
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from embrun.io.atomic import atomic_path, write_json_atomic
 
 FORMAT = "embrun-sequence"
 FORMAT_VERSION = 1
@@ -88,12 +87,6 @@ class Frame:
         return len(self.attributes["position"])
 
 
-def save_npz_atomic(path: Path, arrays: dict[str, Any]) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-
 def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise SequenceError(f"{what} '{path}' is missing")
@@ -102,19 +95,6 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
             return {k: data[k] for k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
         raise SequenceError(f"{what} '{path}' is corrupt: {e}") from None
-
-
-def write_frame(root: Path, frame: Frame) -> Path:
-    arrays: dict[str, Any] = {"time": np.float64(frame.time), "step": np.int64(frame.step)}
-    if frame.kinetic_energy is not None:
-        arrays["kinetic_energy"] = np.float64(frame.kinetic_energy)
-    for k, v in frame.attributes.items():
-        arrays[k] = v
-    for k, v in frame.steps.items():
-        arrays[STEP_PREFIX + k] = v
-    path = root / FRAMES_DIR / frame_name(frame.index)
-    save_npz_atomic(path, arrays)
-    return path
 
 
 def read_frame_file(path: Path, index: int) -> Frame:
@@ -193,6 +173,11 @@ class Sequence:
         return self.meta["scene"]
 
     @property
+    def derived_from(self) -> dict[str, Any] | None:
+        """For the output of a post-process: its input, the post-process and its parameters."""
+        return self.meta.get("derived_from")
+
+    @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.meta["domain"]
         return np.asarray(d["min"], dtype=np.float64), np.asarray(d["max"], dtype=np.float64)
@@ -232,19 +217,6 @@ class Sequence:
 def read_sequence(path: str | Path) -> Sequence:
     """Open a Sequence folder written by embrun."""
     return Sequence(path)
-
-
-def create_sequence(path: str | Path, meta: dict[str, Any]) -> Sequence:
-    """Write the metadata of a new Sequence (the folder may already hold nothing of ours)."""
-    root = Path(path)
-    (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
-    full = {"format": FORMAT, "version": FORMAT_VERSION, **meta}
-    write_json_atomic(root / META_FILE, full)
-    return Sequence(root)
-
-
-def write_checkpoint(root: Path, index: int, arrays: dict[str, Any]) -> None:
-    save_npz_atomic(root / CHECKPOINTS_DIR / checkpoint_name(index), arrays)
 
 
 def is_sequence(path: str | Path) -> bool:

@@ -19,7 +19,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 
 from embrun.io.atomic import atomic_path
 from embrun.io.sequence import Sequence
-from embrun.io.surface import SurfaceMesh, read_surface_mesh, surface_mesh_path
+from embrun.io.surface_mesh import SurfaceMesh, read_surface_mesh, surface_mesh_path
 
 _SKIP_PRIMVARS = ("position", "velocity", "id")
 

@@ -10,7 +10,7 @@ from pydantic import TypeAdapter
 
 from embrun.geometry.motion import RigidMotion
 from embrun.io.sequence import Frame
-from embrun.io.surface import SurfaceMesh
+from embrun.io.surface_mesh import SurfaceMesh
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text

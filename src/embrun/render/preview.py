@@ -18,7 +18,7 @@ import numpy as np
 from embrun.io.atomic import atomic_path
 from embrun.io.owned_outputs import claim_outputs
 from embrun.io.sequence import Sequence, SequenceError
-from embrun.io.surface import read_surface_mesh, surface_mesh_path
+from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
 from embrun.render.camera import camera_for_bounds
 from embrun.render.frame import View, obstacle_meshes, render_frame, visible_particles
 from embrun.render.video import write_mp4

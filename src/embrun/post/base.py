@@ -1,0 +1,190 @@
+"""The post-process base: a Sequence in, frame by frame, to a new Sequence or a folder of files.
+
+A post-process is a subclass with a ``name``, a parameters dataclass (``params_type``, with
+an optional ``check()`` that raises :class:`~embrun.scene.SceneError` naming the field) and
+``process_frame(frame, seq)``. The runner, :meth:`PostProcess.run`, does the rest:
+
+- it writes to ``INPUT/<name>`` unless told another folder, and claims every output there
+  with :mod:`embrun.io.owned_outputs` before writing (files embrun did not write are never
+  replaced; the manifest also tells ``embrun run --force`` the folder is the run's to clear);
+- with ``resume`` it skips frames whose outputs are complete and refuses to go on with
+  other parameters (:class:`SequenceError` naming them);
+- it records the parameters: in the new Sequence's ``derived_from``, or in ``<name>.json``;
+- it calls ``progress(done, total, frame_index)`` after each frame and never prints.
+
+:class:`SequencePostProcess` returns a :class:`Frame` per frame and writes a new Sequence
+(:class:`~embrun.io.sequence_writer.SequenceWriter`); :class:`FilePostProcess` returns
+anything and writes it to the files ``frame_files`` names (surface meshes, images).
+"""
+
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any, ClassVar
+
+from embrun.io.atomic import write_json_atomic
+from embrun.io.owned_outputs import claim_outputs
+from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, SequenceError, frame_name, is_sequence
+from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter, params_difference
+
+#: ``progress(done, total, frame_index)``, called after each frame
+Progress = Callable[[int, int, int], None]
+
+
+class PostProcess(ABC):
+    """One post-process with its parameters; ``run`` maps a Sequence's frames to outputs."""
+
+    #: names the default output folder (``INPUT/<name>``) and the record of the parameters
+    name: ClassVar[str]
+    #: a dataclass of the parameters; its ``check()``, when defined, refuses bad values
+    params_type: ClassVar[type]
+
+    def __init__(self, params: Any = None) -> None:
+        self.params = self.params_type() if params is None else params
+        check = getattr(self.params, "check", None)
+        if check is not None:
+            check()
+
+    def params_json(self) -> dict[str, Any]:
+        return asdict(self.params)
+
+    @abstractmethod
+    def process_frame(self, frame: Frame, seq: Sequence) -> Any:
+        """The outputs of one frame of ``seq``."""
+
+    @abstractmethod
+    def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target: ...
+
+    def run(self, seq: Sequence, output: str | Path | None = None, frames: list[int] | None = None,
+            resume: bool = False, progress: Progress | None = None) -> list[int]:
+        """Process ``frames`` (default all) of ``seq`` into ``output`` (default ``INPUT/<name>``);
+        return the frames processed now. A missing or corrupt input frame raises
+        :class:`SequenceError`; the outputs of the frames before it stay."""
+        if len(seq) == 0:
+            raise SequenceError(f"'{seq.path}' has no frames for {self.name}")
+        frames = list(range(len(seq))) if frames is None else list(frames)
+        folder = Path(output) if output is not None else seq.path / self.name
+        target = self._target(seq, folder, resume)
+        todo = [i for i in frames if not (resume and target.complete(i))]
+        claim_outputs(folder, target.records() + [p for i in todo for p in target.files(i)])
+        target.start()
+        for k, i in enumerate(todo):
+            target.write(i, self.process_frame(seq[i], seq))
+            if progress is not None:
+                progress(k + 1, len(todo), i)
+        return todo
+
+
+class _Target(ABC):
+    """Where a post-process's outputs go: which files, which are complete, how to write them."""
+
+    @abstractmethod
+    def complete(self, index: int) -> bool: ...
+
+    @abstractmethod
+    def records(self) -> list[Path]:
+        """The files that record what made the outputs (metadata, parameters)."""
+
+    @abstractmethod
+    def files(self, index: int) -> list[Path]: ...
+
+    @abstractmethod
+    def start(self) -> None:
+        """Write the records (once the outputs are claimed)."""
+
+    @abstractmethod
+    def write(self, index: int, result: Any) -> None: ...
+
+
+class SequencePostProcess(PostProcess):
+    """Frames in, frames out: the outputs form a new Sequence derived from the input."""
+
+    @abstractmethod
+    def process_frame(self, frame: Frame, seq: Sequence) -> Frame: ...
+
+    def output_meta(self, meta: SequenceMeta) -> SequenceMeta:
+        """The new Sequence's metadata (default: the input's, with ``derived_from``); override
+        when the post-process changes e.g. the particle radius or the attributes."""
+        return meta
+
+    def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target:
+        derivation = Derivation.of(seq, self.name, self.params_json())
+        return _SequenceTarget(folder, self.output_meta(SequenceMeta.of(seq).derived(derivation)), resume)
+
+
+class _SequenceTarget(_Target):
+    def __init__(self, folder: Path, meta: SequenceMeta, resume: bool) -> None:
+        self.folder, self.meta = folder, meta
+        # refuses an output made from another input or with other parameters
+        self.writer = SequenceWriter.resume(folder, meta) if resume and is_sequence(folder) else None
+
+    def complete(self, index: int) -> bool:
+        return self.writer is not None and self.writer.frame_complete(index)
+
+    def records(self) -> list[Path]:
+        return [self.folder / META_FILE]
+
+    def files(self, index: int) -> list[Path]:
+        return [self.folder / FRAMES_DIR / frame_name(index)]
+
+    def start(self) -> None:
+        if self.writer is None:
+            self.writer = SequenceWriter.create(self.folder, self.meta)
+
+    def write(self, index: int, result: Frame) -> None:
+        assert self.writer is not None
+        self.writer.write_frame(replace(result, index=index))
+
+
+class FilePostProcess(PostProcess):
+    """Frames in, files out (meshes, images); the parameters go to ``<folder>/<name>.json``."""
+
+    @abstractmethod
+    def frame_files(self, folder: Path, index: int) -> list[Path]:
+        """The files that frame ``index``'s outputs are written to."""
+
+    @abstractmethod
+    def write_outputs(self, result: Any, files: list[Path]) -> None:
+        """Write one frame's ``process_frame`` result to its ``frame_files`` (atomically)."""
+
+    def frame_done(self, folder: Path, index: int) -> bool:
+        """Whether frame ``index``'s outputs are complete (default: all its files exist)."""
+        return all(p.is_file() for p in self.frame_files(folder, index))
+
+    def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target:
+        return _FileTarget(self, folder, resume)
+
+
+class _FileTarget(_Target):
+    def __init__(self, process: FilePostProcess, folder: Path, resume: bool) -> None:
+        self.process, self.folder = process, folder
+        self.params_path = folder / f"{process.name}.json"
+        self.params = process.params_json()
+        if resume and self.params_path.is_file():
+            try:
+                before = json.loads(self.params_path.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                raise SequenceError(f"'{self.params_path}' is corrupt: {e}") from None
+            why = params_difference(before, self.params)
+            if why is not None:
+                raise SequenceError(f"cannot resume '{folder}': {why}; give the same parameters "
+                                    "or start again without resuming")
+
+    def complete(self, index: int) -> bool:
+        return self.process.frame_done(self.folder, index)
+
+    def records(self) -> list[Path]:
+        return [self.params_path]
+
+    def files(self, index: int) -> list[Path]:
+        return self.process.frame_files(self.folder, index)
+
+    def start(self) -> None:
+        write_json_atomic(self.params_path, self.params)
+
+    def write(self, index: int, result: Any) -> None:
+        self.process.write_outputs(result, self.process.frame_files(self.folder, index))

@@ -1,0 +1,108 @@
+"""Surface meshes of a Sequence with splashsurf (pysplashsurf, in-process).
+
+For every frame: SPH colour-field iso-surface by marching cubes (splashsurf), weighted
+Laplacian mesh smoothing (Löschner et al. 2023), area-weighted vertex normals and the
+particle velocity SPH-interpolated to the vertices. Written atomically as
+
+    OUT/surface/mesh_00000.obj    positions, normals, triangles (any DCC tool)
+    OUT/surface/mesh_00000.ply    the same plus per-vertex velocity (vx, vy, vz)
+    OUT/surface/surface.json      the parameters used (checked when resuming)
+
+Lengths (smoothing length, cube size) are in multiples of the particle radius, as in
+splashsurf.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from embrun.io.export_ply import read_ply
+from embrun.io.sequence import Frame, Sequence, SequenceError
+from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
+from embrun.post.base import FilePostProcess, Progress
+from embrun.scene import SceneError
+
+
+@dataclass
+class SurfaceParams:
+    smoothing_length: float = 2.0   # x particle radius (kernel support = 2 x this)
+    iso: float = 0.6                # iso value of the normalised colour field
+    cube_size: float = 0.5          # marching-cubes cell, x particle radius
+    mesh_smoothing: int = 20        # weighted Laplacian smoothing iterations
+    normal_smoothing: int = 10      # smoothing iterations of the normal field
+
+    def check(self) -> None:
+        for name in ("smoothing_length", "iso", "cube_size"):
+            if not getattr(self, name) > 0:
+                raise SceneError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("mesh_smoothing", "normal_smoothing"):
+            if getattr(self, name) < 0:
+                raise SceneError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+def reconstruct_frame(frame: Frame, particle_radius: float, params: SurfaceParams) -> SurfaceMesh:
+    """The surface of one frame's particles."""
+    import pysplashsurf
+
+    pos = np.ascontiguousarray(frame.position, dtype=np.float32)
+    if len(pos) == 0:
+        return SurfaceMesh.empty()
+    interp = {}
+    if "velocity" in frame:
+        interp["velocity"] = np.ascontiguousarray(frame.velocity, dtype=np.float32)
+    mesh, _ = pysplashsurf.reconstruction_pipeline(
+        pos, attributes_to_interpolate=interp, particle_radius=particle_radius,
+        smoothing_length=params.smoothing_length, cube_size=params.cube_size,
+        iso_surface_threshold=params.iso, compute_normals=True,
+        mesh_smoothing_iters=params.mesh_smoothing or None,
+        normals_smoothing_iters=params.normal_smoothing or None,
+        mesh_smoothing_weights=True,
+    )
+    attrs = mesh.point_attributes
+    vel = attrs.get("velocity")
+    return SurfaceMesh(
+        vertices=np.asarray(mesh.mesh.vertices, dtype=np.float32),
+        triangles=np.asarray(mesh.mesh.triangles, dtype=np.int64),
+        normals=np.asarray(attrs["normals"], dtype=np.float32),
+        velocity=None if vel is None else np.asarray(vel, dtype=np.float32),
+    )
+
+
+class SurfaceMeshes(FilePostProcess):
+    """The post-process: one OBJ and one PLY mesh per frame in ``INPUT/surface``."""
+
+    name = SURFACE_DIR  # its folder, and its parameters file surface.json
+    params_type = SurfaceParams
+
+    def process_frame(self, frame: Frame, seq: Sequence) -> SurfaceMesh:
+        return reconstruct_frame(frame, seq.particle_radius, self.params)
+
+    def frame_files(self, folder: Path, index: int) -> list[Path]:
+        return [mesh_file(folder, index, ".obj"), mesh_file(folder, index, ".ply")]
+
+    def write_outputs(self, result: SurfaceMesh, files: list[Path]) -> None:
+        obj, ply = files
+        write_mesh_ply(ply, result)
+        write_obj(obj, result)
+
+    def frame_done(self, folder: Path, index: int) -> bool:
+        if not super().frame_done(folder, index):
+            return False
+        try:
+            read_ply(mesh_file(folder, index, ".ply"))
+        except (SequenceError, ValueError):
+            return False
+        return True
+
+
+def mesh_sequence(seq: Sequence, params: SurfaceParams | None = None,
+                  frames: list[int] | None = None, resume: bool = False,
+                  progress: Progress | None = None) -> list[int]:
+    """Mesh ``frames`` (default all) of ``seq`` into ``seq.path/surface``; return the frames
+    meshed now. ``resume`` skips frames whose meshes are already on disk (and requires the
+    same parameters). ``progress(done, total, frame_index)`` is called after each frame.
+    A missing or corrupt frame raises :class:`SequenceError`; meshes already written stay."""
+    return SurfaceMeshes(params).run(seq, frames=frames, resume=resume, progress=progress)
