@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 from synthetic_sequences import falling_sphere
 from test_driver import ballistic, small_scene  # noqa: F401  (the stand-in solver fixture)
+from typer.testing import CliRunner
 
+import embrun.cli.info  # noqa: F401  (registers the command)
 from embrun import simulation
+from embrun.cli.common import app
 from embrun.io.owned_outputs import OutputCollisionError, claim_outputs
 from embrun.io.sequence import META_FILE, SequenceError, read_sequence
 from embrun.post.base import FilePostProcess, SequencePostProcess
@@ -100,12 +103,14 @@ def test_resume_refuses_changed_parameters_or_a_remade_input(src, tmp_path):
 
 
 def test_progress_reports_each_frame(src):
+    """progress(done, total, frame_index) after each frame processed."""
     calls = []
     ScaleVelocity().run(src, frames=[1, 3], progress=lambda *a: calls.append(a))
     assert calls == [(1, 2, 1), (2, 2, 3)]
 
 
 def test_bad_parameter_refused_naming_it(src):
+    """The parameters' check() runs when the post-process is made; the message names the field."""
     with pytest.raises(SceneError, match="factor must be > 0"):
         ScaleVelocity(ScaleParams(0.0))
 
@@ -153,3 +158,18 @@ def test_force_rerun_clears_what_post_processes_of_the_run_made(tmp_path, ballis
     left = sorted(p.name for p in Path(out).iterdir())
     assert left == ["checkpoints", "frames", "notes", META_FILE, "summary.json"]
     assert (out / "notes" / "mine.txt").read_text() == "keep me"
+
+
+def test_frames_outside_the_input_refused(src):
+    """A frame index the input does not have is refused before anything is written."""
+    with pytest.raises(SequenceError, match="frame 7 is not in"):
+        ScaleVelocity().run(src, frames=[0, 7])
+    assert not (src.path / "scale_velocity").exists()
+
+
+def test_info_shows_where_a_derived_sequence_came_from(src):
+    """`embrun info` of a post-process's output names its post-process."""
+    ScaleVelocity().run(src)
+    r = CliRunner().invoke(app, ["info", str(src.path / "scale_velocity"), "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["derived_from"]["process"] == "scale_velocity"

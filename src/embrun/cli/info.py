@@ -40,6 +40,8 @@ def info(
         "device": seq.meta.get("device"),
         "embrun_version": seq.meta.get("embrun_version"),
     }
+    if seq.derived_from:
+        facts["derived_from"] = seq.derived_from
     if summary:
         facts["last_run"] = {k: summary[k] for k in ("steps", "wall_time", "mean_dt", "step_means") if k in summary}
     if as_json:

@@ -4,6 +4,7 @@ Layout::
 
     OUT/
       sequence.json                 metadata: format version, scene, solver, fps, particle radius, ...
+                                    (and derived_from for the output of a post-process)
       frames/frame_00000.npz        one file per frame: time, step, per-particle attributes,
                                     and the per-step diagnostics of the steps that led to it
       checkpoints/state_00010.npz   full solver state at a frame (for --resume)

@@ -67,6 +67,9 @@ class PostProcess(ABC):
         if len(seq) == 0:
             raise SequenceError(f"'{seq.path}' has no frames for {self.name}")
         frames = list(range(len(seq))) if frames is None else list(frames)
+        outside = [i for i in frames if not 0 <= i < len(seq)]
+        if outside:
+            raise SequenceError(f"frame {outside[0]} is not in '{seq.path}' (it has {len(seq)} frames)")
         folder = Path(output) if output is not None else seq.path / self.name
         target = self._target(seq, folder, resume)
         todo = [i for i in frames if not (resume and target.complete(i))]
