@@ -88,7 +88,7 @@ def test_extrapolation_equals_the_layered_reference():
     for a in range(3):
         g.vel[a].assign(vel[a])
     ex = Extrapolator(g, 3)
-    ex.run(from_flags=True)
+    ex.run(g, from_flags=True)
     ref_u, ref_valid = _reference_extrapolation(flags, vel, 3)
     for a in range(3):
         np.testing.assert_array_equal(ex.valid[a].numpy(), ref_valid[a])

@@ -40,7 +40,7 @@ def test_projection_removes_divergence(preconditioner):
     tol = 1e-4
     g, ps, fluid = _random_problem(32, preconditioner, tol)
     d0 = np.linalg.norm(_divergence(g)[fluid])
-    iterations, residual = ps.project()
+    iterations, residual = ps.project(g)
     d1 = np.linalg.norm(_divergence(g)[fluid])
     assert residual <= tol
     # ||div|| / ||div0|| equals the relative residual (b = -h^2 div); float32 round-off aside
@@ -53,8 +53,8 @@ def test_mgpcg_iterations_independent_of_resolution_and_beat_jacobi():
     counts = {}
     for n in (32, 64):
         for pre in ("multigrid", "jacobi"):
-            _, ps, _ = _random_problem(n, pre, tol)
-            counts[n, pre] = ps.project()[0]
+            g, ps, _ = _random_problem(n, pre, tol)
+            counts[n, pre] = ps.project(g)[0]
     mg32, mg64 = counts[32, "multigrid"], counts[64, "multigrid"]
     assert mg64 <= 1.5 * mg32, counts
     # Jacobi-PCG grows like n; multigrid stays flat
@@ -66,8 +66,8 @@ def test_jacobi_and_multigrid_give_the_same_pressure():
     tol = 1e-6
     pressures = []
     for pre in ("multigrid", "jacobi"):
-        _, ps, fluid = _random_problem(32, pre, tol, seed=3)
-        ps.project()
+        g, ps, fluid = _random_problem(32, pre, tol, seed=3)
+        ps.project(g)
         pressures.append(ps.pressure.numpy()[fluid].astype(np.float64))
     mg, jac = pressures
     rel = np.linalg.norm(mg - jac) / np.linalg.norm(jac)
@@ -84,7 +84,7 @@ def test_projection_with_a_moving_solid_keeps_its_velocity_on_its_faces():
     g.solid_vel.assign(np.where(solid[:, None], v[None, :], 0.0).astype(np.float32))
     g.enforce_solid()
     d0 = np.linalg.norm(_divergence(g)[fluid])
-    _, residual = ps.project()
+    _, residual = ps.project(g)
     assert residual <= tol
     assert np.linalg.norm(_divergence(g)[fluid]) / d0 <= 1.05 * tol
     n = 32
@@ -109,7 +109,7 @@ def test_multigrid_preconditioner_is_symmetric_positive_definite():
     post-smoothing half-sweep overwrites). (That its coarse correction works shows in the
     iteration counts above.)"""
     g, ps, _ = _random_problem(32, "multigrid", 1e-3, seed=5)
-    ps.build()
+    ps.build(g)
     lv = ps.levels[0]
     ids = lv.active.indices.numpy()[: lv.active.count]
     rng = np.random.default_rng(7)

@@ -9,23 +9,31 @@ of one particle with the next. What is written for it: the midpoint of the usual
 sub-step does not wait for the sub-step count, the blends are one subtraction and one
 multiply-add each (:func:`embrun.grid.mac.trilinear`), the stencil corner is a truncation
 (:func:`embrun.grid.mac.stencil_corner`), and the module contracts multiply-adds
-(:data:`embrun.cpu_flags.CONTRACT`). Measured at 64^3 (230k particles, one core): 24.1 ->
-12.1 ms, of which the sub-step path 17.3 -> 12.6, the blends 20.4 -> 18.5, the truncation
-18.9 -> 17.5 and the contraction 24.1 -> 22.0. Without obstacles the push-out is skipped
-(every cell is far from a solid there)."""
+(:data:`embrun.cpu_flags.CONTRACT`). Without obstacles the push-out is skipped (every cell
+is far from a solid there).
+
+:func:`transfer_and_advect_particles` is the step: it takes the particles, the grid (its
+velocities after the projection and after P2G, its solid level set), the density shift and
+dt, and holds nothing."""
 
 from __future__ import annotations
 
 import warp as wp
 
+from embrun.backend import launch_gather
 from embrun.cpu_flags import CONTRACT
-from embrun.grid.mac import Grid, flat, sample_cell, sample_velocity
+from embrun.grid.mac import Grid, MACGrid, flat, sample_cell, sample_velocity
 from embrun.grid.transfer import grid_to_particle
 
 wp.set_module_options({"cpu_compiler_flags": CONTRACT})
 
 #: most sub-steps one particle takes in one step
 MAX_SUBSTEPS = 16
+#: largest particle displacement per advection sub-step, in cells (RK2 midpoint): at the
+#: default CFL of 1.5 cells per step one RK2 step per time step, as mantaflow; sub-steps
+#: only where the grid is faster than the fastest particle was (smaller sub-steps cost
+#: advection time)
+ADVECT_CELLS = 1.5
 
 
 @wp.func
@@ -121,8 +129,7 @@ def transfer_and_advect(
     n = wp.clamp(int(wp.ceil(wp.length(k1) * dt / (cfl_cells * g.h))), 1, MAX_SUBSTEPS)
     if n == 1:
         # nearly every particle: the midpoint does not wait for n (a square root, two
-        # divisions and a rounding), the branch is predicted (measured at 64^3, 230k
-        # particles, one core: 17.3 -> 12.6 ms for the pass, the same positions)
+        # divisions and a rounding), the branch is predicted (the same positions)
         p = midpoint_step(u, uv, uw, g, p, k1, dt)
     else:
         ds = dt / float(n)
@@ -134,3 +141,18 @@ def transfer_and_advect(
     if solids != 0:
         p = push_out(p, solid_phi, g, margin)
     x[i] = in_domain(p, margin, lo, hi)
+
+
+def transfer_and_advect_particles(particles, grid: MACGrid, mode: int, flip_ratio: float, shift, max_shift: float,
+                                  solids: bool, dt: float, margin: float, lo: wp.vec3, hi: wp.vec3,
+                                  cfl_cells: float = ADVECT_CELLS) -> None:
+    """G2P and advection of the first ``particles.n`` particles (x, v, c) through ``grid``
+    (``vel`` now, ``vel_old`` after P2G; the PIC/FLIP blend of ``flip_ratio`` or APIC by
+    ``mode``), plus the density shift (three face arrays, at most ``max_shift`` metres; 0:
+    none), out of the solids of ``grid.solid_phi`` (``solids`` False: there are none) and
+    into the box lo .. hi, ``margin`` clear of its walls, in RK2 sub-steps of at most
+    ``cfl_cells`` cells."""
+    p, g = particles, grid
+    inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, mode, flip_ratio, *shift, max_shift, int(solids), g.solid_phi,
+              g.info, float(dt), cfl_cells, margin, lo, hi]
+    launch_gather(transfer_and_advect, p.n, inputs, g.device)

@@ -13,6 +13,9 @@ Most band nodes lie beyond the layer being filled. A face's neighbours of its ow
 belong to the six neighbouring nodes, so a per-node flag (the first layer at which one of
 the node's faces is valid) lets a node whose six neighbours hold no valid face skip its
 three faces after six byte loads; the faces set are the same.
+
+The valid flags are the scratch of :class:`Extrapolator`, made once for a grid layout; the
+grid and the nodes to run over are given to each run.
 """
 
 from __future__ import annotations
@@ -107,7 +110,7 @@ def _layer_face(u: wp.array(dtype=float), valid: wp.array(dtype=wp.int8), g: Gri
     for a in range(3):
         for side in range(2):
             # branch-free: every neighbour is read (its index clamped into the array) and
-            # selected (measured at 64^3 over 153k band nodes, one core: 3 layers 8.7 -> 8.3 ms)
+            # selected, which is faster than a branch per neighbour
             k = nonneg(t - stride)
             ok = f[a] > 0
             if side == 1:
@@ -151,16 +154,14 @@ def _layer(
 
 
 class Extrapolator:
-    """Extrapolation over ``layers`` layers on each axis, in place in ``grid.vel``; the valid
-    flags (0: no velocity, 1: valid, k + 1: set by layer k) are kept for the caller, and
-    per node (:attr:`node_valid`) the smallest flag of its three faces."""
+    """Extrapolation over ``layers`` layers on each axis, in place in the velocity of a grid
+    of ``grid``'s layout; the valid flags (0: no velocity, 1: valid, k + 1: set by layer k) are
+    kept for the caller, and per node (:attr:`node_valid`) the smallest flag of its three faces."""
 
     def __init__(self, grid: MACGrid, layers: int) -> None:
-        self.grid = grid
+        self.layout = grid.layout
         self.layers = int(layers)
         dev = grid.device
-        #: scratch face arrays for the caller (the density correction's displacement)
-        self.tmp = [wp.zeros(n, dtype=float, device=dev) for n in grid.face_counts]
         self.valid = [wp.zeros(n, dtype=wp.int8, device=dev) for n in grid.face_counts]
         self.node_valid = wp.zeros(grid.num_nodes, dtype=wp.int8, device=dev)
 
@@ -170,12 +171,14 @@ class Extrapolator:
             self.valid[a].zero_()
         self.node_valid.zero_()
 
-    def run(self, from_flags: bool = True, nodes=None, layers: int | None = None, valid_nodes=None) -> None:
+    def run(self, grid: MACGrid, nodes=None, from_flags: bool = True, layers: int | None = None,
+            valid_nodes=None) -> None:
         """Extrapolate ``grid.vel`` by ``layers`` (default :attr:`layers`) over ``nodes`` (all
-        when None); valid faces from the cell flags (set on ``valid_nodes``, default
+        when None); valid faces from the grid's cell flags (set on ``valid_nodes``, default
         ``nodes``: it must hold every face next to a fluid cell), or as already in
         :attr:`valid` and :attr:`node_valid` (zero outside ``nodes`` and their neighbours)."""
-        g = self.grid
+        grid.check_layout(self.layout, "Extrapolator")
+        g = grid
         dev = g.device
         nodes = nodes or g.all_nodes
         layers = self.layers if layers is None else int(layers)

@@ -10,8 +10,7 @@ One step (Algorithm 2 of the thesis, completed):
   3. density correction: solve A Phi = h^2 (n / n0 - 1) (n particles in a cell, n0 the
      seeding count; only the over-full share at the free surface) with the pressure
      operator; -grad Phi is a particle shift that takes over-full cells back to n0
-     (position-based density correction as in Kugelstadt et al. 2019, "Implicit density
-     projection for volume conserving liquids", a few loose MGPCG iterations per step)
+     (:mod:`embrun.grid.density`)
   4. density control (reseed empty interior cells / remove beyond 2 n0)
   5. gravity, solid faces: the solid's normal velocity (0 for static solids), no-slip friction with
      material.boundary_viscosity > 0; pressure projection (ghost fluid, MGPCG, warm start)
@@ -27,6 +26,8 @@ fluid cells, not the whole grid (:mod:`embrun.grid.active`).
 Every grid quantity is rebuilt from the particles each step, so the particle arrays
 (with the id counter and step count) are the whole state, but for the last pressure and
 time step, the warm start of the next pressure solve (also in the checkpoint).
+Each numbered part is a step over state it is given (:mod:`embrun.grid.steps`): the solver
+holds the state and the steps' scratch, and :meth:`FLIPLiquid.step` calls them in order.
 """
 
 from __future__ import annotations
@@ -37,11 +38,11 @@ import os
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
-from embrun.grid.active import Band, FluidNodes, SolidNodes
+from embrun.grid.active import Band, FluidNodes
+from embrun.grid.density import DensityCorrection
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
 from embrun.grid.particles import ParticleArrays
@@ -49,6 +50,7 @@ from embrun.grid.pressure import PressureSolver
 from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
 from embrun.grid.solids import Solids
+from embrun.grid.steps import SolidBoundary, rasterize
 from embrun.neighbors import CellGrid
 from embrun.scene import FLIPSolver as FLIPConfig
 from embrun.scene import Scene, SceneError
@@ -60,26 +62,14 @@ MIN_CELLS = 8
 MEMORY_SHARE = 0.75
 #: particle slots per seeded particle (room for reseeding)
 CAPACITY_FACTOR = 1.5
-#: largest particle displacement per advection sub-step, in cells (RK2 midpoint): at the
-#: default CFL of 1.5 cells per step one RK2 step per time step, as mantaflow; sub-steps
-#: only where the grid is faster than the fastest particle was (measured at 64^3: 1.0 cell
-#: per sub-step cost 25 % more advection time)
-ADVECT_CELLS = 1.5
 #: extrapolation layers right after P2G, on the faces next to fluid cells only: they fill
 #: the faces of fluid cells that got no particle weight (those within two faces of a
 #: weighted one); the extrapolation after the projection reaches as far as advection samples
 P2G_LAYERS = 2
-#: density correction: CG tolerance and iterations per step
-DENSITY_TOLERANCE = 0.1
-DENSITY_ITERATIONS = 4
-#: largest density shift of a particle in one step, in cells
-DENSITY_MAX_CELLS = 0.5
 #: the time step: cfl cells per step of the grid's fastest liquid face after the last
 #: projection (as mantaflow), and at most this many cells per step of the fastest particle,
 #: half the blow-up distance (a FLIP spray particle may be faster than the grid; advection
-#: sub-steps it; in the 64^3 benchmark the grid's bound always set dt, the fastest particle
-#: was 1.02 times as fast as the fastest face on average): measured in the 64^3 benchmark
-#: over 2 s, 6.5 instead of 7.1 steps per frame
+#: sub-steps it): fewer steps per frame than a bound of cfl cells on the particles too
 PARTICLE_CELLS = 2.5
 
 
@@ -171,8 +161,8 @@ class FLIPLiquid(Solver):
         self.cells.build(self.particles.x, 1)
         self.cells.reorder(self.particles.x, self.particles.v, self.particles.c, self.particles.id)
         self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)
-        #: the density correction's potential Phi (see the module notes)
-        self.density_potential = wp.zeros(num_cells, dtype=float, device=device)
+        #: the density correction's potential Phi and shift (see the module notes)
+        self.density = DensityCorrection(self.grid)
         # a particle moves at most cfl cells in a step and samples the faces of its trilinear
         # stencil: ceil(cfl) + 1 layers beyond the faces next to the liquid cover them (the
         # dam-break tests give bitwise the same results with one layer more, not with one less)
@@ -182,17 +172,14 @@ class FLIPLiquid(Solver):
         # the trilinear stencil); the extrapolation is cut off at its edge
         self.band = Band(self.grid, int(math.ceil(cfg.cfl)) + 2)
         self.fluid_nodes = FluidNodes(self.grid)
-        #: static solids: the nodes owning a solid face, built at the first step (the cell
-        #: flags' solids never change); moving solids impose free slip over the band
-        self.solid_nodes = SolidNodes(self.grid)
-        self._solid_nodes_built = False
+        #: free slip after the extrapolation (static solids: their nodes, listed at the first step)
+        self.solid_boundary = SolidBoundary()
         self.p2g = transfer.ParticleToGrid(self.grid)
         #: no-slip friction on solid walls (scene material.boundary_viscosity, m^2/s)
         self.wall_viscosity = float(scene.material.boundary_viscosity)
         ppc = cfg.particles_per_cell
         # refill only empty interior cells: a higher minimum adds particles to cells that are
-        # merely sparse and inflates the liquid (measured in the 6-cell dam break over 3 s:
-        # level-set volume 0.92..1.09 with a minimum of ppc/2, 0.92..1.05 with 1)
+        # merely sparse and inflates the liquid
         self.reseeder = Reseeder(capacity, self.grid, 1, 2 * ppc)
         self.reducer = Reducer(capacity, 2, device)
         #: the largest particle speed after step ``_speed_step`` (-1: not measured yet)
@@ -238,8 +225,8 @@ class FLIPLiquid(Solver):
 
     def max_speed(self) -> float:
         """Largest particle speed, one reduction per step (the driver's guard and the next
-        time step both ask for it). Measured: folding the reduction into the advection pass
-        (blocks of particles per thread) made that pass 1.5x slower (64^3, one core)."""
+        time step both ask for it); a pass of its own: folded into the advection pass (blocks
+        of particles per thread) it made that pass slower."""
         if self._speed_step != self.steps:
             self.reducer.max_norm(self.particles.v, self.particles.n, 0)
             self._speed, self._speed_step = self.reducer.read(0), self.steps
@@ -272,83 +259,42 @@ class FLIPLiquid(Solver):
             dt = min(dt, self.cfg.cfl * self.h / vs)
         return float(dt)
 
-    def rasterize(self) -> None:
-        """Steps 1-2: bin and sort the particles, find the liquid's band, then P2G with the
-        liquid level set in one pass, and the cell flags."""
-        p, g = self.particles, self.grid
+    def rasterize(self):
+        """Steps 1-2 up to the extrapolation: the solids at the step's start, the particles
+        sorted and binned, the band, P2G with the liquid level set, the cell flags and the
+        fluid nodes; returns (band, fluid nodes)."""
         self.solids.update(self.time)
-        self.cells.build(p.x, p.n)
-        # sorted into the back buffers, which then become the front (no copy back)
-        b = p.back
-        if self.mode == transfer.MODE_APIC:
-            self.cells.reorder(p.x, p.v, p.c, p.id, into=(b.x, b.v, b.c, b.id))
-        else:  # the affine matrices are unused (zero in both buffers) outside APIC
-            self.cells.reorder(p.x, p.v, p.id, into=(b.x, b.v, b.id))
-        p.swap(p.n)
-        band = self.band.build(self.cells)
-        # off the band the grid is empty: zero velocities, no valid faces, no liquid
-        self.p2g.run(band, p.x, p.v, p.c, self.cells, self.mode == transfer.MODE_APIC,
-                     levelset.KERNEL_RADIUS * self.spacing, levelset.SURFACE_OFFSET * self.spacing,
-                     self.extrapolator.valid, self.extrapolator.node_valid)
-        levelset.mark(g)
-        self.fluid_nodes.build(band)
-
-    def _free_slip_nodes(self, band):
-        """Where free slip is imposed after the extrapolation: the band's solid faces. With
-        static solids all the nodes owning a solid face (off the band their faces hold the
-        zero velocity P2G left and get the static solid's zero again: measured at 64^3, 1.5
-        -> 0.2 ms a step); with moving ones the whole band."""
-        if self.solids.moving:
-            return band
-        if not self._solid_nodes_built:
-            self.solid_nodes.build()
-            self._solid_nodes_built = True
-        return self.solid_nodes.nodes
+        return rasterize(self.particles, self.grid, self.cells, self.band, self.fluid_nodes, self.p2g,
+                         self.extrapolator, self.mode == transfer.MODE_APIC, self.spacing)
 
     def step(self, dt: float) -> None:
-        p, g = self.particles, self.grid
-        apic = self.mode == transfer.MODE_APIC
-        band, wet = self.band.nodes, self.fluid_nodes.nodes
-        with self.timer.phase("particle to grid"):
-            self.rasterize()
-            self.extrapolator.run(from_flags=False, nodes=wet, layers=P2G_LAYERS)
-            g.save_old()
+        p, g, cells, t = self.particles, self.grid, self.cells, self.timer
         removed = added = 0
-        with self.timer.phase("density correction"):
-            self.pressure.build()
-            density_it, _ = self.pressure.density_potential(
-                self.cells.cell_start, self.cells.cell_end, self.cfg.particles_per_cell, DENSITY_TOLERANCE,
-                DENSITY_ITERATIONS)
-            wp.copy(self.density_potential, self.pressure.pressure)
+        with t.phase("particle to grid"):
+            band, wet = self.rasterize()
+            self.extrapolator.run(g, wet, from_flags=False, layers=P2G_LAYERS)
+            g.save_old()
+        with t.phase("density correction"):
+            self.pressure.build(g)  # the operator of the density solve and the projection
+            density_it = self.density.solve(g, cells, self.pressure, self.cfg.particles_per_cell)
         if self.cfg.reseed:
-            with self.timer.phase("reseed"):
-                removed, added = self.reseeder.run(p, self.cells, g, band, self.margin, apic, self.steps + 1)
-        with self.timer.phase("pressure solve"):
+            with t.phase("reseed"):
+                apic = self.mode == transfer.MODE_APIC
+                removed, added = self.reseeder.run(p, cells, g, band, self.margin, apic, self.steps + 1)
+        with t.phase("pressure solve"):
             g.apply_forces(self.scene.gravity, dt, self.wall_viscosity, wet)
             warm = dt / self.prev_dt if self.prev_dt > 0.0 else None
-            iterations, residual = self.pressure.project(wet, warm, build=False)
+            iterations, residual = self.pressure.project(g, wet, warm, build=False)
             self.prev_dt = float(dt)
-        with self.timer.phase("extrapolation"):
-            self.extrapolator.run(from_flags=True, nodes=band, valid_nodes=wet)
-            g.enforce_solid(self._free_slip_nodes(band))
-            self.grid_reducer.max_blocks(
-                mac.max_face_speed_partial, [wet.indices, *g.vel, g.flags, g.info], wet.count, 0)
-            self._grid_speed_pending = True
-        with self.timer.phase("grid to particle and advection"):
-            shift = self.extrapolator.tmp
-            max_shift = 0.0
-            if density_it > 0:
-                # the density shift -grad Phi on the liquid faces, sampled at the start
-                # (measured: as a velocity Phi / dt along the RK2 path instead, 1.6 % of the
-                # particles of the 6-cell dam break were removed from over-full cells in 3 s)
-                for a in range(3):
-                    shift[a].zero_()
-                self.pressure.subtract_gradient(self.density_potential, 1.0, shift, wet)
-                max_shift = DENSITY_MAX_CELLS * self.h
+        with t.phase("extrapolation"):
+            self.extrapolator.run(g, band, valid_nodes=wet)
+            self.solid_boundary.enforce(g, self.solids, band)
+            self._measure_grid_speed(wet)
+        with t.phase("grid to particle and advection"):
+            shift, max_shift = self.density.shift(g, self.pressure, wet, density_it)
             self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
-            inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift,
-                      int(self.solids.any), g.solid_phi, g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
-            launch_gather(advect_mod.transfer_and_advect, p.n, inputs, self.device)
+            advect_mod.transfer_and_advect_particles(p, g, self.mode, self.flip_ratio, shift, max_shift,
+                                                     self.solids.any, dt, self.margin, self.lo, self.hi)
         self.steps += 1
         self.time += float(dt)
         self.step_stats = {
@@ -358,6 +304,13 @@ class FLIPLiquid(Solver):
             "particles_added": float(added),
             "particles_removed": float(removed),
         }
+
+    def _measure_grid_speed(self, wet) -> None:
+        """The largest liquid face speed after the projection, over the fluid nodes (read by
+        :meth:`grid_speed` when asked)."""
+        g = self.grid
+        self.grid_reducer.max_blocks(mac.max_face_speed_partial, [wet.indices, *g.vel, g.flags, g.info], wet.count, 0)
+        self._grid_speed_pending = True
 
     # -- state -------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:

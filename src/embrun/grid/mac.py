@@ -98,8 +98,7 @@ def unflat(t: int, d: wp.vec3i) -> wp.vec3i:
 @wp.func
 def _unflat_by(t: int, d: wp.vec3i, mz: wp.uint64, my: wp.uint64) -> wp.vec3i:
     # unflat with the divisions as multiply-shifts (Granlund & Montgomery 1994): z = t // (nx ny)
-    # then y = r // nx on the remainder. Measured over 152k band nodes, one core: 0.28 ms
-    # against 0.84 ms for unflat's signed (Python-style) divisions.
+    # then y = r // nx on the remainder; cheaper than unflat's signed (Python-style) divisions
     if mz == wp.uint64(0):
         return unflat(t, d)
     shift = wp.uint64(DIVISION_SHIFT)
@@ -155,8 +154,8 @@ def trilinear(
     """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz).
 
     Each blend as a + f (b - a), one subtraction and one multiply-add, rather than
-    ``wp.lerp``'s a (1 - f) + b f: measured on the FLIP grid-to-particle pass with advection
-    (64^3, 230k particles, one core, multiply-adds contracted): 20.3-20.4 -> 18.5 ms."""
+    ``wp.lerp``'s a (1 - f) + b f: a shorter dependency chain on the FLIP grid-to-particle
+    pass, which is bound by that chain's latency."""
     base = nonneg(base)
     sx = nonneg(sx)
     sy = nonneg(sy)
@@ -472,6 +471,19 @@ class MACGrid:
         self.solid_phi = z(self.num_cells, dtype=float, device=device)
         #: velocity of the solid in a cell (moving obstacles; 0 for static solids)
         self.solid_vel = z(self.num_cells, dtype=wp.vec3, device=device)
+
+    @property
+    def layout(self) -> tuple[tuple[int, int, int], int]:
+        """What the scratch of a grid step is sized for: the cells per axis and whether the
+        grid boundary is a wall (1) or open (0)."""
+        return self.dims, int(self.info.walls)
+
+    def check_layout(self, layout, what: str) -> None:
+        """Refuse a step's scratch (``what``, sized for ``layout``) on this grid when it was
+        made for another one: its kernels would index past the arrays."""
+        if tuple(layout) != self.layout:
+            raise ValueError(f"{what} was made for a grid of {layout[0]} cells (walls {layout[1]}), "
+                             f"given one of {self.dims} (walls {self.layout[1]})")
 
     @staticmethod
     def bytes_per_cell() -> int:

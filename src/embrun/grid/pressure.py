@@ -21,6 +21,10 @@ solid), or a Jacobi preconditioner. Stops at ||r||_2 <= tol ||b||_2. All scalars
 stay on the device; the only host read per iteration is the convergence check.
 All kernels of the iteration run over lists of the unknowns of each level (the fluid
 cells, :class:`embrun.grid.active.ActiveList`); the entries off the list stay zero.
+
+:class:`PressureSolver` holds the scratch of the solve for one grid layout (the multigrid
+levels, the CG vectors) and the last pressure (the next solve's warm start); the grid it
+builds the operator from and projects is given to each call.
 """
 
 from __future__ import annotations
@@ -51,23 +55,18 @@ from embrun.grid.reduce import Reducer
 from embrun.neighbors import nonneg
 
 #: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN): the
-#: surface is put at least half a cell from a liquid cell's centre. Clamped at 0.01, the
+#: surface is put at least half a cell from a liquid cell's centre. Clamped much lower, the
 #: sparse splash cells (holding particles but with a positive kernel level set, so forced to
 #: phi = -0.01 h, see embrun.grid.levelset) got theta ~0.01 towards the air: a hundredfold
 #: face weight that took the whole divergence of the cell through one face, a few surface
-#: faces 1.5-2x faster than the 99.99th percentile of the particles, and those set the CFL
-#: step (measured in the 64^3 dam break of benchmarks/flip.py over 2 s: 395 -> 360 steps,
-#: the level-set volume unchanged; the Martin & Moyce front errors of tests/test_flip.py
-#: +8.1, +8.3, +4.5, -1.9 % -> +6.9, +6.4, +1.9, -1.9 %; the hydrostatic tank at rest to
-#: 2e-5 m/s instead of 0.009 m/s after 1 s)
+#: faces much faster than any particle, and those set the CFL step (more steps, a worse
+#: surge front, a tank that never comes to rest)
 THETA_MIN = wp.constant(0.5)
 #: red-black Gauss-Seidel sweeps (a red and a black half-sweep each) before and after the
-#: coarse-grid correction (measured at 64^3 against 4 damped Jacobi sweeps: see
-#: benchmarks/flip.py)
+#: coarse-grid correction (chosen against damped Jacobi sweeps in benchmarks/flip.py)
 SMOOTH_SWEEPS = 2
-#: damped Jacobi weight and sweeps (even) on the coarsest level (measured in the 64^3
-#: benchmark's dam break over 60 steps from t = 0.7 and 1.1 s: 4.18 MGPCG iterations a
-#: step with 48 or 16 sweeps, 4.17 with 24, 4.53 with 8; a V-cycle 1.30 -> 1.24 ms with 24)
+#: damped Jacobi weight and sweeps (even) on the coarsest level: as many as keep the MGPCG
+#: iterations at their least (far fewer raise them, more cost time without lowering them)
 SMOOTH_OMEGA = 0.8
 COARSEST_SWEEPS = 24
 #: stop coarsening at this many cells along the longest axis
@@ -138,7 +137,7 @@ def _build_operator(
 def stencil_sum(x: wp.array(dtype=float), nbr: wp.array(dtype=wp.int32), strides: wp.vec3i, t: int) -> float:
     """Sum of x over the fluid neighbours of cell t (neighbour of axis a: t -+ strides[a]).
     Branch-free: every neighbour is read (its index clamped into the array) and selected
-    by its mask bit (measured at 64^3, one core: a projection 20.4 ms against 21.0 with branches)."""
+    by its mask bit (faster than a branch per neighbour)."""
     m = nbr[t]
     last = x.shape[0] - 1
     s = wp.float32(0.0)
@@ -575,14 +574,16 @@ class _Level:
 
 
 class PressureSolver:
-    """MGPCG (or Jacobi-PCG) pressure projection on one MAC grid; no allocation per solve."""
+    """MGPCG (or Jacobi-PCG) pressure projection on grids of ``grid``'s layout; no allocation
+    per solve. :attr:`pressure` holds the last solution, :attr:`previous` the last
+    projection's (the warm start of the next)."""
 
     def __init__(
         self, grid: MACGrid, preconditioner: str = "multigrid", tolerance: float = 1e-3, max_iterations: int = 500
     ) -> None:
         if preconditioner not in ("multigrid", "jacobi"):
             raise ValueError(f"unknown preconditioner '{preconditioner}'; allowed: multigrid, jacobi")
-        self.grid = grid
+        self.layout = grid.layout
         self.device = grid.device
         self.preconditioner = preconditioner
         self.tolerance = float(tolerance)
@@ -610,8 +611,10 @@ class PressureSolver:
         self.residual = 0.0
 
     # -- operator --------------------------------------------------------------
-    def _build(self) -> None:
-        g = self.grid
+    def build(self, grid: MACGrid) -> None:
+        """Build the operator (all levels) from the flags and liquid level set of ``grid``."""
+        grid.check_layout(self.layout, "PressureSolver")
+        g = grid
         lv0 = self.levels[0]
         wp.copy(lv0.flags, g.flags)
         launch_gather(
@@ -674,8 +677,7 @@ class PressureSolver:
         self._vcycle(k + 1, coarse.b)
         # the post-smoothing begins with a black half-sweep, which overwrites the black cells
         # (a Gauss-Seidel update does not read the cell's own value): the coarse correction
-        # goes into the red cells only (measured at 64^3: the residual and prolongation
-        # passes 4.1 -> 2.1 ms a step)
+        # goes into the red cells only (half the residual and prolongation work)
         launch_gather(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev)
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=False)
 
@@ -692,17 +694,17 @@ class PressureSolver:
         act = self.levels[0].active
         self.reducer.dot(a, b, act.count, slot, act.indices)
 
-    def solve(self, b: wp.array, build: bool = True, guess: wp.array | None = None,
+    def solve(self, b: wp.array, grid: MACGrid | None = None, guess: wp.array | None = None,
               guess_scale: float = 1.0, tolerance: float | None = None,
               max_iterations: int | None = None) -> tuple[int, float]:
         """Solve A P = b on the unknowns into :attr:`pressure`, from zero or from
         ``guess_scale * guess``; returns (iterations, relative residual ||r|| / ||b||).
-        ``build=False`` reuses the operator of the last :meth:`build`, :meth:`project` or
-        :meth:`solve`. Tolerance and iteration limit default to the solver's."""
+        The operator is built from ``grid`` first; ``grid`` None reuses the operator of the
+        last :meth:`build`. Tolerance and iteration limit default to the solver's."""
         tol = self.tolerance if tolerance is None else float(tolerance)
         max_it = self.max_iterations if max_iterations is None else int(max_iterations)
-        if build:
-            self._build()
+        if grid is not None:
+            self.build(grid)
         lv0 = self.levels[0]
         n = lv0.active.count
         dev, red = self.device, self.reducer
@@ -747,51 +749,52 @@ class PressureSolver:
         self.iterations, self.residual = it, rel
         return it, rel
 
-    def build(self) -> None:
-        """Build the operator (all levels) from the grid's flags and liquid level set."""
-        self._build()
-
     def density_potential(
-        self, cell_start: wp.array, cell_end: wp.array, particles_per_cell: int, tolerance: float, max_iterations: int
+        self, grid: MACGrid, cell_start: wp.array, cell_end: wp.array, particles_per_cell: int, tolerance: float,
+        max_iterations: int
     ) -> tuple[int, float]:
-        """Solve A Phi = h^2 (n / n0 - 1) into :attr:`pressure` (operator as built; only
-        the over-full share at the free surface), n the particles of a cell and n0 the
-        seeding count: -grad Phi is the particle displacement whose divergence takes the
-        cells back to n0 (see :mod:`embrun.grid.flip`)."""
+        """Solve A Phi = h^2 (n / n0 - 1) into :attr:`pressure` (the operator as last built,
+        from ``grid``; only the over-full share at the free surface), n the particles of a
+        cell (the ranges of a CellGrid on the grid's cells) and n0 the seeding count: -grad
+        Phi is the particle displacement whose divergence takes the cells back to n0 (see
+        :mod:`embrun.grid.density`)."""
         lv0 = self.levels[0]
-        h2 = self.grid.h * self.grid.h
+        h2 = grid.h * grid.h
         inputs = [cell_start, cell_end, lv0.diag, lv0.nbr, 1.0 / float(particles_per_cell), h2, self.b]
         self._launch(_density_rhs, lv0, inputs)
-        return self.solve(self.b, build=False, tolerance=tolerance, max_iterations=max_iterations)
+        return self.solve(self.b, tolerance=tolerance, max_iterations=max_iterations)
 
-    def subtract_gradient(self, potential: wp.array, scale: float, out=None, nodes=None) -> None:
-        """out -= scale grad potential on the faces of ``nodes`` next to fluid (ghost fluid
-        at the surface, solid faces untouched); ``out`` three face arrays (default the grid
-        velocity), ``nodes`` all nodes when None."""
-        g = self.grid
+    def subtract_gradient(self, grid: MACGrid, potential: wp.array, scale: float, out=None, nodes=None) -> None:
+        """out -= scale grad potential on the faces of ``nodes`` next to fluid in ``grid``
+        (ghost fluid at the surface, solid faces untouched); ``out`` three face arrays
+        (default the grid velocity), ``nodes`` all nodes when None."""
+        g = grid
         nodes = nodes or g.all_nodes
         out = out or g.vel
         inputs = [nodes.indices, *out, potential, g.flags, g.phi, g.info, float(scale)]
         launch_gather(_project, nodes.count, inputs, self.device)
 
-    def project(self, nodes=None, warm_scale: float | None = None, build: bool = True) -> tuple[int, float]:
-        """Make the grid velocity divergence-free on the fluid cells (velocities set, BCs
-        applied); the faces updated are those of ``nodes`` (all grid nodes when None),
+    def project(self, grid: MACGrid, nodes=None, warm_scale: float | None = None,
+                build: bool = True) -> tuple[int, float]:
+        """Make the velocity of ``grid`` divergence-free on its fluid cells (velocities set,
+        BCs applied); the faces updated are those of ``nodes`` (all grid nodes when None),
         which must hold every face next to a fluid cell.
 
         ``warm_scale``: start CG from the last projection's P times this factor (the ratio
         of the time steps, as P = dt p / rho), where that cell is fluid again. The liquid
         changes little in one step, so the start residual is small and the same tolerance
         takes fewer iterations. None: start from zero. ``build=False``: the operator of
-        the last :meth:`build` (same flags).
+        the last :meth:`build` (the same grid's flags and level set).
         """
-        g = self.grid
+        g = grid
         if build:
-            self._build()
+            self.build(g)
+        else:
+            g.check_layout(self.layout, "PressureSolver")
         lv0 = self.levels[0]
         self._launch(_rhs, lv0, [*g.vel, g.info, self.b])
         guess = self.previous if warm_scale is not None else None
-        result = self.solve(self.b, build=False, guess=guess, guess_scale=warm_scale or 1.0)
+        result = self.solve(self.b, guess=guess, guess_scale=warm_scale or 1.0)
         wp.copy(self.previous, self.pressure)
-        self.subtract_gradient(self.pressure, 1.0, nodes=nodes)
+        self.subtract_gradient(g, self.pressure, 1.0, nodes=nodes)
         return result

@@ -18,8 +18,7 @@ cells apart and each writes only the BLOCK + 2 nodes per axis around it, so no t
 threads of a launch write the same entry. Eight launches, one per colour; a face or cell
 adds its particles in a fixed order (by colour, then by sorted slot), so P2G is
 deterministic. The scatter evaluates only the weights that can be nonzero, 32 a particle
-(a gather over nodes evaluates all four quantities for all 27 cells around a node: 108;
-measured at 64^3, 262k particles, 2 cores: 16 ms against 31 ms for the gather).
+(a gather over nodes evaluates all four quantities for all 27 cells around a node: 108).
 
 Deep blocks skip the level set: the particles of a block whose neighbouring blocks (every
 cell within BLOCK cells of its own) all hold particles add only to the face sums. The
@@ -27,8 +26,11 @@ cells their kernels reach have no empty cell next to them, and the level set is 
 on empty cells and their neighbours (the flags, the ghost-fluid faces of the pressure
 solve and of the density shift, reseeding, the liquid volume): there it stays exact and
 the run bitwise the same (tested); deeper inside it is only known to be <= -0.01 h (every
-cell holding a particle is liquid). Measured at 128^3 in the benchmark's dam break
-(t = 0.4 s, 2.1M particles, 81 % of them in deep blocks): P2G 201 -> 170 ms on one core.
+cell holding a particle is liquid). Most particles of a large pool lie in deep blocks.
+
+The scratch (the sums, the deep-block masks) is made once for a grid layout
+(:class:`ParticleToGrid`); the particles, the grid, the cell binning and the band are
+given to each run.
 
 G2P: PIC v = u(x); FLIP v += u(x) - u_old(x); the blend mixes them with the FLIP
 ratio; APIC v = u(x) and c_a = sum_f u_f grad w_f(x).
@@ -261,11 +263,12 @@ def p2g_finish(
 
 
 class ParticleToGrid:
-    """P2G with the liquid level set (see the module notes): the weighted sums of the faces
-    and the level set's kernel sums, zero between runs."""
+    """P2G with the liquid level set (see the module notes) on grids of ``grid``'s layout: the
+    scratch of the weighted sums of the faces and the level set's kernel sums, zero between
+    runs."""
 
     def __init__(self, grid: MACGrid) -> None:
-        self.grid = grid
+        self.layout = grid.layout
         dev = grid.device
         self.face_sums = [wp.zeros(n, dtype=wp.vec2, device=dev) for n in grid.face_counts]
         self.kernel_sums = wp.zeros(grid.num_cells, dtype=wp.vec4, device=dev)
@@ -278,14 +281,18 @@ class ParticleToGrid:
         self.near_open = wp.ones(nb, dtype=wp.int32, device=dev)
         self._open_tmp = wp.zeros(nb, dtype=wp.int32, device=dev)
 
-    def run(self, band, x, v, c, cells, apic: bool, radius: float, offset: float, valid, node_valid) -> None:
+    def run(self, particles, grid: MACGrid, cells, band, apic: bool, radius: float, offset: float, valid,
+            node_valid) -> None:
         """Face velocities (``grid.vel``, zero and not ``valid`` where no particle weighs;
         ``node_valid`` 1 on the nodes owning a weighted face, as
         :class:`embrun.grid.extrapolate.Extrapolator` reads them) and the liquid level set
-        (``grid.phi``, h far from particles) of the particles
-        (x, v, c; c unused without ``apic``) binned in ``cells``; ``band`` must hold every
-        node within one cell of a particle's cell (there the sums are read and zeroed)."""
-        g, dev = self.grid, self.grid.device
+        (``grid.phi``, h far from particles) of the first ``particles.n`` particles (x, v, c;
+        c unused without ``apic``) binned in ``cells`` (a CellGrid on the grid's cells);
+        ``band`` must hold every node within one cell of a particle's cell (there the sums
+        are read and zeroed)."""
+        grid.check_layout(self.layout, "ParticleToGrid")
+        g, dev = grid, grid.device
+        x, v, c = particles.x, particles.v, particles.c
         for a in range(3):
             g.vel[a].zero_()
             valid[a].zero_()
@@ -346,8 +353,7 @@ def grid_to_particle(
         v[i] = new
         c[i] = affine_from_grid(u, uv, uw, g, p)
         return new, sample_velocity(du, dv, dw, g, p)
-    # new, old and shift through one stencil per axis (measured at 64^3, one core: G2P with
-    # advection 30.5 -> 28.0 ms)
+    # new, old and shift through one stencil per axis (one stencil computation, not three)
     su = sample_faces3(u, u0, du, g, 0, p)
     sv = sample_faces3(uv, uv0, dv, g, 1, p)
     sw = sample_faces3(uw, uw0, dw, g, 2, p)
