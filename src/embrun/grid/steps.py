@@ -11,12 +11,12 @@ State, passed to every step:
   - the work lists: the band (a NodeList of the nodes near particles) and the fluid nodes (an
     ActiveList of the nodes owning a face next to a fluid cell), both made by :func:`rasterize`
   - the solids (:class:`embrun.grid.solids.Solids`) and dt
-Scratch, made once per grid layout and refused on another (``MACGrid.check_layout``), or
-once per grid (:class:`SolidBoundary`):
+Scratch, made once per grid layout and refused on another (``MACGrid.check_layout``):
 :class:`~embrun.grid.transfer.ParticleToGrid`, :class:`~embrun.grid.extrapolate.Extrapolator`,
-:class:`~embrun.grid.pressure.PressureSolver` (with the last pressure, the warm start),
-:class:`~embrun.grid.density.DensityCorrection` and the lists' own
-:class:`~embrun.grid.active.Band` and :class:`~embrun.grid.active.FluidNodes`.
+:class:`~embrun.grid.pressure.PressureSolver` (which also keeps the last pressure, the next
+solve's warm start) and :class:`~embrun.grid.density.DensityCorrection`; made once per grid:
+:class:`SolidBoundary` and the lists' own :class:`~embrun.grid.active.Band` and
+:class:`~embrun.grid.active.FluidNodes` (a list indexes one grid's nodes).
 
 One FLIP step (:meth:`embrun.grid.flip.FLIPLiquid.step`) in this order:
   1. ``solids.update(t)``; :func:`rasterize` (sort by cell, band, P2G with the liquid level
