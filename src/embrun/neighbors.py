@@ -224,7 +224,7 @@ def _gather(
 _GATHERS: dict[Any, Any] = {}
 
 
-def _gather_of(dtype: Any) -> Any:
+def gather_of(dtype: Any) -> Any:
     """The concrete ``_gather`` of one dtype: a generic kernel's launch resolves its types
     each time (46 us on the CPU, against 8 us for a concrete one, packed directly)."""
     k = _GATHERS.get(dtype)
@@ -305,15 +305,24 @@ class CellGrid:
     def reorder(self, *arrays: wp.array, into: Sequence[wp.array] | None = None) -> None:
         """Permute each array (first ``n`` entries) in place into sorted order, or, with
         ``into`` (one array per array), into those, the sources left as they were."""
-        if into is not None:
-            for a, out in zip(arrays, into, strict=True):
-                launch_gather(_gather_of(a.dtype), self.n, [self.order, a, out], self.device)
-            return
-        for a in arrays:
-            key = (a.dtype, a.shape[0])
-            tmp = self._scratch.get(key)
-            if tmp is None:
-                tmp = wp.empty_like(a)
-                self._scratch[key] = tmp
-            launch_gather(_gather_of(a.dtype), self.n, [self.order, a, tmp], self.device)
-            wp.copy(a, tmp, count=self.n)
+        gather(self.order, self.n, arrays, self.device, into, self._scratch)
+
+
+def gather(order: wp.array, n: int, arrays: Sequence[wp.array], device: str,
+           into: Sequence[wp.array] | None = None, scratch: dict[tuple[Any, int], wp.array] | None = None) -> None:
+    """dst[k] = src[order[k]] for k < n, for each array: into ``into`` (one array per array,
+    the sources left as they were), or in place, through a scratch array per dtype and length
+    (kept in ``scratch`` for the next call)."""
+    if into is not None:
+        for a, out in zip(arrays, into, strict=True):
+            launch_gather(gather_of(a.dtype), n, [order, a, out], device)
+        return
+    scratch = {} if scratch is None else scratch
+    for a in arrays:
+        key = (a.dtype, a.shape[0])
+        tmp = scratch.get(key)
+        if tmp is None:
+            tmp = wp.empty_like(a)
+            scratch[key] = tmp
+        launch_gather(gather_of(a.dtype), n, [order, a, tmp], device)
+        wp.copy(a, tmp, count=n)
