@@ -339,9 +339,9 @@ def test_particle_to_grid_is_the_gather_over_the_cells_around(transfer, ppc):
     x[:200] = x[:200] * np.float32(0.3)  # some crowded cells in the corner
     v = rng.standard_normal((n, 3)).astype(np.float32)
     c = rng.standard_normal((n, 3, 3)).astype(np.float32)
-    s.particles.load(x, v, c)
+    s.particles.load(x, v, c=c)
     s.rasterize()
-    h = s.particles.host()  # sorted by cell now
+    h = s.particles.host(["x", "v", "c"])  # sorted by cell now (c only with APIC)
     vel, phi = _p2g_reference(s, h["x"], h["v"], h["c"] if transfer == "apic" else 0.0 * h["c"])
     for a in range(3):
         np.testing.assert_allclose(s.grid.vel[a].numpy(), vel[a], rtol=1e-4, atol=1e-5)
@@ -697,5 +697,5 @@ def test_memory_estimate_bounds_what_the_solver_holds():
     s = _solver(_dam(0.25, 6))
     s.step(1e-3)
     held = device_bytes(s)
-    estimate = estimate_bytes(s.grid.num_cells, s.particles.capacity)
+    estimate = estimate_bytes(s.grid.num_cells, s.particles.capacity, apic=s.cfg.transfer == "apic")
     assert 0.85 * estimate <= held <= estimate, (held, estimate)

@@ -8,7 +8,8 @@ Particle state: every particle solver reports its particles through
 :meth:`Solver.state` as a dict of NumPy arrays, one row per particle, ordered by
 the stable particle ``id``. Solvers that mix particles of different masses
 (e.g. the hybrid band's light band particles and heavy fictitious particles)
-report per-particle ``mass`` and ``kind`` (see :class:`ParticleKind`).
+report per-particle ``mass`` and ``kind`` (see :class:`embrun.particles.ParticleKind`); the
+particle solvers keep their particles in an :class:`embrun.particles.ParticleSet`.
 """
 
 from __future__ import annotations
@@ -18,18 +19,11 @@ from abc import ABC, abstractmethod
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from enum import IntEnum
 
 import numpy as np
 import warp as wp
 
 from embrun.scene import Scene
-
-
-class ParticleKind(IntEnum):
-    FLUID = 0
-    FICTITIOUS = 1
-    SPLASH = 2
 
 
 class SolverError(RuntimeError):

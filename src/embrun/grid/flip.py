@@ -37,6 +37,7 @@ import os
 import numpy as np
 import warp as wp
 
+from embrun import particles as particle_set
 from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
@@ -44,7 +45,7 @@ from embrun.grid import extrapolate as extrap_mod
 from embrun.grid.active import Band, FluidNodes, SolidNodes
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
-from embrun.grid.particles import ParticleArrays
+from embrun.grid.particles import bytes_per_particle, flip_particles
 from embrun.grid.pressure import PressureSolver
 from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
@@ -119,8 +120,9 @@ def _fluid_box_volume(scene: Scene) -> float:
     return total
 
 
-def estimate_bytes(num_cells: int, capacity: int) -> int:
-    return num_cells * MACGrid.bytes_per_cell() + capacity * ParticleArrays.BYTES_PER_PARTICLE
+def estimate_bytes(num_cells: int, capacity: int, apic: bool = True) -> int:
+    """Device bytes of a FLIP run (an upper bound; ``apic``: with the affine matrices carried)."""
+    return num_cells * MACGrid.bytes_per_cell() + capacity * bytes_per_particle(apic)
 
 
 @register
@@ -133,13 +135,14 @@ class FLIPLiquid(Solver):
         if not isinstance(cfg, FLIPConfig):
             raise SceneError(f"solver.type: the flip solver needs a FLIP solver section, got '{cfg.type}'")
         self.cfg = cfg
+        apic = cfg.transfer == "apic"
         h, dims = grid_layout(scene)
         self.h = h
         self.spacing = h / cfg.particles_per_cell ** (1.0 / 3.0)
         num_cells = dims[0] * dims[1] * dims[2]
         # a first bound from the fluids' bounding boxes, before any sampling work
         bound = int(CAPACITY_FACTOR * _fluid_box_volume(scene) / self.spacing**3) + 1024
-        self._check_memory(num_cells, bound, upper_bound=True)
+        self._check_memory(num_cells, bound, apic, upper_bound=True)
 
         from embrun.geometry.sampling import sample_fluids
 
@@ -153,16 +156,16 @@ class FLIPLiquid(Solver):
         hi = np.asarray(scene.domain.max, dtype=np.float32)
         x0 = np.clip(x0, lo + self.margin, hi - self.margin).astype(np.float32)
         capacity = int(CAPACITY_FACTOR * len(x0)) + 1024
-        self._check_memory(num_cells, capacity, upper_bound=False)
+        self._check_memory(num_cells, capacity, apic, upper_bound=False)
 
-        for module in (active, mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed):
+        for module in (active, mac, pressure, reduce, levelset, transfer, extrap_mod, advect_mod, reseed,
+                       particle_set):
             wp.load_module(module, device=device)
         self.grid = MACGrid(scene.domain.min, h, dims, scene.domain.walls, device)
         #: static and moving solids (solid_phi and solid_vel of the grid at self.time)
         self.solids = Solids(scene, self.grid)
-        self.particles = ParticleArrays(capacity, device)
+        self.particles = flip_particles(capacity, device, apic, 0.5 * self.spacing)
         self.particles.load(x0, v0)
-        self.particles.next_id = len(x0)
         origin = np.asarray(self.grid.origin)
         self.cells = CellGrid(origin, origin + (np.asarray(dims) - 0.5) * h, h, capacity, device)
         assert self.cells.dims == dims
@@ -212,8 +215,8 @@ class FLIPLiquid(Solver):
         self.prev_dt = 0.0
         self.rest_density = float(scene.material.rest_density)
 
-    def _check_memory(self, num_cells: int, capacity: int, upper_bound: bool) -> None:
-        need = estimate_bytes(num_cells, capacity)
+    def _check_memory(self, num_cells: int, capacity: int, apic: bool, upper_bound: bool) -> None:
+        need = estimate_bytes(num_cells, capacity, apic)
         avail = _available_memory(self.device)
         if need > MEMORY_SHARE * avail:
             field = "solver.cell_size" if self.cfg.cell_size is not None else "solver.resolution"
@@ -278,13 +281,9 @@ class FLIPLiquid(Solver):
         p, g = self.particles, self.grid
         self.solids.update(self.time)
         self.cells.build(p.x, p.n)
-        # sorted into the back buffers, which then become the front (no copy back)
-        b = p.back
-        if self.mode == transfer.MODE_APIC:
-            self.cells.reorder(p.x, p.v, p.c, p.id, into=(b.x, b.v, b.c, b.id))
-        else:  # the affine matrices are unused (zero in both buffers) outside APIC
-            self.cells.reorder(p.x, p.v, p.id, into=(b.x, b.v, b.id))
-        p.swap(p.n)
+        # sorted into the back buffers, which then become the front (no copy back); the
+        # affine matrices only with APIC (unused and zero outside it)
+        p.reorder(self.cells)
         band = self.band.build(self.cells)
         # off the band the grid is empty: zero velocities, no valid faces, no liquid
         self.p2g.run(band, p.x, p.v, p.c, self.cells, self.mode == transfer.MODE_APIC,
@@ -361,15 +360,9 @@ class FLIPLiquid(Solver):
 
     # -- state -------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:
-        h = self.particles.host()
-        order = np.argsort(h["id"], kind="stable")
-        n = len(order)
-        return {
-            "position": h["x"][order],
-            "velocity": h["v"][order],
-            "id": h["id"][order].astype(np.int32),
-            "density": np.full(n, self.rest_density, dtype=np.float32),
-        }
+        out = self.particles.frame_attributes()
+        out["density"] = np.full(self.particles.n, self.rest_density, dtype=np.float32)
+        return out
 
     def particle_volume(self) -> float:
         """Volume (m^3) of the particles at the seeding density: N h^3 / particles_per_cell."""
@@ -380,8 +373,8 @@ class FLIPLiquid(Solver):
         return levelset.liquid_volume(self.grid)
 
     def checkpoint(self) -> dict[str, np.ndarray]:
-        h = self.particles.host()
-        h["counters"] = np.array([self.particles.next_id, self.steps], dtype=np.int64)
+        h = self.particles.checkpoint()
+        h["steps"] = np.array([self.steps], dtype=np.int64)
         # the CG warm start of the next step
         h["pressure"] = self.pressure.previous.numpy().copy()
         h["prev_dt"] = np.array([self.prev_dt], dtype=np.float64)
@@ -391,11 +384,10 @@ class FLIPLiquid(Solver):
         return h
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
-        x = np.asarray(data["x"], dtype=np.float32)
-        if len(x) > self.particles.capacity:
-            raise SolverError(f"checkpoint holds {len(x)} particles, more than the capacity {self.particles.capacity}")
-        self.particles.load(x, data["v"], data["c"], data["id"])
-        self.particles.next_id, self.steps = (int(a) for a in data["counters"])
+        if "steps" not in data:
+            raise SolverError(f"checkpoint lacks 'steps', needed by solver '{self.name}'")
+        self.particles.restore(data)
+        self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self._speed_step = -1
         self.time = float(np.asarray(data.get("time", [0.0]))[0])
         if "pressure" in data and len(data["pressure"]) == self.grid.num_cells:

@@ -94,33 +94,6 @@ def _totals(
 
 
 @wp.kernel
-def _compact(
-    start: int,
-    keep: wp.array(dtype=wp.int32),
-    keep_scan: wp.array(dtype=wp.int32),
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    c: wp.array(dtype=wp.mat33),
-    pid: wp.array(dtype=wp.int32),
-    x2: wp.array(dtype=wp.vec3),
-    v2: wp.array(dtype=wp.vec3),
-    c2: wp.array(dtype=wp.mat33),
-    pid2: wp.array(dtype=wp.int32),
-    apic: int,
-):
-    # each kept particle writes its own slot: a conflict-free scatter (the affine matrices
-    # only with APIC: else they are zero in both buffers)
-    i = wp.tid() + start
-    if keep[i] != 0:
-        k = keep_scan[i]
-        x2[k] = x[i]
-        v2[k] = v[i]
-        if apic != 0:
-            c2[k] = c[i]
-        pid2[k] = pid[i]
-
-
-@wp.kernel
 def _seed(
     start: int,
     ids: wp.array(dtype=wp.int32),
@@ -186,7 +159,8 @@ class Reseeder:
         self.reducer = Reducer(grid.num_nodes, 1, device)
 
     def run(self, particles, cells, grid, band, margin: float, apic: bool, seed: int) -> tuple[int, int]:
-        """Reseed/remove in ``particles`` (a ParticleArrays); returns (removed, added).
+        """Reseed/remove in ``particles`` (FLIP's :class:`~embrun.particles.ParticleSet`, with the
+        affine matrices ``c``); returns (removed, added).
         The cells are visited over the liquid's ``band`` (a NodeList), which holds every
         liquid cell and every cell holding particles."""
         n, dev, m = particles.n, self.device, grid.num_cells
@@ -210,20 +184,14 @@ class Reseeder:
         n_new = min(n_new, self.capacity - n_keep)
         if n_keep == n and n_new == 0:
             return 0, 0
-        p, b = particles, particles.back
-        # new particles go after the kept ones: into the back buffers behind a compaction, or
-        # straight after the front ones when all are kept
-        into = p
+        p = particles
+        # new particles go after the kept ones: the kept ones compacted first (into the back
+        # buffers of the double-buffered set, which become the front), or after all of them
         if remove:
-            inputs = [self.keep, self.keep_scan, p.x, p.v, p.c, p.id, b.x, b.v, b.c, b.id, int(apic)]
-            launch_gather(_compact, n, inputs, dev)
-            into = b
+            p.compact(self.keep, self.keep_scan, n_keep)
         inputs = [band.indices, self.n_add, self.add_scan, n_keep, self.capacity, p.next_id, seed, grid.info,
-                  grid.phi, grid.solid_phi, margin, *grid.vel, int(apic), into.x, into.v, into.c, into.id]
+                  grid.phi, grid.solid_phi, margin, *grid.vel, int(apic), p.x, p.v, p.c, p.id]
         launch_gather(_seed, band.count, inputs, dev)
-        if remove:
-            particles.swap(n_keep + n_new)
-        else:
-            particles.n = n_keep + n_new
-        particles.next_id += n_new
+        p.n = n_keep + n_new
+        p.next_id += n_new
         return n - n_keep, n_new

@@ -11,11 +11,11 @@ from pydantic import TypeAdapter
 from embrun.geometry.motion import RigidMotion
 from embrun.io.sequence import Frame
 from embrun.io.surface import SurfaceMesh
+from embrun.particles import ParticleKind
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text
 from embrun.scene import Obstacle
-from embrun.solver import ParticleKind
 
 WATER = (0.30, 0.58, 0.92)
 OBSTACLE = (0.62, 0.60, 0.56)

@@ -223,10 +223,9 @@ class DFSPH(SPHSolverBase):
     def __init__(self, scene, device, timer=None) -> None:
         super().__init__(scene, device, timer)
         n = self.n
-        self.kappa = wp.zeros(n, dtype=float, device=device)
-        self.kappa_v = wp.zeros(n, dtype=float, device=device)
-        self.carried["kappa"] = self.kappa
-        self.carried["kappa_v"] = self.kappa_v
+        # the stiffnesses are the next step's warm start: they follow the particles' sort
+        self.kappa = self.particles.register("kappa", float)
+        self.kappa_v = self.particles.register("kappa_v", float)
         self.factor = wp.zeros(n, dtype=float, device=device)
         self.dkappa = wp.zeros(n, dtype=float, device=device)
         #: Jacobi relaxation of the stiffness update of particles next to solids. With the

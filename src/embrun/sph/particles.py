@@ -1,11 +1,14 @@
 """The part shared by the SPH solvers: particles from the scene, neighbour search,
 density, non-pressure forces, integration, time step and state I/O.
 
-Particles are stored in cell (row) order and re-sorted every step. Each has a
+The particles are a single-buffered :class:`~embrun.particles.ParticleSet` (``self.particles``),
+stored in cell (row) order and re-sorted every step by the cell grid. Each has a
 stable int32 ``id`` (its index in the initial sampling); :meth:`SPHSolverBase.state`
 reports rows ordered by id, :meth:`checkpoint` the internal order (bitwise resume).
 Every particle carries its own mass (uniform for a pure fluid; a hybrid solver can
-give heavier fictitious particles more): all sums use m_j per neighbour.
+give heavier fictitious particles more): all sums use m_j per neighbour. A method's own
+per-particle state that must follow the sort (DFSPH's stiffness) is a carried attribute
+registered on the set.
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.geometry.sampling import sample_fluids, sample_solid_shells
 from embrun.neighbors import CellGrid
+from embrun.particles import ParticleSet
 from embrun.scene import Scene
-from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
+from embrun.solver import PhaseTimer, Solver, SolverError
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
@@ -58,8 +62,8 @@ class SPHSolverBase(Solver):
         self.time = 0.0
 
         pos, vel = sample_fluids(scene, self.spacing)
-        self.n = len(pos)
-        if self.n == 0:
+        n = len(pos)
+        if n == 0:
             raise SolverError(
                 f"the fluids of scene '{scene.name}' hold no particle at particle_radius {self.r}"
             )
@@ -68,7 +72,7 @@ class SPHSolverBase(Solver):
         self.lo = wp.vec3(*lo)
         self.hi = wp.vec3(*hi)
         grid_lo, grid_hi = lo - self.H, hi + self.H
-        self.grid = CellGrid(grid_lo, grid_hi, self.H, self.n, device)
+        self.grid = CellGrid(grid_lo, grid_hi, self.H, n, device)
         #: uniform mass that gives the rest density on an interior lattice
         self.particle_mass = self.rho0 / lattice_density_sum(self.spacing, self.H, cfg.kernel)
         # boundary rest mass per volume matches the fluid's: psi_b = V_b m / spacing^3
@@ -77,16 +81,10 @@ class SPHSolverBase(Solver):
                                  self.particle_mass / self.spacing**3, device)
         self.fluid_extent = float(np.ptp(pos @ self._down_axis())) + self.spacing
 
-        n = self.n
-        self.x = wp.array(pos, dtype=wp.vec3, device=device)
-        self.v = wp.array(vel, dtype=wp.vec3, device=device)
-        self.mass = wp.full(n, self.particle_mass, dtype=float, device=device)
-        self.pid = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
-        #: arrays that move with the particles when they are re-sorted (and are checkpointed)
-        self.carried: dict[str, wp.array] = {"x": self.x, "v": self.v, "mass": self.mass, "id": self.pid}
-        #: flat float views of x and v, for the vectorised list loops (x and v are never reallocated)
-        self.xf = self.x.view(float).flatten()
-        self.vf = self.v.view(float).flatten()
+        #: the fluid particles (x, v, per-particle mass, id), single-buffered: x and v, their
+        #: flat views xf and vf and the registered arrays never move (no reserve after this)
+        self.particles = ParticleSet(n, device, radius=self.r, mass=self.particle_mass, per_particle_mass=True)
+        self.particles.load(pos, vel)
 
         self.rho = wp.zeros(n, dtype=float, device=device)
         self.gb = wp.zeros(n, dtype=wp.vec3, device=device)
@@ -100,12 +98,21 @@ class SPHSolverBase(Solver):
         norm = np.linalg.norm(g)
         return g / norm if norm > 0 else np.array([0.0, -1.0, 0.0])
 
+    # the particle set's count and arrays, as the step kernels take them (pid: the ids)
+    n = property(lambda self: self.particles.n)
+    x = property(lambda self: self.particles.x)
+    v = property(lambda self: self.particles.v)
+    xf = property(lambda self: self.particles.xf)
+    vf = property(lambda self: self.particles.vf)
+    mass = property(lambda self: self.particles.mass)
+    pid = property(lambda self: self.particles.id)
+
     # -- step building blocks ----------------------------------------------------
     def find_neighbours(self, with_divergence: bool = False) -> None:
         """Re-sort the particles by cell, build the lists and the fluid part of the density
         (and of the velocity divergence: ``nbrs.divergence``)."""
         self.grid.build(self.x, self.n)
-        self.grid.reorder(*self.carried.values())
+        self.particles.reorder(self.grid)
         self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho,
                         self.vf if with_divergence else None)
 
@@ -192,35 +199,18 @@ class SPHSolverBase(Solver):
         return np.zeros(self.n, dtype=np.float32)
 
     def state(self) -> dict[str, np.ndarray]:
-        ids = self.pid.numpy()[: self.n]
-        inv = np.empty(self.n, dtype=np.int64)
-        inv[ids] = np.arange(self.n)
-        return {
-            "position": self.x.numpy()[: self.n][inv].astype(np.float32),
-            "velocity": self.v.numpy()[: self.n][inv].astype(np.float32),
-            "density": self.rho.numpy()[: self.n][inv].astype(np.float32),
-            "pressure": self.pressure_array()[inv].astype(np.float32),
-            "id": np.arange(self.n, dtype=np.int32),
-            "mass": self.mass.numpy()[: self.n][inv].astype(np.float32),
-            "kind": np.full(self.n, int(ParticleKind.FLUID), dtype=np.int32),
-        }
+        rho = self.rho.numpy()[: self.n].astype(np.float32)
+        pressure = self.pressure_array().astype(np.float32)
+        return self.particles.frame_attributes(arrays={"density": rho, "pressure": pressure})
 
     def checkpoint(self) -> dict[str, np.ndarray]:
-        data = {name: a.numpy()[: self.n].copy() for name, a in self.carried.items()}
+        data = self.particles.checkpoint()
         data["density"] = self.rho.numpy()[: self.n].copy()
         data["time"] = np.array([self.time], dtype=np.float64)
         return data
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
-        for name, a in self.carried.items():
-            if name not in data:
-                raise SolverError(f"checkpoint lacks '{name}' needed by solver '{self.name}'")
-            src = np.asarray(data[name])
-            if src.shape[0] != self.n:
-                raise SolverError(
-                    f"checkpoint '{name}' holds {src.shape[0]} particles, the scene has {self.n}"
-                )
-            a.assign(wp.array(src, dtype=a.dtype, device=self.device))
+        self.particles.restore(data, count=self.n)
         if "density" in data:
             self.rho.assign(wp.array(np.asarray(data["density"]), dtype=float, device=self.device))
         self.time = float(np.asarray(data.get("time", [0.0]))[0])
