@@ -103,7 +103,7 @@ def run(res: int, end: float, preconditioner: str, device: str) -> dict:
         # the Warp allocations the solver holds (particle slots included), and the estimate
         # the solver refuses too large grids by
         "bytes_per_cell": device_bytes(s) / cells,
-        "bytes_per_cell_estimate": estimate_bytes(cells, s.particles.capacity) / cells,
+        "bytes_per_cell_estimate": estimate_bytes(cells, s.particles.capacity, apic=s.cfg.transfer == "apic") / cells,
     }
 
 
