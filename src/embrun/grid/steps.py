@@ -2,9 +2,9 @@
 time-step classes: a solver composes them on its own particles and grid, nothing is copied.
 
 State, passed to every step:
-  - the particles: an object with ``x, v, c, id`` (Warp arrays: positions, velocities, APIC
-    affine matrices, ids) and ``n`` (how many are live); :func:`sort_by_cell` also uses its
-    back buffers (``back``, ``swap``)
+  - the particles: a :class:`embrun.particles.ParticleSet` with ``c`` (APIC affine
+    matrices) registered; the steps read ``x, v, c, id`` and ``n`` (how many are live), and
+    :func:`sort_by_cell` sorts it with its ``reorder``
   - the grid: a :class:`embrun.grid.mac.MACGrid` (face velocities now and after P2G, cell
     flags, liquid and solid level sets, solid velocities)
   - the particles binned by cell (a :class:`embrun.neighbors.CellGrid` on the grid's cells)
@@ -40,18 +40,12 @@ from embrun.grid.mac import MACGrid
 from embrun.grid.transfer import ParticleToGrid
 
 
-def sort_by_cell(particles, cells, apic: bool) -> None:
-    """Bin the particles in ``cells`` (row order) and sort them by cell into their back
-    buffers, which then become the front (no copy back); the affine matrices only with
-    ``apic`` (outside APIC they are zero in both buffers)."""
-    p = particles
-    cells.build(p.x, p.n)
-    b = p.back
-    if apic:
-        cells.reorder(p.x, p.v, p.c, p.id, into=(b.x, b.v, b.c, b.id))
-    else:
-        cells.reorder(p.x, p.v, p.id, into=(b.x, b.v, b.id))
-    p.swap(p.n)
+def sort_by_cell(particles, cells) -> None:
+    """Bin the particles in ``cells`` (row order) and sort them by cell: every carried
+    attribute goes into its back buffer, which then becomes the front (no copy back; APIC's
+    affine matrices are carried only with APIC, outside it they stay zero)."""
+    cells.build(particles.x, particles.n)
+    particles.reorder(cells)
 
 
 def rasterize(particles, grid: MACGrid, cells, band: Band, fluid_nodes: FluidNodes, p2g: ParticleToGrid,
@@ -61,7 +55,7 @@ def rasterize(particles, grid: MACGrid, cells, band: Band, fluid_nodes: FluidNod
     ``extrapolator``'s valid flags), the cell flags from the level sets, and the fluid
     nodes. ``spacing`` is the particles' seeding distance (the level set's kernel radius and
     surface offset scale with it). Returns the work lists (band, fluid nodes)."""
-    sort_by_cell(particles, cells, apic)
+    sort_by_cell(particles, cells)
     nodes = band.build(cells)
     # off the band the grid is empty: zero velocities, no valid faces, no liquid
     p2g.run(particles, grid, cells, nodes, apic, levelset.KERNEL_RADIUS * spacing, levelset.SURFACE_OFFSET * spacing,
