@@ -57,8 +57,8 @@ _EMBRUN_CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 args = json.loads(sys.argv[1])
-from embrun import backend
-backend.set_cpu_threads(args["threads"])
+from embrun import launch
+launch.set_cpu_threads(args["threads"])
 import numpy as np
 from embrun.scene import scene_from_dict
 from embrun.simulation import Simulation

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from embrun import backend
+from embrun import backend, launch
 from embrun.grid import active
+from embrun.launch import split as splitting
 
 
 def _dilate_numpy(mask: np.ndarray, radius: int) -> np.ndarray:
@@ -22,9 +23,9 @@ def _dilate_numpy(mask: np.ndarray, radius: int) -> np.ndarray:
 
 @pytest.fixture(autouse=True)
 def _restore_threads():
-    threads = backend.cpu_threads()
+    threads = launch.cpu_threads()
     yield
-    backend.set_cpu_threads(threads)
+    launch.set_cpu_threads(threads)
 
 
 @pytest.mark.parametrize("radius", [1, 2, 4])
@@ -33,9 +34,10 @@ def test_dilation_matches_a_direct_one(monkeypatch, radius, split):
     """Non-cubic dims, so that a mix-up of the axes or of the row numbering shows; split:
     the rows in small chunks on 2 threads."""
     backend.init()
-    backend.set_cpu_threads(2)
-    monkeypatch.setattr(backend, "MIN_CHUNK", 4)
-    monkeypatch.setattr(active, "launch_gather", lambda *a: backend.launch_gather(*a, split=split))
+    launch.set_cpu_threads(2)
+    monkeypatch.setattr(splitting, "MIN_CHUNK", 4)
+    monkeypatch.setattr(active, "launch", lambda *a, gather=False: launch.launch(*a, gather=gather,
+                                                                                split=split if gather else None))
     dims = (23, 9, 14)  # x, y, z
     rng = np.random.default_rng(radius)
     mask = (rng.random(dims[::-1]) < 0.01).astype(np.int32)

@@ -124,9 +124,9 @@ def test_cuda_asked_for_without_a_gpu(tmp_path):
 
 
 def test_malformed_thread_count_in_the_environment(tmp_path, monkeypatch):
-    from embrun import backend
+    from embrun.launch import settings
 
-    monkeypatch.setattr(backend, "_num_threads", None)
+    monkeypatch.setattr(settings, "_num_threads", None)
     monkeypatch.setenv("EMBRUN_THREADS", "two")
     result, out = run_cli(tmp_path, json.dumps(GOOD))
     assert result.exit_code == 2 and "EMBRUN_THREADS='two'" in result.output

@@ -9,11 +9,11 @@ import pytest
 import warp as wp
 
 from embrun import backend
-from embrun.backend import launch_gather
 from embrun.grid import advect
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import FLUID, SOLID, MACGrid
 from embrun.grid.transfer import MODE_BLEND
+from embrun.launch import launch
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
 
@@ -149,7 +149,7 @@ def test_advection_is_rk2_with_cfl_sub_steps(dt):
     zeros = [wp.zeros(k, dtype=float) for k in g.face_counts]
     lo, hi = wp.vec3(0.0, 0.0, 0.0), wp.vec3(1.0, 1.0, 1.0)
     inputs = [x, v, c, *g.vel, *g.vel, MODE_BLEND, 0.0, *zeros, 0.0, 0, g.solid_phi, g.info, dt, cfl, 0.0, lo, hi]
-    launch_gather(advect.transfer_and_advect, n, inputs, "cpu")
+    launch(advect.transfer_and_advect, n, inputs, "cpu", gather=True)
     speed = omega * np.linalg.norm(x0[:, :2] - 0.5, axis=1)
     steps = np.clip(np.ceil(speed * dt / (cfl * g.h)), 1, advect.MAX_SUBSTEPS).astype(int)
     assert (steps == 1).all() if dt < 0.1 else (steps > 1).all() and len(set(steps)) > 1

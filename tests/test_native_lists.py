@@ -127,7 +127,7 @@ def test_native_loops_without_avx512():
     tests = Path(__file__).parent
     code = (
         f"import sys; sys.path.insert(0, {str(tests)!r})\n"
-        "import embrun.cpu_flags as cf\n"
+        "import embrun.launch.flags as cf\n"
         "cf.REASSOCIATE += ' -target-feature -avx512f -target-feature -avx512dq'\n"
         "import embrun.sph.native_lists as nl, test_native_lists as t\n"
         "assert '-avx512f' in nl.wp.get_module(nl.__name__).options['cpu_compiler_flags']\n"

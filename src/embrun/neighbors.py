@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch, launch_gather
+from embrun.launch import launch
 
 
 @wp.func
@@ -286,7 +286,7 @@ class CellGrid:
         self.n = n
         if n > 0:
             inputs = [positions, self.info, self.keys, int(not self.counting_sort), self.values]
-            launch_gather(_cell_keys, n, inputs, self.device)
+            launch(_cell_keys, n, inputs, self.device, gather=True)
         if self.counting_sort:
             self._starts.zero_()
             launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], self.device)
@@ -294,7 +294,7 @@ class CellGrid:
         if n > 0:
             wp.utils.radix_sort_pairs(self.keys, self.values, n)
         # the sorted keys give the cell ranges directly (no counts, no prefix sum)
-        launch_gather(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device)
+        launch(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device, gather=True)
 
     def release_sort_buffers(self) -> None:
         """Free the sort and reorder buffers of a grid that is built once (static particles);
@@ -307,7 +307,7 @@ class CellGrid:
         ``into`` (one array per array), into those, the sources left as they were."""
         if into is not None:
             for a, out in zip(arrays, into, strict=True):
-                launch_gather(_gather_of(a.dtype), self.n, [self.order, a, out], self.device)
+                launch(_gather_of(a.dtype), self.n, [self.order, a, out], self.device, gather=True)
             return
         for a in arrays:
             key = (a.dtype, a.shape[0])
@@ -315,5 +315,5 @@ class CellGrid:
             if tmp is None:
                 tmp = wp.empty_like(a)
                 self._scratch[key] = tmp
-            launch_gather(_gather_of(a.dtype), self.n, [self.order, a, tmp], self.device)
+            launch(_gather_of(a.dtype), self.n, [self.order, a, tmp], self.device, gather=True)
             wp.copy(a, tmp, count=self.n)

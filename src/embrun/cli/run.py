@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from embrun import backend
+from embrun import launch
 from embrun.cli.common import UsageError, app, console, err_console, handles_bad_input
 from embrun.scene import json_schema, load_scene
 from embrun.simulation import BlowUpError, RunSummary, Simulation
@@ -70,11 +70,11 @@ def execute_run(
     if threads is not None:
         if threads < 1:
             raise UsageError(f"--threads {threads}: give 1 or more CPU threads")
-        backend.set_cpu_threads(threads)
+        launch.set_cpu_threads(threads)
     # a malformed EMBRUN_THREADS, EMBRUN_SPIN_US or CPU switch is refused here, before anything is written
-    backend.cpu_threads()
-    backend.cpu_spin_us()
-    backend.check_cpu_switches()
+    launch.cpu_threads()
+    launch.cpu_spin_us()
+    launch.check_cpu_switches()
     scene = load_scene(scene_path, overrides) if scene_path is not None else None
     sim = Simulation(scene, output, device=device, end_time=end_time, resume=resume, force=force)
     try:

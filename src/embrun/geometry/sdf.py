@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import init, launch_gather
+from embrun.backend import init
 from embrun.geometry.mesh import GeometryError, load_shape_mesh, warp_mesh
+from embrun.launch import launch
 from embrun.scene import BoxShape, Domain, MeshShape, Scene, SphereShape
 
 # shape kinds understood by shape_sdf
@@ -126,7 +127,7 @@ def signed_distance(shape, points: np.ndarray, device: str = "cpu") -> np.ndarra
     kind, a, b, r, mid, keep = _params(shape, device)
     p_wp = wp.array(pts, dtype=wp.vec3, device=device)
     out = wp.empty(len(pts), dtype=float, device=device)
-    launch_gather(_sdf_points, len(pts), [kind, a, b, r, wp.uint64(mid), p_wp, out], device)
+    launch(_sdf_points, len(pts), [kind, a, b, r, wp.uint64(mid), p_wp, out], device, gather=True)
     del keep
     return out.numpy()
 
@@ -135,7 +136,7 @@ def _grid_min_into(out: wp.array, shape, origin, cell_size: float, dims, device:
     kind, a, b, r, mid, keep = _params(shape, device)
     nx, ny, nz = (int(d) for d in dims)
     inputs = [kind, a, b, r, wp.uint64(mid), wp.vec3(*map(float, origin)), float(cell_size), nx, ny, nz, out]
-    launch_gather(_sdf_grid_min, nx * ny * nz, inputs, device)
+    launch(_sdf_grid_min, nx * ny * nz, inputs, device, gather=True)
     del keep
 
 

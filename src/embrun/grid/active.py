@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
 from embrun.grid.mac import (
     FLUID,
     Grid,
@@ -35,6 +34,7 @@ from embrun.grid.mac import (
     unflat,
     unit,
 )
+from embrun.launch import launch
 from embrun.neighbors import GridInfo
 
 
@@ -200,7 +200,7 @@ class ActiveList:
             self.count = 0
             return 0
         wp.utils.array_scan(mask[:n], self.scan[:n], inclusive=False)
-        launch_gather(_scatter, n, [mask, self.scan, self.indices], self.device)
+        launch(_scatter, n, [mask, self.scan, self.indices], self.device, gather=True)
         launch(_count, 1, [mask, self.scan, n, self._total], self.device)
         self.count = int(self._total.numpy()[0])
         return self.count
@@ -212,7 +212,7 @@ def dilate(mask: wp.array, tmp: wp.array, dims, radius: int, device: str) -> Non
     src, dst = mask, tmp
     for axis in range(3):
         rows = dims[(axis + 1) % 3] * dims[(axis + 2) % 3]
-        launch_gather(_dilate_rows, rows, [src, d, axis, int(radius), dst], device)
+        launch(_dilate_rows, rows, [src, d, axis, int(radius), dst], device, gather=True)
         src, dst = dst, src
     # three passes: the result is in tmp
     wp.copy(mask, src)
@@ -246,12 +246,12 @@ class Band:
         g, b, dev = self.grid, self.BLOCK, self.grid.device
         bd = wp.vec3i(*self.bdims)
         nb = len(self.mask)
-        launch_gather(_occupied_blocks, nb, [cells.info, g.info, b, bd, self.mask], dev)
+        launch(_occupied_blocks, nb, [cells.info, g.info, b, bd, self.mask], dev, gather=True)
         dilate(self.mask, self.tmp, self.bdims, -(-self.radius // b), dev)
-        launch_gather(_block_counts, nb, [self.mask, g.info, b, bd, self.counts], dev)
+        launch(_block_counts, nb, [self.mask, g.info, b, bd, self.counts], dev, gather=True)
         wp.utils.array_scan(self.counts, self.offsets, inclusive=False)
         launch(_count, 1, [self.counts, self.offsets, nb, self._total], dev)
-        launch_gather(_block_nodes, nb, [self.mask, self.offsets, g.info, b, bd, self.nodes.indices], dev)
+        launch(_block_nodes, nb, [self.mask, self.offsets, g.info, b, bd, self.nodes.indices], dev, gather=True)
         self.nodes.count = int(self._total.numpy()[0])
         return self.nodes
 
@@ -269,7 +269,7 @@ class FluidNodes:
         """The fluid nodes, all in ``band`` (they are within two cells of a particle)."""
         g = self.grid
         self.mask.zero_()
-        launch_gather(_fluid_nodes, band.count, [band.indices, g.flags, g.info, self.mask], g.device)
+        launch(_fluid_nodes, band.count, [band.indices, g.flags, g.info, self.mask], g.device, gather=True)
         self.nodes.build(self.mask, g.num_nodes)
         return self.nodes
 
@@ -285,6 +285,6 @@ class SolidNodes:
 
     def build(self) -> ActiveList:
         g = self.grid
-        launch_gather(_solid_nodes, g.num_nodes, [g.flags, g.info, self.mask], g.device)
+        launch(_solid_nodes, g.num_nodes, [g.flags, g.info, self.mask], g.device, gather=True)
         self.nodes.build(self.mask, g.num_nodes)
         return self.nodes

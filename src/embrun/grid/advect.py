@@ -9,7 +9,7 @@ of one particle with the next. What is written for it: the midpoint of the usual
 sub-step does not wait for the sub-step count, the blends are one subtraction and one
 multiply-add each (:func:`embrun.grid.mac.trilinear`), the stencil corner is a truncation
 (:func:`embrun.grid.mac.stencil_corner`), and the module contracts multiply-adds
-(:data:`embrun.cpu_flags.CONTRACT`). Measured at 64^3 (230k particles, one core): 24.1 ->
+(:data:`embrun.launch.flags.CONTRACT`). Measured at 64^3 (230k particles, one core): 24.1 ->
 12.1 ms, of which the sub-step path 17.3 -> 12.6, the blends 20.4 -> 18.5, the truncation
 18.9 -> 17.5 and the contraction 24.1 -> 22.0. Without obstacles the push-out is skipped
 (every cell is far from a solid there)."""
@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.cpu_flags import CONTRACT
 from embrun.grid.mac import Grid, flat, sample_cell, sample_velocity
 from embrun.grid.transfer import grid_to_particle
+from embrun.launch.flags import CONTRACT
 
 wp.set_module_options({"cpu_compiler_flags": CONTRACT})
 

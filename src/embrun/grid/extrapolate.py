@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid.mac import (
     FLUID,
     SOLID,
@@ -34,6 +33,7 @@ from embrun.grid.mac import (
     node_dims,
     unit,
 )
+from embrun.launch import launch
 from embrun.neighbors import nonneg
 
 
@@ -182,7 +182,7 @@ class Extrapolator:
         if from_flags:
             self.clear_valid()
             vn = valid_nodes or nodes
-            launch_gather(_init_valid, vn.count, [vn.indices, g.flags, g.info, *self.valid, self.node_valid], dev)
+            launch(_init_valid, vn.count, [vn.indices, g.flags, g.info, *self.valid, self.node_valid], dev, gather=True)
         for layer in range(1, layers + 1):
             inputs = [nodes.indices, g.info, layer, *g.vel, *self.valid, self.node_valid]
-            launch_gather(_layer, nodes.count, inputs, dev)
+            launch(_layer, nodes.count, inputs, dev, gather=True)

@@ -37,7 +37,6 @@ import os
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
@@ -49,6 +48,7 @@ from embrun.grid.pressure import PressureSolver
 from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
 from embrun.grid.solids import Solids
+from embrun.launch import launch
 from embrun.neighbors import CellGrid
 from embrun.scene import FLIPSolver as FLIPConfig
 from embrun.scene import Scene, SceneError
@@ -167,7 +167,7 @@ class FLIPLiquid(Solver):
         self.cells = CellGrid(origin, origin + (np.asarray(dims) - 0.5) * h, h, capacity, device)
         assert self.cells.dims == dims
         # create the generic reorder kernel's overloads in one (unsplit) launch: concurrent
-        # first launches of a generic kernel from launch_gather's threads race in Warp
+        # first launches of a generic kernel from split launches' threads race in Warp
         self.cells.build(self.particles.x, 1)
         self.cells.reorder(self.particles.x, self.particles.v, self.particles.c, self.particles.id)
         self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)
@@ -348,7 +348,7 @@ class FLIPLiquid(Solver):
             self.solids.update(self.time + dt)  # particles end the step out of the solids at t + dt
             inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, self.mode, self.flip_ratio, *shift, max_shift,
                       int(self.solids.any), g.solid_phi, g.info, float(dt), ADVECT_CELLS, self.margin, self.lo, self.hi]
-            launch_gather(advect_mod.transfer_and_advect, p.n, inputs, self.device)
+            launch(advect_mod.transfer_and_advect, p.n, inputs, self.device, gather=True)
         self.steps += 1
         self.time += float(dt)
         self.step_stats = {

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid.mac import AIR, FLUID, SOLID, MACGrid
+from embrun.launch import launch
 
 #: Zhu-Bridson kernel radius and surface offset, in particle spacings
 KERNEL_RADIUS = 2.0
@@ -66,7 +66,7 @@ def mark_cells(
 
 def mark(grid: MACGrid) -> None:
     """Cell flags from the liquid and solid level sets (every cell)."""
-    launch_gather(mark_cells, grid.num_cells, [grid.phi, grid.solid_phi, grid.flags], grid.device)
+    launch(mark_cells, grid.num_cells, [grid.phi, grid.solid_phi, grid.flags], grid.device, gather=True)
 
 
 def _refine(a: np.ndarray, axis: int) -> np.ndarray:

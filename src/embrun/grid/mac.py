@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.launch import launch
 from embrun.neighbors import nonneg
 
 AIR = wp.constant(0)
@@ -496,14 +496,14 @@ class MACGrid:
         accel = wp.vec3(*(float(gravity[a] * dt) for a in range(3)))
         friction = 2.0 * float(wall_viscosity) * float(dt) / (self.h * self.h)
         inputs = [nodes.indices, *self.vel, self.flags, self.solid_vel, self.info, accel, friction]
-        launch_gather(apply_forces, nodes.count, inputs, self.device)
+        launch(apply_forces, nodes.count, inputs, self.device, gather=True)
 
     def enforce_solid(self, nodes=None) -> None:
         """Free slip on solids: the solid's normal velocity on the solid faces of ``nodes``."""
         self.apply_forces((0.0, 0.0, 0.0), 0.0, 0.0, nodes)
 
     def divergence(self, out: wp.array) -> None:
-        launch_gather(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device)
+        launch(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device, gather=True)
 
     def save_old(self) -> None:
         for a in range(3):

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
 from embrun.grid.active import ActiveList
 from embrun.grid.mac import (
     AIR,
@@ -48,6 +47,7 @@ from embrun.grid.mac import (
     unit,
 )
 from embrun.grid.reduce import Reducer
+from embrun.launch import launch
 from embrun.neighbors import nonneg
 
 #: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN): the
@@ -557,10 +557,10 @@ class _Level:
         ids, count, dev = self.active.indices, self.active.count, self.active.device
         num_red = 0
         if count > 0:
-            launch_gather(_red_mask, count, [ids, self.vdims, self.mask], dev)
+            launch(_red_mask, count, [ids, self.vdims, self.mask], dev, gather=True)
             wp.utils.array_scan(self.mask[:count], self.tmp_ids[:count], inclusive=True)
             num_red = int(self.tmp_ids[count - 1 : count].numpy()[0])
-            launch_gather(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev)
+            launch(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev, gather=True)
         self.colours = (self.coloured[:num_red], self.coloured[num_red:count])
 
     def clear_unknowns(self, extra: wp.array) -> None:
@@ -571,7 +571,7 @@ class _Level:
         next warm start), on the others the scratch vector."""
         count = self.active.count
         if count > 0:
-            launch_gather(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device)
+            launch(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device, gather=True)
 
 
 class PressureSolver:
@@ -614,13 +614,15 @@ class PressureSolver:
         g = self.grid
         lv0 = self.levels[0]
         wp.copy(lv0.flags, g.flags)
-        launch_gather(
-            _build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr, lv0.mask], self.device
+        launch(
+            _build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr, lv0.mask], self.device, gather=True
         )
         for fine, coarse in zip(self.levels[:-1], self.levels[1:], strict=True):
-            launch_gather(_coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device)
+            launch(
+                _coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device, gather=True
+            )
             inputs = [coarse.flags, g.phi, coarse.info, 0, coarse.diag, coarse.nbr, coarse.mask]
-            launch_gather(_build_operator, coarse.n, inputs, self.device)
+            launch(_build_operator, coarse.n, inputs, self.device, gather=True)
         for k, lv in enumerate(self.levels):
             # the pressure too: it stays zero off the unknowns for the next warm start
             lv.clear_unknowns(self.pressure if k == 0 else lv.tmp)
@@ -630,7 +632,7 @@ class PressureSolver:
 
     def _launch(self, kernel, lv: _Level, inputs: list) -> None:
         """Launch a kernel over the unknowns of one level."""
-        launch_gather(kernel, lv.active.count, [lv.active.indices, *inputs], self.device)
+        launch(kernel, lv.active.count, [lv.active.indices, *inputs], self.device, gather=True)
 
     def apply(self, x: wp.array, out: wp.array) -> None:
         lv = self.levels[0]
@@ -641,9 +643,9 @@ class PressureSolver:
         ids = lv.colours[0 if red else 1]
         count = len(ids)
         if from_zero:
-            launch_gather(_diagonal_solve, count, [ids, b, lv.diag, lv.x], self.device)
+            launch(_diagonal_solve, count, [ids, b, lv.diag, lv.x], self.device, gather=True)
         else:
-            launch_gather(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device)
+            launch(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device, gather=True)
 
     def _smooth(self, lv: _Level, b: wp.array, sweeps: int, pre: bool) -> None:
         """Red-black Gauss-Seidel: red then black before the coarse correction (from x = 0),
@@ -669,14 +671,14 @@ class PressureSolver:
         # the pre-smoothing ends with a black half-sweep, which solves the black cells'
         # equations: their residual is zero, and only the red cells' is computed (lv.r stays
         # zero on the black ones from clear_unknowns on)
-        launch_gather(_residual, len(red), [red, lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r], dev)
+        launch(_residual, len(red), [red, lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r], dev, gather=True)
         self._launch(_restrict, coarse, [lv.r, lv.vdims, coarse.vdims, coarse.b])
         self._vcycle(k + 1, coarse.b)
         # the post-smoothing begins with a black half-sweep, which overwrites the black cells
         # (a Gauss-Seidel update does not read the cell's own value): the coarse correction
         # goes into the red cells only (measured at 64^3: the residual and prolongation
         # passes 4.1 -> 2.1 ms a step)
-        launch_gather(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev)
+        launch(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev, gather=True)
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=False)
 
     def _precondition(self, r: wp.array) -> wp.array:
@@ -772,7 +774,7 @@ class PressureSolver:
         nodes = nodes or g.all_nodes
         out = out or g.vel
         inputs = [nodes.indices, *out, potential, g.flags, g.phi, g.info, float(scale)]
-        launch_gather(_project, nodes.count, inputs, self.device)
+        launch(_project, nodes.count, inputs, self.device, gather=True)
 
     def project(self, nodes=None, warm_scale: float | None = None, build: bool = True) -> tuple[int, float]:
         """Make the grid velocity divergence-free on the fluid cells (velocities set, BCs

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch import launch
+from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import nonneg
 
 # the block sums may add in the order the compiler likes (vectorised; still the same bits on
@@ -95,14 +95,14 @@ class Reducer:
         """sum a[i] b[i] over i < n, or over i = ids[k], k < n."""
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
         if ids is None:
-            launch_gather(_dot_partial, nblk, [a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
+            launch(_dot_partial, nblk, [a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT, gather=True)
         else:
-            launch_gather(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
+            launch(_dot_partial_ids, nblk, [ids, a, b, n, self.partial], self.device, min_chunk=_MIN_SPLIT, gather=True)
         launch(_finish_sum, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def max_norm(self, v: wp.array, n: int, slot: int) -> None:
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
-        launch_gather(_max_norm_partial, nblk, [v, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
+        launch(_max_norm_partial, nblk, [v, n, self.partial], self.device, min_chunk=_MIN_SPLIT, gather=True)
         launch(_finish_max, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def max_blocks(self, partial_kernel, inputs: list, n: int, slot: int) -> None:
@@ -111,7 +111,7 @@ class Reducer:
         nblk = max(1, (n + _CHUNK - 1) // _CHUNK)
         if nblk > len(self.partial):
             raise ValueError(f"{n} entries exceed the reducer's capacity of {len(self.partial) * _CHUNK}")
-        launch_gather(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device, min_chunk=_MIN_SPLIT)
+        launch(partial_kernel, nblk, [*inputs, _CHUNK, n, self.partial], self.device, min_chunk=_MIN_SPLIT, gather=True)
         launch(_finish_max, 1, [self.partial, nblk, self.scalars, slot], self.device)
 
     def read(self, slot: int) -> float:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
 from embrun.grid.mac import (
     FLUID,
     Grid,
@@ -31,6 +30,7 @@ from embrun.grid.mac import (
 )
 from embrun.grid.reduce import Reducer
 from embrun.grid.transfer import affine_from_grid
+from embrun.launch import launch
 from embrun.neighbors import GridInfo
 
 
@@ -216,11 +216,11 @@ class Reseeder:
         into = p
         if remove:
             inputs = [self.keep, self.keep_scan, p.x, p.v, p.c, p.id, b.x, b.v, b.c, b.id, int(apic)]
-            launch_gather(_compact, n, inputs, dev)
+            launch(_compact, n, inputs, dev, gather=True)
             into = b
         inputs = [band.indices, self.n_add, self.add_scan, n_keep, self.capacity, p.next_id, seed, grid.info,
                   grid.phi, grid.solid_phi, margin, *grid.vel, int(apic), into.x, into.v, into.c, into.id]
-        launch_gather(_seed, band.count, inputs, dev)
+        launch(_seed, band.count, inputs, dev, gather=True)
         if remove:
             particles.swap(n_keep + n_new)
         else:

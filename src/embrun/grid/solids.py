@@ -24,8 +24,8 @@ import math
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid.mac import Grid, MACGrid, cell_center, flat, make_grid, sample_cell, unflat
+from embrun.launch import launch
 
 #: cells of the local grid around a moving obstacle's bounds (push-out looks up to about a
 #: cell into the solid level set)
@@ -156,7 +156,7 @@ class Solids:
         if not self.moving or t == self.time:
             return
         g, dev = self.grid, self.grid.device
-        launch_gather(_reset, g.num_cells, [self.static_phi, g.solid_phi, g.solid_vel], dev)
+        launch(_reset, g.num_cells, [self.static_phi, g.solid_phi, g.solid_vel], dev, gather=True)
         origin, dims = np.asarray(g.origin), np.asarray(g.dims)
         for m in self.moving:
             rot, centre = m.motion.pose(t)
@@ -171,5 +171,5 @@ class Solids:
             inputs = [wp.vec3i(*lo), wp.vec3i(*extent), g.info, m.local, m.local_grid,
                       wp.mat33(*rot.astype(np.float32).ravel()), wp.vec3(*centre), wp.vec3(*m.motion.pivot),
                       wp.vec3(*vel), wp.vec3(*omega), g.solid_phi, g.solid_vel]
-            launch_gather(_add_moving, int(np.prod(extent)), inputs, dev)
+            launch(_add_moving, int(np.prod(extent)), inputs, dev, gather=True)
         self.time = t

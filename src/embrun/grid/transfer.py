@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.grid.active import dilate
 from embrun.grid.levelset import OCCUPIED_DEPTH, zhu_bridson_phi, zhu_bridson_weight
 from embrun.grid.mac import (
@@ -55,6 +54,7 @@ from embrun.grid.mac import (
     sample_velocity,
     unflat,
 )
+from embrun.launch import launch
 from embrun.neighbors import GridInfo, cell_coord, cell_index
 
 MODE_BLEND = 0
@@ -295,7 +295,7 @@ class ParticleToGrid:
         width = 2 if radius <= g.h else 3
         if self.skip_interior:
             bd = wp.vec3i(*self.bdims)
-            launch_gather(_open_blocks, len(self.near_open), [cells.info, bd, self.near_open], dev)
+            launch(_open_blocks, len(self.near_open), [cells.info, bd, self.near_open], dev, gather=True)
             dilate(self.near_open, self._open_tmp, self.bdims, 1, dev)
         else:
             self.near_open.fill_(1)
@@ -304,10 +304,10 @@ class ParticleToGrid:
             nb = tuple((self.bdims[k] - col[k] + 1) // 2 for k in range(3))
             inputs = [wp.vec3i(*col), wp.vec3i(*nb), x, v, c, cells.info, g.info, int(apic), float(radius), width,
                       wp.vec3i(*self.bdims), self.near_open, *self.face_sums, self.kernel_sums]
-            launch_gather(p2g_scatter, nb[0] * nb[1] * nb[2], inputs, dev)
+            launch(p2g_scatter, nb[0] * nb[1] * nb[2], inputs, dev, gather=True)
         inputs = [band.indices, cells.info, g.info, float(offset), *self.face_sums, self.kernel_sums, *g.vel, *valid,
                   node_valid, g.phi]
-        launch_gather(p2g_finish, band.count, inputs, dev)
+        launch(p2g_finish, band.count, inputs, dev, gather=True)
 
 
 @wp.func

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, support_row_range
 from embrun.sph import native_lists
 from embrun.sph.kernels import kernel_w_dwr
@@ -131,11 +131,12 @@ class Boundary:
             return
         if self.native and native_lists.applies(self.device, self.kind):
             inputs = [x, self.grid.info, self.xf, self.psi, self.near, self.H, rho, gb, count]
-            launch_gather(cubic_boundary_sums, n, inputs, self.device)  # see embrun.sph.native_lists
+            launch(cubic_boundary_sums, n, inputs, self.device, gather=True)  # see embrun.sph.native_lists
             return
-        launch_gather(
+        launch(
             _boundary_sums,
             n,
             [x, self.grid.info, self.x, self.psi, self.near, self.H, self.kind, rho, gb, count],
             self.device,
+            gather=True,
         )

@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch import launch
+from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import GridInfo
 from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
@@ -239,11 +239,12 @@ class DFSPH(SPHSolverBase):
 
     def _apply(self, dkappa: wp.array, dt: float) -> None:
         nb = self.nbrs
-        launch_gather(
+        launch(
             _apply_stiffness,
             self.n,
             [self.v, self.gb, *nb.args, dkappa, float(dt)],
             self.device,
+            gather=True,
         )
 
     def _solve(self, kappa: wp.array, dt: float, with_density: int, tol: float, min_nb: int,
@@ -259,10 +260,10 @@ class DFSPH(SPHSolverBase):
         state = [self.vf, self.rho, self.gb, *nb.args, nb.total, float(dt), self.rho0, with_density, min_nb]
         if warm > 0.0:
             if divergence is not None and with_density == 0:
-                launch_gather(_warm_start_divergence, self.n,
-                              [self.v, self.gb, divergence, nb.total, min_nb, warm, kappa], self.device)
+                launch(_warm_start_divergence, self.n,
+                              [self.v, self.gb, divergence, nb.total, min_nb, warm, kappa], self.device, gather=True)
             else:
-                launch_gather(_warm_start, self.n, [*state, warm, kappa], self.device)
+                launch(_warm_start, self.n, [*state, warm, kappa], self.device, gather=True)
             self._apply(kappa, dt)
         else:
             kappa.zero_()
@@ -271,7 +272,9 @@ class DFSPH(SPHSolverBase):
         non_pressure_inputs = [self.xf, *self.viscosity_args(), self.accel]
         while True:
             last_chance = with_non_pressure and iterations >= min(min_iterations, cfg.max_iterations)
-            launch_gather(_stiffness_update, self.n, [*inputs, int(last_chance), *non_pressure_inputs], self.device)
+            launch(
+                _stiffness_update, self.n, [*inputs, int(last_chance), *non_pressure_inputs], self.device, gather=True
+            )
             self.last_error = self.mean(self.scratch)
             converged = self.last_error <= tol and iterations >= min_iterations
             if converged or iterations >= cfg.max_iterations:
@@ -279,7 +282,7 @@ class DFSPH(SPHSolverBase):
             self._apply(self.dkappa, dt)
             iterations += 1
         # the last update of kappa was not applied to the velocities: undo it
-        launch_gather(_undo_increment, self.n, [kappa, self.dkappa], self.device)
+        launch(_undo_increment, self.n, [kappa, self.dkappa], self.device, gather=True)
         return iterations
 
     def step(self, dt: float) -> None:
@@ -289,11 +292,12 @@ class DFSPH(SPHSolverBase):
             self.find_neighbours(with_divergence=cfg.divergence_solve)
         with self.timer.phase("density & alpha"):
             self.add_boundary()
-            launch_gather(
+            launch(
                 _alpha_factor,
                 self.n,
                 [self.nbrs.grad_sum, self.gb, self.nbrs.grad_sq, self.factor],
                 self.device,
+                gather=True,
             )
         if cfg.divergence_solve:
             with self.timer.phase("divergence solve"):

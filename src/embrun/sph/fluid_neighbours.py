@@ -6,7 +6,7 @@ the index j and ``m_j grad W_ij`` (precomputed once per step so that solver
 iterations only stream the list; measured 2.5x faster per solver iteration than
 recomputing it), the gradient stored as three component planes ``gx, gy, gz`` (not
 vec3s) so that the loops over a list are plain float sums the compiler vectorises
-(see embrun.cpu_flags; with vec3s it cannot). Lists have a fixed stride ``capacity``, a little above the neighbour
+(see embrun.launch.flags; with vec3s it cannot). Lists have a fixed stride ``capacity``, a little above the neighbour
 count of the rest lattice; when a particle has more, the lists grow and are rebuilt, so
 no neighbour is ever dropped.
 
@@ -30,8 +30,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch import launch
+from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph import native_lists
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
@@ -241,22 +241,24 @@ class FluidNeighbours:
         xf = x.view(float).flatten() if native else None  # the native loops read x as flat floats
         while True:
             if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
-                launch_gather(
+                launch(
                     build_cubic_lists,
                     n,
                     [x, xf, xf if vf is None else vf, mass, grid.info, H, self.capacity,
                      self.count, self.index, self.gx, self.gy, self.gz, rho, self.grad_sum, self.grad_sq,
                      self.total, self.divergence, int(self.simd)],
                     self.device,
+                    gather=True,
                 )
             else:
-                launch_gather(
+                launch(
                     _build_lists,
                     n,
                     [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.gx, self.gy,
                      self.gz, rho, self.grad_sum, self.grad_sq, self.total,
                      self.divergence if vf is None else vf, int(vf is not None), self.divergence],
                     self.device,
+                    gather=True,
                 )
             # the build needs a slot for the particle itself as well
             most = int(self.total.numpy()[:n].max()) + 1 if n else 0

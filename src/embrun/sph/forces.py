@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, nonneg, support_row_range
 from embrun.sph.fluid_neighbours import vec3_at
 from embrun.sph.kernels import kernel_grad

@@ -34,7 +34,7 @@ import sys
 
 import warp as wp
 
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
 from embrun.sph.kernels import KERNEL_IDS
 

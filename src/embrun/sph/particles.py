@@ -15,8 +15,8 @@ import math
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.geometry.sampling import sample_fluids, sample_solid_shells
+from embrun.launch import launch
 from embrun.neighbors import CellGrid
 from embrun.scene import Scene
 from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
@@ -121,18 +121,19 @@ class SPHSolverBase(Solver):
 
     def compute_non_pressure(self) -> None:
         """accel = gravity + viscosity."""
-        launch_gather(
+        launch(
             non_pressure_accel,
             self.n,
             [self.xf, self.vf, self.rho, *self.nbrs.args, self.rho0, *self.viscosity_args(), self.accel],
             self.device,
+            gather=True,
         )
 
     def kick(self, dt: float) -> None:
-        launch_gather(kick, self.n, [self.v, self.accel, float(dt)], self.device)
+        launch(kick, self.n, [self.v, self.accel, float(dt)], self.device, gather=True)
 
     def drift(self, dt: float) -> None:
-        launch_gather(drift, self.n, [self.x, self.v, float(dt), self.lo, self.hi], self.device)
+        launch(drift, self.n, [self.x, self.v, float(dt), self.lo, self.hi], self.device, gather=True)
 
     def mean(self, values: wp.array) -> float:
         """Average of the first n entries (one host sync). On the CPU a NumPy sum over the
@@ -145,7 +146,7 @@ class SPHSolverBase(Solver):
 
     def density_excess_stats(self) -> tuple[float, float]:
         """(average, max) of max(rho/rho0 - 1, 0) over the fluid."""
-        launch_gather(_relative_density_excess, self.n, [self.rho, self.rho0, self.scratch], self.device)
+        launch(_relative_density_excess, self.n, [self.rho, self.rho0, self.scratch], self.device, gather=True)
         avg = self.mean(self.scratch)
         return avg, float(np.max(self.scratch.numpy()[: self.n]))
 

@@ -14,8 +14,8 @@ import math
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
-from embrun.cpu_flags import REASSOCIATE
+from embrun.launch import launch
+from embrun.launch.flags import REASSOCIATE
 from embrun.solver import register
 from embrun.sph.fluid_neighbours import list_sum_pressure
 from embrun.sph.particles import SPHSolverBase
@@ -82,21 +82,23 @@ class WCSPH(SPHSolverBase):
             self.find_neighbours()
         with self.timer.phase("density"):
             self.add_boundary()
-            launch_gather(
+            launch(
                 _tait_pressure,
                 self.n,
                 [self.rho, self.rho0, self.stiffness, self.gamma, self.p_over_rho2],
                 self.device,
+                gather=True,
             )
         with self.timer.phase("non-pressure forces"):
             self.compute_non_pressure()
         with self.timer.phase("pressure forces"):
             nb = self.nbrs
-            launch_gather(
+            launch(
                 _pressure_accel,
                 self.n,
                 [self.gb, *nb.args, self.p_over_rho2, self.accel],
                 self.device,
+                gather=True,
             )
         with self.timer.phase("integration"):
             self.kick(dt)

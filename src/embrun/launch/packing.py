@@ -1,12 +1,11 @@
 """Direct CPU launches: a kernel's arguments packed straight into its C argument struct.
 
-``wp.launch`` spends about 25 us packing the arguments of a 17-parameter kernel on the
-CPU (checks and conversions per argument), and 0.3 us running a trivial one. A 64^3 FLIP
-step makes about 240 launches (most of them small: multigrid levels, reductions), so
-that packing was some 6 ms of a 73 ms step. Here the parameter kinds of a kernel are
-read once from its signature, and a launch checks each argument with one or two
-identity tests and builds the struct in one constructor call (the layout Warp's own
-``invoke`` builds: the same field types in the same order).
+``wp.launch`` checks and converts every argument of every launch, and a solver step
+makes hundreds of mostly small launches, so on the CPU that packing is a sizeable part
+of a step. Here the parameter kinds of a kernel are read once from its signature, and a
+launch checks each argument with one or two identity tests and builds the struct in one
+constructor call (the layout Warp's own ``invoke`` builds: the same field types in the
+same order).
 
 Only what is plainly valid is packed: regular ``wp.array`` arguments of the parameter's
 dtype and dimension count, Python (or NumPy) numbers for scalar parameters, instances of
@@ -14,9 +13,10 @@ the parameter's own vector, matrix or struct type, a non-generic kernel with a 1
 launch. Anything else (an array of the wrong dtype, a tuple for a vector, a tape or a
 graph capture recording launches, Warp's launch diagnostics switched on) makes
 :func:`pack` return None, and the caller launches through ``wp.launch``, which converts
-it or raises its own error. Results are bitwise those of ``wp.launch``: the same
-compiled kernel runs on the same bytes. :func:`from_recorded` packs what Warp recorded
-instead, so that the native workers (:mod:`embrun.cpu_pool`) run every launch from a
+it or raises its own error; so does a Warp whose internals
+:mod:`embrun.launch.warp_internals` found changed. Results are bitwise those of
+``wp.launch``: the same compiled kernel runs on the same bytes. :func:`from_recorded`
+packs what Warp recorded instead, so that the native workers run every launch from a
 :class:`Packed`. ``EMBRUN_DIRECT_LAUNCH=0`` switches this off.
 """
 
@@ -24,13 +24,11 @@ from __future__ import annotations
 
 import ctypes
 import numbers
-import os
 from typing import Any
 
 import warp as wp
-import warp._src.codegen as _codegen
-import warp._src.context as _context
-import warp._src.types as _types
+
+from embrun.launch import settings, warp_internals
 
 _ARRAY, _SCALAR, _VALUE, _STRUCT = range(4)
 #: threads of one launch must be counted in a signed 32-bit integer (Warp's tid)
@@ -42,17 +40,17 @@ class _Signature:
 
     __slots__ = ("kinds", "expected", "struct", "start_offset")
 
-    def __init__(self, kernel: Any) -> None:
+    def __init__(self, wi: warp_internals.Internals, kernel: Any) -> None:
         kinds, expected, fields = [], [], []
         for arg in kernel.adj.args:
             t = arg.type
-            if _types.is_array(t):
-                if _types.concrete_array_type(t) is not wp.array:
+            if wi.is_array(t):
+                if wi.concrete_array_type(t) is not wp.array:
                     raise TypeError("only regular arrays")
                 kinds.append(_ARRAY)
                 expected.append((t.dtype, t.ndim))
-                ctype = _types.array_t
-            elif isinstance(t, _codegen.Struct):
+                ctype = wi.array_t
+            elif isinstance(t, wi.Struct):
                 kinds.append(_STRUCT)
                 expected.append(t)
                 ctype = t.ctype
@@ -60,9 +58,9 @@ class _Signature:
                 kinds.append(_VALUE)
                 expected.append(t)
                 ctype = t
-            elif t in _types.int_types or t in (_types.float32, _types.float64):
+            elif t in wi.int_types or t in wi.float_types:
                 kinds.append(_SCALAR)
-                expected.append(int if t in _types.int_types else float)
+                expected.append(int if t in wi.int_types else float)
                 ctype = t._type_
             else:
                 raise TypeError(f"parameter type {t} not packed here")
@@ -114,27 +112,24 @@ class Packed:
         self.forward(ctypes.byref(self.bounds), ctypes.byref(self.args))
 
 
-#: EMBRUN_DIRECT_LAUNCH=0 sends every launch through wp.launch
-ENABLED = os.environ.get("EMBRUN_DIRECT_LAUNCH", "1") != "0"
 _signatures: dict[Any, _Signature | None] = {}
 _cpu: Any = None
-_bounds_1d = _types._launch_bounds_classes[1]
 
 
-def _signature(kernel: Any) -> _Signature | None:
+def _signature(wi: warp_internals.Internals, kernel: Any) -> _Signature | None:
     sig = _signatures.get(kernel, False)
     if sig is False:
         try:
-            sig = _Signature(kernel)
+            sig = _Signature(wi, kernel)
         except (TypeError, AttributeError):
             sig = None
         _signatures[kernel] = sig
     return sig
 
 
-def _recording() -> bool:
+def _recording(wi: warp_internals.Internals) -> bool:
     """Whether Warp must see every launch (a tape, a graph capture, launch diagnostics)."""
-    rt = _context.runtime
+    rt = wi.context.runtime
     cfg = wp.config
     return bool(
         rt is None
@@ -148,10 +143,21 @@ def _recording() -> bool:
 def pack(kernel: Any, n: int, inputs: list[Any]) -> Packed | None:
     """The CPU launch of ``kernel`` over ``n`` threads with ``inputs`` (all parameters),
     or None where ``wp.launch`` must do it (see the module notes)."""
-    global _cpu
-    if not ENABLED or kernel.is_generic or not 0 < n <= _MAX_THREADS or _recording():
+    if not settings.DIRECT_LAUNCH:
         return None
-    sig = _signature(kernel)
+    wi = warp_internals.get()
+    if wi is None or _recording(wi):
+        return None
+    return pack_arguments(wi, kernel, n, inputs)
+
+
+def pack_arguments(wi: warp_internals.Internals, kernel: Any, n: int, inputs: list[Any]) -> Packed | None:
+    """:func:`pack` whatever the switches and Warp's recording state (the internals'
+    check runs it on its probe kernel)."""
+    global _cpu
+    if kernel.is_generic or not 0 < n <= _MAX_THREADS:
+        return None
+    sig = _signature(wi, kernel)
     if sig is None:
         return None
     args = sig.pack(inputs)
@@ -166,7 +172,7 @@ def pack(kernel: Any, n: int, inputs: list[Any]) -> Packed | None:
     forward = module_exec.get_kernel_hooks(kernel).forward
     if forward is None:
         return None
-    return Packed(forward, _bounds_1d(n), args, sig.start_offset)
+    return Packed(forward, wi.bounds_1d(n), args, sig.start_offset)
 
 
 _recorded_structs: dict[tuple, tuple[type, int]] = {}
@@ -197,14 +203,17 @@ def _start_offset(struct: type, fields: list) -> int:
     return -1
 
 
-def launch(kernel: Any, n: int, inputs: list[Any]) -> None:
-    """Launch ``kernel`` on the CPU over ``n`` threads: packed here where it can be,
-    else through ``wp.launch``."""
-    packed = pack(kernel, n, inputs)
-    if packed is not None:
-        packed.run()
-    elif n > 0:
-        wp.launch(kernel, dim=n, inputs=inputs, device="cpu")
+def launch_once(kernel: Any, n: int, inputs: list[Any], device: str) -> None:
+    """One launch of ``kernel`` over ``n`` threads (``inputs``: all its parameters): on
+    the CPU packed here where it can be, else through ``wp.launch``."""
+    if device == "cpu":
+        packed = pack(kernel, n, inputs)
+        if packed is not None:
+            packed.run()
+            return
+        if n <= 0:
+            return
+    wp.launch(kernel, dim=n, inputs=inputs, device=device)
 
 
-__all__ = ["Packed", "from_recorded", "launch", "pack"]
+__all__ = ["Packed", "from_recorded", "launch_once", "pack", "pack_arguments"]

@@ -1,4 +1,4 @@
-"""embrun.cpu_launch contracts: the argument struct it packs is byte for byte the one
+"""embrun.launch.packing contracts: the argument struct it packs is byte for byte the one
 wp.launch packs, its launches give bitwise wp.launch's outputs, and whatever it does not
 plainly support goes to wp.launch (which converts it or raises its own error)."""
 
@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from embrun import backend, cpu_launch
+from embrun import backend, launch
 from embrun.grid.mac import Grid
+from embrun.launch import packing, settings
 
 backend.init()
 
@@ -88,7 +89,7 @@ def _warp_struct_bytes(kernel, n: int, inputs: list) -> bytes:
 
 def test_packed_arguments_are_warps_bytes():
     inputs = _inputs()
-    packed = cpu_launch.pack(_every_kind, 37, inputs)
+    packed = packing.pack(_every_kind, 37, inputs)
     assert packed is not None
     assert bytes(packed.args) == _warp_struct_bytes(_every_kind, 37, inputs)
     assert packed.bounds.size == 37 and packed.bounds.shape[0] == 37
@@ -96,11 +97,11 @@ def test_packed_arguments_are_warps_bytes():
 
 
 def test_a_recorded_launch_packs_to_the_same_bytes():
-    """What Warp packed (the path for arguments cpu_launch leaves to wp.launch) becomes the
+    """What Warp packed (the path for arguments packing leaves to wp.launch) becomes the
     same struct, bounds and start offset for the native workers."""
     inputs = _inputs()
-    direct = cpu_launch.pack(_every_kind, 37, inputs)
-    recorded = cpu_launch.from_recorded(wp.launch(_every_kind, dim=37, inputs=inputs, device="cpu", record_cmd=True))
+    direct = packing.pack(_every_kind, 37, inputs)
+    recorded = packing.from_recorded(wp.launch(_every_kind, dim=37, inputs=inputs, device="cpu", record_cmd=True))
     assert recorded is not None
     assert bytes(recorded.args) == bytes(direct.args)
     assert bytes(recorded.bounds) == bytes(direct.bounds)
@@ -110,7 +111,7 @@ def test_a_recorded_launch_packs_to_the_same_bytes():
 def test_numbers_are_converted_as_warp_converts_them():
     inputs = _inputs()
     inputs[10], inputs[11], inputs[12] = np.float32(0.75), 2, True  # float, float64 and int parameters
-    packed = cpu_launch.pack(_every_kind, 37, inputs)
+    packed = packing.pack(_every_kind, 37, inputs)
     assert packed is not None
     assert bytes(packed.args) == _warp_struct_bytes(_every_kind, 37, inputs)
 
@@ -119,7 +120,7 @@ def test_direct_launch_gives_bitwise_the_outputs_of_wp_launch():
     inputs = _inputs()
     ref = wp.zeros(37, dtype=float, device="cpu")
     wp.launch(_every_kind, dim=37, inputs=[*inputs[:-1], ref], device="cpu")
-    backend.launch(_every_kind, 37, inputs, "cpu")
+    launch.launch(_every_kind, 37, inputs, "cpu")
     np.testing.assert_array_equal(inputs[-1].numpy(), ref.numpy())
     assert np.all(ref.numpy() != 0.0)  # the kernel wrote every entry
 
@@ -127,10 +128,10 @@ def test_direct_launch_gives_bitwise_the_outputs_of_wp_launch():
 def test_split_launches_of_packed_arguments_match_one_launch():
     n = 5000
     inputs = _inputs(n)
-    backend.set_cpu_threads(2)
+    launch.set_cpu_threads(2)
     ref = wp.zeros(n, dtype=float, device="cpu")
     wp.launch(_every_kind, dim=n, inputs=[*inputs[:-1], ref], device="cpu")
-    backend.launch_gather(_every_kind, n, inputs[1:], "cpu", split=True)
+    launch.launch(_every_kind, n, inputs[1:], "cpu", gather=True, split=True)
     np.testing.assert_array_equal(inputs[-1].numpy(), ref.numpy())
 
 
@@ -153,21 +154,21 @@ def _replace(index: int, value):
     ids=["dtype", "ndim", "float-for-int", "tuple-for-vector", "struct-type", "numpy-array"],
 )
 def test_what_is_not_plainly_valid_is_left_to_wp_launch(inputs):
-    assert cpu_launch.pack(_every_kind, 37, inputs) is None
+    assert packing.pack(_every_kind, 37, inputs) is None
 
 
 def test_wp_launch_errors_still_reach_the_caller():
     with pytest.raises(RuntimeError, match="dtype"):
-        backend.launch(_every_kind, 37, _replace(1, wp.zeros(37, dtype=wp.float64, device="cpu")), "cpu")
+        launch.launch(_every_kind, 37, _replace(1, wp.zeros(37, dtype=wp.float64, device="cpu")), "cpu")
     with pytest.raises(RuntimeError):
-        backend.launch(_every_kind, 37, _replace(12, 5.0), "cpu")
+        launch.launch(_every_kind, 37, _replace(12, 5.0), "cpu")
 
 
 def test_conversions_wp_launch_makes_still_work():
     inputs = _replace(8, (7, 8, 9))
     ref = wp.zeros(37, dtype=float, device="cpu")
     wp.launch(_every_kind, dim=37, inputs=[*_inputs()[:-1], ref], device="cpu")
-    backend.launch(_every_kind, 37, inputs, "cpu")
+    launch.launch(_every_kind, 37, inputs, "cpu")
     np.testing.assert_array_equal(inputs[-1].numpy(), ref.numpy())
 
 
@@ -180,8 +181,8 @@ def _generic(start: int, x: wp.array(dtype=Any), y: wp.array(dtype=Any)):
 def test_generic_kernels_launch_through_wp_launch():
     x = wp.array(np.arange(5, dtype=np.float32), device="cpu")
     y = wp.zeros(5, dtype=float, device="cpu")
-    assert cpu_launch.pack(_generic, 5, [0, x, y]) is None
-    backend.launch(_generic, 5, [0, x, y], "cpu")
+    assert packing.pack(_generic, 5, [0, x, y]) is None
+    launch.launch(_generic, 5, [0, x, y], "cpu")
     np.testing.assert_array_equal(y.numpy(), 2 * np.arange(5, dtype=np.float32))
 
 
@@ -196,13 +197,13 @@ def test_launches_under_a_tape_are_recorded_by_warp():
     y = wp.zeros(4, dtype=float, device="cpu", requires_grad=True)
     tape = wp.Tape()
     with tape:
-        assert cpu_launch.pack(_square, 4, [0, x, y]) is None
-        backend.launch(_square, 4, [0, x, y], "cpu")
+        assert packing.pack(_square, 4, [0, x, y]) is None
+        launch.launch(_square, 4, [0, x, y], "cpu")
     assert len(tape.launches) == 1  # (embrun builds kernels without adjoints: no backward here)
     np.testing.assert_array_equal(y.numpy(), np.arange(4, dtype=np.float32) ** 2)
 
 
 def test_switched_off_everything_goes_through_wp_launch(monkeypatch):
-    monkeypatch.setattr(cpu_launch, "ENABLED", False)
-    assert cpu_launch.pack(_every_kind, 37, _inputs()) is None
+    monkeypatch.setattr(settings, "DIRECT_LAUNCH", False)
+    assert packing.pack(_every_kind, 37, _inputs()) is None
     test_direct_launch_gives_bitwise_the_outputs_of_wp_launch()
