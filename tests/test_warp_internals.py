@@ -21,10 +21,9 @@ backend.init()
 
 
 @wp.kernel
-def _wave(start: int, x: wp.array(dtype=float), scale: float, y: wp.array(dtype=wp.vec3)):
+def _scaled(start: int, x: wp.array(dtype=float), scale: float, y: wp.array(dtype=wp.vec3)):
     i = wp.tid() + start
-    s = x[i] * scale
-    y[i] = wp.vec3(wp.sin(s), wp.exp(-s * s), float(i) / (1.0 + s * s))
+    y[i] = wp.vec3(x[i] * scale, wp.cos(x[i]), float(i))
 
 
 @wp.kernel
@@ -77,7 +76,7 @@ def test_changed_internals_fall_back_to_wp_launch(unchecked, change):
     n = 20_000
     x = wp.array(np.linspace(-3.0, 3.0, n, dtype=np.float32), device="cpu")
     y_ref = wp.zeros(n, dtype=wp.vec3, device="cpu")
-    wp.launch(_wave, dim=n, inputs=[0, x, 0.37, y_ref], device="cpu")
+    wp.launch(_scaled, dim=n, inputs=[0, x, 0.37, y_ref], device="cpu")
     bins_ref = wp.zeros(12, dtype=wp.int32, device="cpu")
     wp.launch(_histogram, dim=n, inputs=[x, bins_ref], device="cpu")
 
@@ -99,7 +98,7 @@ def test_changed_internals_fall_back_to_wp_launch(unchecked, change):
     with pytest.warns(WarpInternalsWarning) as caught:
         for split in (True, None, None, None, None):
             y = wp.zeros(n, dtype=wp.vec3, device="cpu")
-            launch.launch(_wave, n, [x, 0.37, y], "cpu", gather=True, split=split)
+            launch.launch(_scaled, n, [x, 0.37, y], "cpu", gather=True, split=split)
             assert np.array_equal(y.numpy(), y_ref.numpy())
         bins = wp.zeros(12, dtype=wp.int32, device="cpu")
         launch.launch(_histogram, n, [x, bins], "cpu")

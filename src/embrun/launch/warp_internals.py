@@ -162,7 +162,7 @@ def _check() -> Internals | None:
         f"embrun's CPU launch machinery relies on Warp internals, and {reason}; every launch now goes "
         "through wp.launch (results are the same, CPU launches slower and on one core)",
         WarpInternalsWarning,
-        stacklevel=3,
+        stacklevel=4,
     )
     return None
 
