@@ -157,7 +157,7 @@ def _check() -> Internals | None:
             _probe(wi)
             return wi
         except Exception as e:  # anything missing or changed: wp.launch from now on
-            reason = f"{type(e).__name__}: {e}"
+            reason = str(e) if isinstance(e, _Changed) else f"{type(e).__name__}: {e}"
     warnings.warn(
         f"embrun's CPU launch machinery relies on Warp internals, and {reason}; every launch now goes "
         "through wp.launch (results are the same, CPU launches slower and on one core)",
