@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch, launch_gather
+from embrun.launch import launch
 
 
 @wp.func
@@ -286,7 +286,7 @@ class CellGrid:
         self.n = n
         if n > 0:
             inputs = [positions, self.info, self.keys, int(not self.counting_sort), self.values]
-            launch_gather(_cell_keys, n, inputs, self.device)
+            launch(_cell_keys, n, inputs, self.device, gather=True)
         if self.counting_sort:
             self._starts.zero_()
             launch(_counting_sort, 1, [self.keys, n, self._starts, self.values], self.device)
@@ -294,7 +294,7 @@ class CellGrid:
         if n > 0:
             wp.utils.radix_sort_pairs(self.keys, self.values, n)
         # the sorted keys give the cell ranges directly (no counts, no prefix sum)
-        launch_gather(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device)
+        launch(_cell_starts, n + 1, [self.keys, n, self.num_cells, self._starts], self.device, gather=True)
 
     def release_sort_buffers(self) -> None:
         """Free the sort and reorder buffers of a grid that is built once (static particles);
@@ -315,7 +315,7 @@ def gather(order: wp.array, n: int, arrays: Sequence[wp.array], device: str,
     (kept in ``scratch`` for the next call)."""
     if into is not None:
         for a, out in zip(arrays, into, strict=True):
-            launch_gather(gather_of(a.dtype), n, [order, a, out], device)
+            launch(gather_of(a.dtype), n, [order, a, out], device, gather=True)
         return
     scratch = {} if scratch is None else scratch
     for a in arrays:
@@ -324,5 +324,5 @@ def gather(order: wp.array, n: int, arrays: Sequence[wp.array], device: str,
         if tmp is None:
             tmp = wp.empty_like(a)
             scratch[key] = tmp
-        launch_gather(gather_of(a.dtype), n, [order, a, tmp], device)
+        launch(gather_of(a.dtype), n, [order, a, tmp], device, gather=True)
         wp.copy(a, tmp, count=n)

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.launch import launch
 from embrun.neighbors import CellGrid, gather
 from embrun.solver import SolverError
 
@@ -270,7 +270,7 @@ class ParticleSet:
         fronts, backs = self._movable()
         if backs is not None:
             for a, out in zip(fronts, backs, strict=True):
-                launch_gather(_compact_of(a.dtype), n, [keep, keep_scan, a, out], self.device)
+                launch(_compact_of(a.dtype), n, [keep, keep_scan, a, out], self.device, gather=True)
             self.swap(n_keep)
             return n_keep
         for a in fronts:
@@ -278,7 +278,7 @@ class ParticleSet:
             tmp = self._scratch.get(key)
             if tmp is None:
                 tmp = self._scratch[key] = wp.empty_like(a)
-            launch_gather(_compact_of(a.dtype), n, [keep, keep_scan, a, tmp], self.device)
+            launch(_compact_of(a.dtype), n, [keep, keep_scan, a, tmp], self.device, gather=True)
             wp.copy(a, tmp, count=n_keep)
         self.n = int(n_keep)
         return self.n

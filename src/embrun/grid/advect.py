@@ -9,7 +9,7 @@ of one particle with the next. What is written for it: the midpoint of the usual
 sub-step does not wait for the sub-step count, the blends are one subtraction and one
 multiply-add each (:func:`embrun.grid.mac.trilinear`), the stencil corner is a truncation
 (:func:`embrun.grid.mac.stencil_corner`), and the module contracts multiply-adds
-(:data:`embrun.cpu_flags.CONTRACT`). Without obstacles the push-out is skipped (every cell
+(:data:`embrun.launch.flags.CONTRACT`). Without obstacles the push-out is skipped (every cell
 is far from a solid there).
 
 :func:`transfer_and_advect_particles` is the step: it takes the particles, the grid (its
@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch_gather
-from embrun.cpu_flags import CONTRACT
 from embrun.grid.mac import Grid, MACGrid, flat, sample_cell, sample_velocity
 from embrun.grid.transfer import grid_to_particle
+from embrun.launch import launch
+from embrun.launch.flags import CONTRACT
 
 wp.set_module_options({"cpu_compiler_flags": CONTRACT})
 
@@ -155,4 +155,4 @@ def transfer_and_advect_particles(particles, grid: MACGrid, mode: int, flip_rati
     p, g = particles, grid
     inputs = [p.x, p.v, p.c, *g.vel, *g.vel_old, mode, flip_ratio, *shift, max_shift, int(solids), g.solid_phi,
               g.info, float(dt), cfl_cells, margin, lo, hi]
-    launch_gather(transfer_and_advect, p.n, inputs, g.device)
+    launch(transfer_and_advect, p.n, inputs, g.device, gather=True)

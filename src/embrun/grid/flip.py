@@ -160,7 +160,7 @@ class FLIPLiquid(Solver):
         self.cells = CellGrid(origin, origin + (np.asarray(dims) - 0.5) * h, h, capacity, device)
         assert self.cells.dims == dims
         # create the generic reorder kernel's overloads in one (unsplit) launch: concurrent
-        # first launches of a generic kernel from launch_gather's threads race in Warp
+        # first launches of a generic kernel from the split launch's threads race in Warp
         self.cells.build(self.particles.x, 1)
         self.cells.reorder(self.particles.x, self.particles.v, self.particles.c, self.particles.id)
         self.pressure = PressureSolver(self.grid, cfg.preconditioner, cfg.pressure_tolerance, cfg.max_cg_iterations)

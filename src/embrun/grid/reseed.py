@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
 from embrun.grid.mac import (
     FLUID,
     Grid,
@@ -31,6 +30,7 @@ from embrun.grid.mac import (
 )
 from embrun.grid.reduce import Reducer
 from embrun.grid.transfer import affine_from_grid
+from embrun.launch import launch
 from embrun.neighbors import GridInfo
 
 
@@ -191,7 +191,7 @@ class Reseeder:
             p.compact(self.keep, self.keep_scan, n_keep)
         inputs = [band.indices, self.n_add, self.add_scan, n_keep, self.capacity, p.next_id, seed, grid.info,
                   grid.phi, grid.solid_phi, margin, *grid.vel, int(apic), p.x, p.v, p.c, p.id]
-        launch_gather(_seed, band.count, inputs, dev)
+        launch(_seed, band.count, inputs, dev, gather=True)
         p.n = n_keep + n_new
         p.next_id += n_new
         return n - n_keep, n_new
