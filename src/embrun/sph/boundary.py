@@ -27,7 +27,9 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, support_row_range
+from embrun.param_groups import flatten_groups
 from embrun.sph import native_lists
+from embrun.sph.kernel_params import BoundarySums
 from embrun.sph.kernels import kernel_w_dwr
 from embrun.sph.native_lists import cubic_boundary_sums
 
@@ -36,6 +38,7 @@ BOUNDARY_PRESSURE_WEIGHT = wp.constant(2.0)
 
 
 @wp.kernel
+@flatten_groups
 def _boundary_sums(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -45,9 +48,7 @@ def _boundary_sums(
     near: wp.array(dtype=wp.uint8),
     H: float,
     kind: int,
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
+    out: BoundarySums,
 ):
     i = wp.tid() + start
     xi = x[i]
@@ -72,9 +73,9 @@ def _boundary_sums(
                     g += psi[k] * wd[1] * xik
                 nb += 1
             k += 1
-    rho[i] = rho[i] + d
-    gb[i] = g
-    count[i] = count[i] + nb
+    out.rho[i] = out.rho[i] + d
+    out.gb[i] = g
+    out.count[i] = out.count[i] + nb
 
 
 class Boundary:
@@ -129,13 +130,10 @@ class Boundary:
         if self.n == 0:
             gb.zero_()
             return
+        out = BoundarySums.pack(rho=rho, gb=gb, count=count)
         if self.native and native_lists.applies(self.device, self.kind):
-            inputs = [x, self.grid.info, self.xf, self.psi, self.near, self.H, rho, gb, count]
+            inputs = [x, self.grid.info, self.xf, self.psi, self.near, self.H, *out]
             launch_gather(cubic_boundary_sums, n, inputs, self.device)  # see embrun.sph.native_lists
             return
-        launch_gather(
-            _boundary_sums,
-            n,
-            [x, self.grid.info, self.x, self.psi, self.near, self.H, self.kind, rho, gb, count],
-            self.device,
-        )
+        launch_gather(_boundary_sums, n, [x, self.grid.info, self.x, self.psi, self.near, self.H, self.kind, *out],
+                      self.device)

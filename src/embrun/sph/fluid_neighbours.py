@@ -10,13 +10,16 @@ vec3s) so that the loops over a list are plain float sums the compiler vectorise
 count of the rest lattice; when a particle has more, the lists grow and are rebuilt, so
 no neighbour is ever dropped.
 
-Kernels take the lists as six plain parameters ``count, index, gx, gy, gz, cap``
-(``FluidNeighbours.args``): the entries of particle i are ``i * cap .. i * cap + count[i]``.
+Kernels take the lists as six plain parameters ``count, index, gx, gy, gz, cap``, declared
+once as the group :class:`~embrun.sph.kernel_params.NeighbourLists` (``lists.count``, ...;
+launch values ``FluidNeighbours.args``): the entries of particle i are
+``i * cap .. i * cap + count[i]``.
 Per-particle vec3 arrays that the loops gather from (velocities, positions) are read
 through flat float views (``vf[3 j + k]``, ``SPHSolverBase.vf``) for the same reason.
-Plain array parameters, not a struct, and ``while`` loops over a running offset rather
-than ``range``: Warp specialises contiguous top-level arrays to constant strides, not
-arrays inside structs, and its ``range`` iterator adds work per entry. Measured on the
+Plain array parameters (declared as a parameter group, :mod:`embrun.param_groups`), not
+a struct, and ``while`` loops over a running offset rather than ``range``: Warp
+specialises contiguous top-level arrays to constant strides, not arrays inside structs,
+and its ``range`` iterator adds work per entry. Measured on the
 59k-particle dam break (one core): 29 % less time per pressure-apply pass, 36 % less per
 stiffness-update pass.
 
@@ -33,8 +36,10 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row_range
+from embrun.param_groups import flatten_groups
 from embrun.sph import native_lists
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
+from embrun.sph.kernel_params import ListSums, NeighbourLists
 from embrun.sph.kernels import kernel_w, kernel_w_dwr
 from embrun.sph.native_lists import build_cubic_lists
 
@@ -49,16 +54,9 @@ def vec3_at(f: wp.array(dtype=float), i: int) -> wp.vec3:
 
 
 @wp.func
+@flatten_groups
 def list_sum_pressure(
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    kappa: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    i: int,
+    lists: NeighbourLists, kappa: wp.array(dtype=float), gb: wp.array(dtype=wp.vec3), i: int
 ) -> wp.vec3:
     """Symmetric SPH pressure gradient with kappa = p / rho^2 (acceleration = -result):
     sum_j m_j (kappa_i + kappa_j) grad W_ij, plus the boundary mirroring kappa_i (Akinci 2012)."""
@@ -66,43 +64,37 @@ def list_sum_pressure(
     ax = wp.float32(0.0)
     ay = wp.float32(0.0)
     az = wp.float32(0.0)
-    p = nonneg(i * cap)
-    end = p + count[i]
+    p = nonneg(i * lists.cap)
+    end = p + lists.count[i]
     while p < end:
-        w = ki + kappa[nonneg(index[p])]
-        ax += w * gx[p]
-        ay += w * gy[p]
-        az += w * gz[p]
+        w = ki + kappa[nonneg(lists.index[p])]
+        ax += w * lists.gx[p]
+        ay += w * lists.gy[p]
+        az += w * lists.gz[p]
         p += 1
     return wp.vec3(ax, ay, az) + BOUNDARY_PRESSURE_WEIGHT * ki * gb[i]
 
 
 @wp.func
+@flatten_groups
 def list_sum_divergence(
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    vf: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    i: int,
+    lists: NeighbourLists, vf: wp.array(dtype=float), gb: wp.array(dtype=wp.vec3), i: int
 ) -> float:
     """Continuity equation: Drho_i/Dt = sum_j m_j (v_i - v_j) . grad W_ij + gb_i . v_i
     (boundary at rest); vf is the flat float view of the velocities."""
     vi = vec3_at(vf, i)
     s = wp.float32(0.0)
-    p = nonneg(i * cap)
-    end = p + count[i]
+    p = nonneg(i * lists.cap)
+    end = p + lists.count[i]
     while p < end:
-        j = nonneg(3 * index[p])
-        s += gx[p] * (vi[0] - vf[j]) + gy[p] * (vi[1] - vf[j + 1]) + gz[p] * (vi[2] - vf[j + 2])
+        j = nonneg(3 * lists.index[p])
+        s += lists.gx[p] * (vi[0] - vf[j]) + lists.gy[p] * (vi[1] - vf[j + 1]) + lists.gz[p] * (vi[2] - vf[j + 2])
         p += 1
     return s + wp.dot(gb[i], vi)
 
 
 @wp.kernel
+@flatten_groups
 def _build_lists(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -110,19 +102,10 @@ def _build_lists(
     grid: GridInfo,
     H: float,
     kind: int,
-    capacity: int,
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_gx: wp.array(dtype=float),
-    nbr_gy: wp.array(dtype=float),
-    nbr_gz: wp.array(dtype=float),
-    rho: wp.array(dtype=float),
-    grad_sum: wp.array(dtype=wp.vec3),
-    grad_sq: wp.array(dtype=float),
-    total_count: wp.array(dtype=wp.int32),
+    lists: NeighbourLists,
+    sums: ListSums,
     vf: wp.array(dtype=float),
     with_divergence: int,
-    divergence: wp.array(dtype=float),
 ):
     # Two passes over particle i's slots. 1: every candidate of the 9 rows of cells is written
     # to the next free slot and the slot is kept only if it is within the support, without a
@@ -133,8 +116,8 @@ def _build_lists(
     xi = x[i]
     mi = mass[i]
     c = cell_coord(xi, grid)
-    base = nonneg(i * capacity)
-    last = base + capacity - 1
+    base = nonneg(i * lists.cap)
+    last = base + lists.cap - 1
     H2 = H * H
     hits = wp.int32(0)
     for row in range(9):
@@ -142,7 +125,7 @@ def _build_lists(
         j = slots[0]
         while j < slots[1]:
             xij = xi - x[j]
-            nbr_index[wp.min(base + hits, last)] = j
+            lists.index[wp.min(base + hits, last)] = j
             hits += wp.where(wp.dot(xij, xij) < H2, 1, 0)
             j += 1
     d = mi * kernel_w(0.0, H, kind)  # density summation, self term
@@ -153,10 +136,10 @@ def _build_lists(
     if with_divergence != 0:
         vi = vec3_at(vf, i)
     p = base
-    end = base + wp.min(hits, capacity)
+    end = base + wp.min(hits, lists.cap)
     q = base
     while p < end:
-        j = nonneg(nbr_index[p])
+        j = nonneg(lists.index[p])
         if j != i:
             xij = xi - x[j]
             r2 = wp.dot(xij, xij)
@@ -173,19 +156,19 @@ def _build_lists(
             sq += mi * mj * wp.dot(g, g)
             if with_divergence != 0:
                 div += wp.dot(mg, vi - vec3_at(vf, j))
-            nbr_index[q] = j
-            nbr_gx[q] = mg[0]
-            nbr_gy[q] = mg[1]
-            nbr_gz[q] = mg[2]
+            lists.index[q] = j
+            lists.gx[q] = mg[0]
+            lists.gy[q] = mg[1]
+            lists.gz[q] = mg[2]
             q += 1
         p += 1
-    nbr_count[i] = q - base
-    total_count[i] = hits - 1  # fluid neighbours without i (all of them, even past capacity)
-    rho[i] = d
-    grad_sum[i] = gs
-    grad_sq[i] = sq
+    lists.count[i] = q - base
+    sums.total[i] = hits - 1  # fluid neighbours without i (all of them, even past the capacity)
+    sums.rho[i] = d
+    sums.grad_sum[i] = gs
+    sums.grad_sq[i] = sq
     if with_divergence != 0:
-        divergence[i] = div
+        sums.divergence[i] = div
 
 
 class FluidNeighbours:
@@ -221,7 +204,13 @@ class FluidNeighbours:
     @property
     def args(self) -> list:
         """``count, index, gx, gy, gz, cap``: the launch arguments of kernels that loop over the lists."""
-        return [self.count, self.index, self.gx, self.gy, self.gz, self.capacity]
+        return NeighbourLists.pack(count=self.count, index=self.index, gx=self.gx, gy=self.gy, gz=self.gz,
+                                   cap=self.capacity)
+
+    def sums_args(self, rho: wp.array) -> list:
+        """The :class:`ListSums` launch arguments of the build, the density into ``rho``."""
+        return ListSums.pack(rho=rho, grad_sum=self.grad_sum, grad_sq=self.grad_sq, total=self.total,
+                             divergence=self.divergence)
 
     def mass_gradients(self) -> np.ndarray:
         """m_j grad W_ij as an (num, capacity, 3) array (for inspection and tests)."""
@@ -240,24 +229,16 @@ class FluidNeighbours:
         native = self.native and native_lists.applies(self.device, kind)
         xf = x.view(float).flatten() if native else None  # the native loops read x as flat floats
         while True:
+            lists, sums = self.args, self.sums_args(rho)
             if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
-                launch_gather(
-                    build_cubic_lists,
-                    n,
-                    [x, xf, xf if vf is None else vf, mass, grid.info, H, self.capacity,
-                     self.count, self.index, self.gx, self.gy, self.gz, rho, self.grad_sum, self.grad_sq,
-                     self.total, self.divergence, int(self.simd)],
-                    self.device,
-                )
+                launch_gather(build_cubic_lists, n,
+                              [x, xf, xf if vf is None else vf, mass, grid.info, H, *lists, *sums, int(self.simd)],
+                              self.device)
             else:
-                launch_gather(
-                    _build_lists,
-                    n,
-                    [x, mass, grid.info, H, kind, self.capacity, self.count, self.index, self.gx, self.gy,
-                     self.gz, rho, self.grad_sum, self.grad_sq, self.total,
-                     self.divergence if vf is None else vf, int(vf is not None), self.divergence],
-                    self.device,
-                )
+                launch_gather(_build_lists, n,
+                              [x, mass, grid.info, H, kind, *lists, *sums,
+                               self.divergence if vf is None else vf, int(vf is not None)],
+                              self.device)
             # the build needs a slot for the particle itself as well
             most = int(self.total.numpy()[:n].max()) + 1 if n else 0
             if most <= self.capacity:

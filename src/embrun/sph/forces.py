@@ -5,108 +5,83 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.cpu_flags import REASSOCIATE
-from embrun.neighbors import GridInfo, cell_coord, nonneg, support_row_range
+from embrun.neighbors import cell_coord, nonneg, support_row_range
+from embrun.param_groups import flatten_groups
 from embrun.sph.fluid_neighbours import vec3_at
+from embrun.sph.kernel_params import NeighbourLists, NonPressure
 from embrun.sph.kernels import kernel_grad
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 
 @wp.func
+@flatten_groups
 def non_pressure(
     i: int,
     xf: wp.array(dtype=float),
     vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    bgrid: GridInfo,
-    xb: wp.array(dtype=wp.vec3),
-    psi: wp.array(dtype=float),
-    nb: int,
-    H: float,
-    kind: int,
-    rho0: float,
-    nu: float,
-    nu_b: float,
-    gravity: wp.vec3,
+    lists: NeighbourLists,
+    f: NonPressure,
 ) -> wp.vec3:
     """Gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form) of particle i:
     a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
     boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b);
     xf and vf are the flat float views of positions and velocities."""
-    a = gravity
-    if nu > 0.0:
+    a = f.gravity
+    if f.nu > 0.0:
         xi = vec3_at(xf, i)
         vi = vec3_at(vf, i)
-        eps = 0.01 * 0.25 * H * H
+        eps = 0.01 * 0.25 * f.H * f.H
         sx = wp.float32(0.0)
         sy = wp.float32(0.0)
         sz = wp.float32(0.0)
         sb = wp.vec3(0.0)
-        p = nonneg(i * cap)
-        end = p + count[i]
+        p = nonneg(i * lists.cap)
+        end = p + lists.count[i]
         while p < end:
-            j = nonneg(index[p])
+            j = nonneg(lists.index[p])
             k = nonneg(3 * j)
             dx = xi[0] - xf[k]
             dy = xi[1] - xf[k + 1]
             dz = xi[2] - xf[k + 2]
-            f = ((vi[0] - vf[k]) * dx + (vi[1] - vf[k + 1]) * dy + (vi[2] - vf[k + 2]) * dz) / (
+            w = ((vi[0] - vf[k]) * dx + (vi[1] - vf[k + 1]) * dy + (vi[2] - vf[k + 2]) * dz) / (
                 (dx * dx + dy * dy + dz * dz + eps) * rho[j])
-            sx += f * gx[p]
-            sy += f * gy[p]
-            sz += f * gz[p]
+            sx += w * lists.gx[p]
+            sy += w * lists.gy[p]
+            sz += w * lists.gz[p]
             p += 1
         s = wp.vec3(sx, sy, sz)
-        if nb > 0 and nu_b > 0.0:
-            c = cell_coord(xi, bgrid)
+        if f.nb > 0 and f.nu_b > 0.0:
+            c = cell_coord(xi, f.bgrid)
             for row in range(9):
-                slots = support_row_range(xi, c, row, bgrid, H)
+                slots = support_row_range(xi, c, row, f.bgrid, f.H)
                 b = slots[0]
                 while b < slots[1]:
-                    xib = xi - xb[b]
+                    xib = xi - f.xb[b]
                     r2 = wp.dot(xib, xib)
-                    if r2 < H * H:
-                        sb += (psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
-                            xib, H, kind
+                    if r2 < f.H * f.H:
+                        sb += (f.psi[b] / f.rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                            xib, f.H, f.kind
                         )
                     b += 1
-        a += (10.0 * nu) * s + (10.0 * nu_b) * sb
+        a += (10.0 * f.nu) * s + (10.0 * f.nu_b) * sb
     return a
 
 
 @wp.kernel
+@flatten_groups
 def non_pressure_accel(
     start: int,
     xf: wp.array(dtype=float),
     vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
-    rho0: float,
-    bgrid: GridInfo,
-    xb: wp.array(dtype=wp.vec3),
-    psi: wp.array(dtype=float),
-    nb: int,
-    H: float,
-    kind: int,
-    nu: float,
-    nu_b: float,
-    gravity: wp.vec3,
+    lists: NeighbourLists,
+    f: NonPressure,
     accel: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + start
-    accel[i] = non_pressure(i, xf, vf, rho, count, index, gx, gy, gz, cap, bgrid, xb, psi, nb, H, kind, rho0, nu,
-                            nu_b, gravity)
+    accel[i] = non_pressure(i, xf, vf, rho, lists, f)
 
 
 @wp.kernel

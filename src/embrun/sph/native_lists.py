@@ -36,6 +36,8 @@ import warp as wp
 
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
+from embrun.param_groups import flatten_groups
+from embrun.sph.kernel_params import BoundarySums, ListSums, NeighbourLists
 from embrun.sph.kernels import KERNEL_IDS
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
@@ -212,6 +214,7 @@ def cubic_list_sums(
 
 
 @wp.kernel
+@flatten_groups
 def build_cubic_lists(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -220,33 +223,24 @@ def build_cubic_lists(
     mass: wp.array(dtype=float),
     grid: GridInfo,
     H: float,
-    capacity: int,
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_gx: wp.array(dtype=float),
-    nbr_gy: wp.array(dtype=float),
-    nbr_gz: wp.array(dtype=float),
-    rho: wp.array(dtype=float),
-    grad_sum: wp.array(dtype=wp.vec3),
-    grad_sq: wp.array(dtype=float),
-    total_count: wp.array(dtype=wp.int32),
-    divergence: wp.array(dtype=float),
+    lists: NeighbourLists,
+    sums: ListSums,
     simd: int,
 ):
     # fluid_neighbours._build_lists for the cubic spline, with native inner loops
     i = wp.tid() + start
     xi = x[i]
     c = cell_coord(xi, grid)
-    base = nonneg(i * capacity)
+    base = nonneg(i * lists.cap)
     hits = wp.int32(0)
     for row in range(9):
         slots = support_row_range(xi, c, row, grid, H)
-        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, nbr_index, base, capacity, hits, simd)
-    n = wp.min(hits, capacity)
-    cubic_list_sums(i, base, n, xf, vf, mass, H, nbr_index, nbr_gx, nbr_gy, nbr_gz, rho, grad_sum, grad_sq,
-                    divergence)
-    nbr_count[i] = n
-    total_count[i] = hits
+        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, lists.index, base, lists.cap, hits, simd)
+    n = wp.min(hits, lists.cap)
+    cubic_list_sums(i, base, n, xf, vf, mass, H, lists.index, lists.gx, lists.gy, lists.gz, sums.rho, sums.grad_sum,
+                    sums.grad_sq, sums.divergence)
+    lists.count[i] = n
+    sums.total[i] = hits
 
 
 _CUBIC_BOUNDARY_ROW = r"""
@@ -294,6 +288,7 @@ def cubic_boundary_row(
 
 
 @wp.kernel
+@flatten_groups
 def cubic_boundary_sums(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -302,16 +297,14 @@ def cubic_boundary_sums(
     psi: wp.array(dtype=float),
     near: wp.array(dtype=wp.uint8),
     H: float,
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
+    out: BoundarySums,
 ):
     # boundary._boundary_sums for the cubic spline, with a native (vectorised) row loop
     i = wp.tid() + start
     xi = x[i]
     c = cell_coord(xi, grid)
-    gb[i] = wp.vec3(0.0)
+    out.gb[i] = wp.vec3(0.0)
     if near[cell_index(c, grid)] != wp.uint8(0):
         for row in range(9):
             slots = support_row_range(xi, c, row, grid, H)
-            cubic_boundary_row(xbf, psi, slots[0], slots[1], i, xi, H, rho, gb, count)
+            cubic_boundary_row(xbf, psi, slots[0], slots[1], i, xi, H, out.rho, out.gb, out.count)

@@ -22,8 +22,19 @@ from embrun.scene import Scene
 from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
-from embrun.sph.forces import drift, kick, non_pressure_accel
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
+from embrun.sph.steps import (
+    Span,
+    SPHFields,
+    SPHParams,
+    add_boundary,
+    compute_non_pressure,
+    drift_step,
+    find_neighbours,
+    kick_step,
+    span_max,
+    span_mean,
+)
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
@@ -94,60 +105,50 @@ class SPHSolverBase(Solver):
         self.scratch = wp.zeros(n, dtype=float, device=device)
         self.sum_out = wp.zeros(1, dtype=float, device=device)
         self.nbrs = FluidNeighbours(n, neighbour_capacity(self.H, self.spacing), device)
+        #: what the steps of embrun.sph.steps read: the arrays above and the constants
+        self.fields = SPHFields(self.rho, self.gb, self.accel, self.scratch, self.sum_out)
+        self.params = SPHParams(self.H, self.kind, self.rho0, self.nu, self.nu_boundary, self.gravity)
 
     def _down_axis(self) -> np.ndarray:
         g = np.asarray(self.scene.gravity, dtype=np.float64)
         norm = np.linalg.norm(g)
         return g / norm if norm > 0 else np.array([0.0, -1.0, 0.0])
 
-    # -- step building blocks ----------------------------------------------------
+    # -- step building blocks (the steps of embrun.sph.steps over all particles) ------
+    @property
+    def span(self) -> Span:
+        """All particles: the span the whole-domain steps run over."""
+        return Span.all(self.n)
+
     def find_neighbours(self, with_divergence: bool = False) -> None:
         """Re-sort the particles by cell, build the lists and the fluid part of the density
         (and of the velocity divergence: ``nbrs.divergence``)."""
-        self.grid.build(self.x, self.n)
-        self.grid.reorder(*self.carried.values())
-        self.nbrs.build(self.grid, self.x, self.mass, self.n, self.H, self.kind, self.rho,
-                        self.vf if with_divergence else None)
+        find_neighbours(self, self.grid, self.nbrs, self.params, self.fields, list(self.carried.values()),
+                        with_divergence)
 
     def add_boundary(self) -> None:
         """Boundary density and gradient sums (Akinci 2012)."""
-        self.boundary.add_sums(self.x, self.n, self.rho, self.gb, self.nbrs.total)
-
-    def viscosity_args(self) -> list:
-        """The boundary and material launch arguments of kernels that call
-        :func:`forces.non_pressure`: bgrid, xb, psi, nb, H, kind, nu, nu_b, gravity."""
-        b = self.boundary
-        return [b.grid.info, b.x, b.psi, b.n, self.H, self.kind, self.nu, self.nu_boundary, self.gravity]
+        add_boundary(self, self.boundary, self.nbrs, self.fields)
 
     def compute_non_pressure(self) -> None:
         """accel = gravity + viscosity."""
-        launch_gather(
-            non_pressure_accel,
-            self.n,
-            [self.xf, self.vf, self.rho, *self.nbrs.args, self.rho0, *self.viscosity_args(), self.accel],
-            self.device,
-        )
+        compute_non_pressure(self, self.span, self.nbrs, self.boundary, self.params, self.fields, self.device)
 
     def kick(self, dt: float) -> None:
-        launch_gather(kick, self.n, [self.v, self.accel, float(dt)], self.device)
+        kick_step(self, self.span, self.fields, dt, self.device)
 
     def drift(self, dt: float) -> None:
-        launch_gather(drift, self.n, [self.x, self.v, float(dt), self.lo, self.hi], self.device)
+        drift_step(self, self.span, dt, self.lo, self.hi, self.device)
 
     def mean(self, values: wp.array) -> float:
-        """Average of the first n entries (one host sync). On the CPU a NumPy sum over the
-        array's own memory (30 us at 59k entries, against 150 us for wp.utils.array_sum);
-        on a GPU a device sum and a 4-byte copy."""
-        if self.device == "cpu":
-            return float(values.numpy()[: self.n].sum(dtype=np.float64)) / self.n
-        wp.utils.array_sum(values[: self.n], out=self.sum_out)
-        return float(self.sum_out.numpy()[0]) / self.n
+        """Average of the first n entries (one host sync)."""
+        return span_mean(values, self.span, self.sum_out, self.device)
 
     def density_excess_stats(self) -> tuple[float, float]:
         """(average, max) of max(rho/rho0 - 1, 0) over the fluid."""
         launch_gather(_relative_density_excess, self.n, [self.rho, self.rho0, self.scratch], self.device)
         avg = self.mean(self.scratch)
-        return avg, float(np.max(self.scratch.numpy()[: self.n]))
+        return avg, span_max(self.scratch, self.span)
 
     def neighbour_stats(self) -> dict[str, float]:
         total = self.nbrs.total.numpy()[: self.n]

@@ -14,11 +14,13 @@ import math
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
+from embrun.param_groups import flatten_groups
 from embrun.solver import register
-from embrun.sph.fluid_neighbours import list_sum_pressure
+from embrun.sph.fluid_neighbours import FluidNeighbours, list_sum_pressure
+from embrun.sph.kernel_params import NeighbourLists
 from embrun.sph.particles import SPHSolverBase
+from embrun.sph.steps import Span, SPHFields, SPHParams, launch_span
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -40,21 +42,29 @@ def _tait_pressure(
 
 
 @wp.kernel
+@flatten_groups
 def _pressure_accel(
     start: int,
     gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
-    index: wp.array(dtype=wp.int32),
-    gx: wp.array(dtype=float),
-    gy: wp.array(dtype=float),
-    gz: wp.array(dtype=float),
-    cap: int,
+    lists: NeighbourLists,
     p_over_rho2: wp.array(dtype=float),
     accel: wp.array(dtype=wp.vec3),
 ):
     # symmetric pressure acceleration -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij
     i = wp.tid() + start
-    accel[i] = accel[i] - list_sum_pressure(count, index, gx, gy, gz, cap, p_over_rho2, gb, i)
+    accel[i] = accel[i] - list_sum_pressure(lists, p_over_rho2, gb, i)
+
+
+def tait_pressure(span: Span, fields: SPHFields, params: SPHParams, stiffness: float, gamma: float,
+                  p_over_rho2: wp.array, device: str) -> None:
+    """p / rho^2 of the span's particles from their density (Tait)."""
+    launch_span(_tait_pressure, span, [fields.rho, params.rho0, stiffness, gamma, p_over_rho2], device)
+
+
+def pressure_accel(span: Span, nbrs: FluidNeighbours, fields: SPHFields, p_over_rho2: wp.array,
+                   device: str) -> None:
+    """accel -= grad p / rho over the span (symmetric form, mirrored boundary pressure)."""
+    launch_span(_pressure_accel, span, [fields.gb, *nbrs.args, p_over_rho2, fields.accel], device)
 
 
 @register
@@ -82,22 +92,12 @@ class WCSPH(SPHSolverBase):
             self.find_neighbours()
         with self.timer.phase("density"):
             self.add_boundary()
-            launch_gather(
-                _tait_pressure,
-                self.n,
-                [self.rho, self.rho0, self.stiffness, self.gamma, self.p_over_rho2],
-                self.device,
-            )
+            tait_pressure(self.span, self.fields, self.params, self.stiffness, self.gamma, self.p_over_rho2,
+                          self.device)
         with self.timer.phase("non-pressure forces"):
             self.compute_non_pressure()
         with self.timer.phase("pressure forces"):
-            nb = self.nbrs
-            launch_gather(
-                _pressure_accel,
-                self.n,
-                [self.gb, *nb.args, self.p_over_rho2, self.accel],
-                self.device,
-            )
+            pressure_accel(self.span, self.nbrs, self.fields, self.p_over_rho2, self.device)
         with self.timer.phase("integration"):
             self.kick(dt)
             self.drift(dt)

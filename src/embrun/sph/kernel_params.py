@@ -1,0 +1,82 @@
+"""The parameter groups of the SPH kernels, each declared once (see :mod:`embrun.param_groups`).
+
+A kernel or ``@wp.func`` decorated with ``flatten_groups`` names a group as one
+parameter (``lists: NeighbourLists``) and reads its fields as ``lists.count``; Warp sees
+plain top-level parameters. Launches pass each group's values with ``Group.pack``
+(:attr:`FluidNeighbours.args <embrun.sph.fluid_neighbours.FluidNeighbours.args>` for the
+lists).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from embrun.neighbors import GridInfo
+from embrun.param_groups import ParamGroup
+
+
+class NeighbourLists(ParamGroup):
+    """Fluid neighbour lists (:mod:`embrun.sph.fluid_neighbours`): particle i's entries are
+    slots ``i * cap .. i * cap + count[i]``, each a neighbour index and m_j grad W_ij as
+    three component planes."""
+
+    count: wp.array(dtype=wp.int32)
+    index: wp.array(dtype=wp.int32)
+    gx: wp.array(dtype=float)
+    gy: wp.array(dtype=float)
+    gz: wp.array(dtype=float)
+    cap: int
+
+
+class ListSums(ParamGroup):
+    """What the list build writes per particle besides the lists: the fluid density, the
+    alpha factor's sums, the neighbour count (fluid, uncut; the boundary adds its own) and
+    the fluid velocity divergence."""
+
+    rho: wp.array(dtype=float)
+    grad_sum: wp.array(dtype=wp.vec3)
+    grad_sq: wp.array(dtype=float)
+    total: wp.array(dtype=wp.int32)
+    divergence: wp.array(dtype=float)
+
+
+class BoundarySums(ParamGroup):
+    """What the boundary pass adds per fluid particle: density, psi-weighted kernel
+    gradient, neighbour count."""
+
+    rho: wp.array(dtype=float)
+    gb: wp.array(dtype=wp.vec3)
+    count: wp.array(dtype=wp.int32)
+
+
+class NonPressure(ParamGroup):
+    """The boundary and material inputs of the non-pressure acceleration
+    (:func:`embrun.sph.forces.non_pressure`)."""
+
+    bgrid: GridInfo
+    xb: wp.array(dtype=wp.vec3)
+    psi: wp.array(dtype=float)
+    nb: int
+    H: float
+    kind: int
+    rho0: float
+    nu: float
+    nu_b: float
+    gravity: wp.vec3
+
+
+class SolveState(ParamGroup):
+    """What every DFSPH solve kernel reads: the velocities (flat float view), density,
+    boundary gradient, lists, fluid + boundary neighbour count, dt, rho0, with_density (1:
+    constant-density solve, 0: divergence-free solve) and min_nb (particles with fewer
+    neighbours are left out)."""
+
+    vf: wp.array(dtype=float)
+    rho: wp.array(dtype=float)
+    gb: wp.array(dtype=wp.vec3)
+    lists: NeighbourLists
+    total: wp.array(dtype=wp.int32)
+    dt: float
+    rho0: float
+    with_density: int
+    min_nb: int
