@@ -1,4 +1,4 @@
-"""The SPH steps over given state (embrun.sph.steps, embrun.sph.dfsph_solve): over all particles
+"""The SPH steps over given state (embrun.sph.steps, embrun.sph.dfsph): over all particles
 they give the solver's step bitwise; over a span of particles the DFSPH density solve converges
 on the span, leaves the others' velocities alone and lowers the span's density error."""
 
@@ -9,9 +9,9 @@ import warp as wp
 
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
-from embrun.sph.dfsph_solve import DFSPHScratch, SolveSettings, alpha_factor, dfsph_solve
+from embrun.sph.dfsph import DFSPHScratch, SolveSettings, alpha_factor, dfsph_solve
 from embrun.sph.kernels import w_numpy
-from embrun.sph.steps import SPHFields, Span, add_boundary, drift_step, find_neighbours, kick_step
+from embrun.sph.steps import Span, SPHFields, add_boundary, drift_step, find_neighbours, kick_step
 
 RADIUS = 0.01
 

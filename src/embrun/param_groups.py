@@ -42,7 +42,21 @@ from typing import Any
 
 class ParamGroup:
     """A named list of kernel parameters: subclass it and annotate the fields (Warp types,
-    or other groups). Never instantiated."""
+    or other groups). An instance holds one value per field (all given by keyword) and
+    launches with :meth:`args`."""
+
+    def __init__(self, **values: Any) -> None:
+        self._check(values)
+        for name, value in values.items():
+            setattr(self, name, value)
+
+    def args(self) -> list[Any]:
+        """This instance's launch arguments, in field order."""
+        return type(self).pack(**{name: getattr(self, name) for name in self.fields()})
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.fields())
+        return f"{type(self).__name__}({inner})"
 
     @classmethod
     def fields(cls) -> dict[str, Any]:
@@ -68,21 +82,25 @@ class ParamGroup:
     @classmethod
     def pack(cls, **values: Any) -> list[Any]:
         """The launch arguments of the group, in field order; a nested group's value is its
-        own packed list. Every field must be given."""
+        own packed list or an instance. Every field must be given."""
+        fields = cls._check(values)
+        out: list[Any] = []
+        for name, typ in fields.items():
+            value = values[name]
+            if _is_group(typ):
+                out.extend(value.args() if isinstance(value, ParamGroup) else value)
+            else:
+                out.append(value)
+        return out
+
+    @classmethod
+    def _check(cls, values: dict[str, Any]) -> dict[str, Any]:
         fields = cls.fields()
         unknown = set(values) - set(fields)
         missing = [name for name in fields if name not in values]
         if unknown or missing:
-            raise TypeError(
-                f"{cls.__name__}.pack: missing {missing or 'none'}, unknown {sorted(unknown) or 'none'}"
-            )
-        out: list[Any] = []
-        for name, typ in fields.items():
-            if _is_group(typ):
-                out.extend(values[name])
-            else:
-                out.append(values[name])
-        return out
+            raise TypeError(f"{cls.__name__}: missing {missing or 'none'}, unknown {sorted(unknown) or 'none'}")
+        return fields
 
 
 def _is_group(typ: Any) -> bool:

@@ -28,11 +28,11 @@ def non_pressure(
     a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
     boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b);
     xf and vf are the flat float views of positions and velocities."""
-    a = f.gravity
-    if f.nu > 0.0:
+    a = f.sph.gravity
+    if f.sph.nu > 0.0:
         xi = vec3_at(xf, i)
         vi = vec3_at(vf, i)
-        eps = 0.01 * 0.25 * f.H * f.H
+        eps = 0.01 * 0.25 * f.sph.H * f.sph.H
         sx = wp.float32(0.0)
         sy = wp.float32(0.0)
         sz = wp.float32(0.0)
@@ -52,20 +52,20 @@ def non_pressure(
             sz += w * lists.gz[p]
             p += 1
         s = wp.vec3(sx, sy, sz)
-        if f.nb > 0 and f.nu_b > 0.0:
+        if f.nb > 0 and f.sph.nu_b > 0.0:
             c = cell_coord(xi, f.bgrid)
             for row in range(9):
-                slots = support_row_range(xi, c, row, f.bgrid, f.H)
+                slots = support_row_range(xi, c, row, f.bgrid, f.sph.H)
                 b = slots[0]
                 while b < slots[1]:
                     xib = xi - f.xb[b]
                     r2 = wp.dot(xib, xib)
-                    if r2 < f.H * f.H:
-                        sb += (f.psi[b] / f.rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
-                            xib, f.H, f.kind
+                    if r2 < f.sph.H * f.sph.H:
+                        sb += (f.psi[b] / f.sph.rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                            xib, f.sph.H, f.sph.kind
                         )
                     b += 1
-        a += (10.0 * f.nu) * s + (10.0 * f.nu_b) * sb
+        a += (10.0 * f.sph.nu) * s + (10.0 * f.sph.nu_b) * sb
     return a
 
 

@@ -49,20 +49,28 @@ class BoundarySums(ParamGroup):
     count: wp.array(dtype=wp.int32)
 
 
-class NonPressure(ParamGroup):
-    """The boundary and material inputs of the non-pressure acceleration
-    (:func:`embrun.sph.forces.non_pressure`)."""
+class SPHParams(ParamGroup):
+    """What the SPH steps read besides arrays: support H, kernel id, rest density, fluid and
+    boundary viscosity, gravity (a solver holds one instance)."""
 
-    bgrid: GridInfo
-    xb: wp.array(dtype=wp.vec3)
-    psi: wp.array(dtype=float)
-    nb: int
     H: float
     kind: int
     rho0: float
     nu: float
     nu_b: float
     gravity: wp.vec3
+
+
+class NonPressure(ParamGroup):
+    """The boundary and material inputs of the non-pressure acceleration
+    (:func:`embrun.sph.forces.non_pressure`): the boundary particles' grid, positions, psi
+    and count, and the SPH parameters."""
+
+    bgrid: GridInfo
+    xb: wp.array(dtype=wp.vec3)
+    psi: wp.array(dtype=float)
+    nb: int
+    sph: SPHParams
 
 
 class SolveState(ParamGroup):

@@ -107,7 +107,8 @@ class SPHSolverBase(Solver):
         self.nbrs = FluidNeighbours(n, neighbour_capacity(self.H, self.spacing), device)
         #: what the steps of embrun.sph.steps read: the arrays above and the constants
         self.fields = SPHFields(self.rho, self.gb, self.accel, self.scratch, self.sum_out)
-        self.params = SPHParams(self.H, self.kind, self.rho0, self.nu, self.nu_boundary, self.gravity)
+        self.params = SPHParams(H=self.H, kind=self.kind, rho0=self.rho0, nu=self.nu, nu_b=self.nu_boundary,
+                                gravity=self.gravity)
 
     def _down_axis(self) -> np.ndarray:
         g = np.asarray(self.scene.gravity, dtype=np.float64)

@@ -26,7 +26,7 @@ from embrun.backend import launch_gather
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
-from embrun.sph.kernel_params import NonPressure
+from embrun.sph.kernel_params import NonPressure, SPHParams
 
 
 @dataclass(frozen=True)
@@ -55,19 +55,6 @@ def launch_span(kernel, span: Span, inputs: list, device: str) -> None:
         launch_gather(kernel, span.count, inputs, device)
     elif span.count > 0:
         wp.launch(kernel, dim=span.count, inputs=[span.start, *inputs], device=device)
-
-
-@dataclass(frozen=True)
-class SPHParams:
-    """What the SPH steps read besides arrays: support H, kernel id, rest density,
-    fluid and boundary viscosity, gravity."""
-
-    H: float
-    kind: int
-    rho0: float
-    nu: float
-    nu_b: float
-    gravity: wp.vec3
 
 
 @dataclass
@@ -128,9 +115,7 @@ def add_boundary(particles, boundary: Boundary, nbrs: FluidNeighbours, fields: S
 
 def non_pressure_args(boundary: Boundary, params: SPHParams) -> list:
     """The :class:`~embrun.sph.kernel_params.NonPressure` launch arguments."""
-    b = boundary
-    return NonPressure.pack(bgrid=b.grid.info, xb=b.x, psi=b.psi, nb=b.n, H=params.H, kind=params.kind,
-                            rho0=params.rho0, nu=params.nu, nu_b=params.nu_b, gravity=params.gravity)
+    return NonPressure.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n, sph=params)
 
 
 def compute_non_pressure(particles, span: Span, nbrs: FluidNeighbours, boundary: Boundary, params: SPHParams,
