@@ -1,6 +1,7 @@
 """The native CPU list build and boundary sums (embrun.sph.native_lists) give what the Warp
 kernels give: the same list entries in the same order, the same neighbour counts, and sums
-equal to rounding; with the AVX-512 scan and with its scalar loop; and both equal brute force."""
+equal to rounding; with the AVX-512 scan and with its scalar loop; and both equal brute force.
+Their cubic spline is the one of embrun.sph.kernels."""
 
 import numpy as np
 import pytest
@@ -9,7 +10,8 @@ import warp as wp
 from embrun.neighbors import CellGrid
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
-from embrun.sph.kernels import KERNEL_IDS, grad_numpy, w_numpy
+from embrun.sph.kernels import KERNEL_IDS, dw_numpy, grad_numpy, w_numpy
+from embrun.sph.native_lists import cubic_boundary_row
 
 CUBIC = KERNEL_IDS["cubic"]
 
@@ -159,3 +161,27 @@ def test_warp_kernels_where_the_native_loops_do_not_compile(monkeypatch):
     assert nl.available() is False
     np.testing.assert_array_equal(got.count.numpy(), want.count.numpy())
     np.testing.assert_array_equal(rho.numpy(), rho_want.numpy())
+
+
+@wp.kernel
+def _native_cubic_at(r: wp.array(dtype=float), H: float, xbf: wp.array(dtype=float), psi: wp.array(dtype=float),
+                     w: wp.array(dtype=float), g: wp.array(dtype=wp.vec3), count: wp.array(dtype=wp.int32)):
+    # one boundary sample at the origin with psi = 1, seen from (r_i, 0, 0): w_i = W(r_i), g_i = dW/dr (r_i) e_x
+    i = wp.tid()
+    cubic_boundary_row(xbf, psi, 0, 1, i, wp.vec3(r[i], 0.0, 0.0), H, w, g, count)
+
+
+def test_native_cubic_spline_equals_kernels_py():
+    """The native loops' cubic spline (its constants generated from kernels.py) gives the W and
+    dW/dr of kernels.py over r in [0, H], to float32 rounding."""
+    H = 0.04
+    r = np.linspace(0.0, H, 401)
+    w, g = wp.zeros(len(r), dtype=float), wp.zeros(len(r), dtype=wp.vec3)
+    count = wp.zeros(len(r), dtype=wp.int32)
+    origin = wp.zeros(3, dtype=float)
+    wp.launch(_native_cubic_at, len(r), [wp.array(r.astype(np.float32)), H, origin, wp.ones(1, dtype=float), w,
+                                         g, count], device="cpu")
+    w0 = w_numpy(0.0, H, "cubic")
+    np.testing.assert_allclose(w.numpy(), w_numpy(r, H, "cubic"), rtol=2e-5, atol=2e-6 * w0)
+    np.testing.assert_allclose(g.numpy()[:, 0], dw_numpy(r, H, "cubic"), rtol=2e-5, atol=2e-6 * w0 / H)
+    np.testing.assert_array_equal(g.numpy()[:, 1:], 0.0)

@@ -21,6 +21,13 @@ KERNEL_IDS = {"cubic": 0, "poly6": 1, "spiky": 2, "wendland": 3}
 _PI = math.pi
 
 
+def cubic_normalisation() -> np.float32:
+    """The cubic spline's 3D normalisation sigma (W = sigma / H^3 f(r / H)): 8 / pi, as the
+    float32 kernels compute it (``8.0 / wp.pi``). The native CPU loops
+    (:mod:`embrun.sph.native_lists`) are generated with this constant."""
+    return np.float32(8.0) / np.float32(_PI)
+
+
 @wp.func
 def kernel_w(r: float, H: float, kind: int) -> float:
     """Kernel value at distance r for support radius H."""

@@ -38,7 +38,7 @@ from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
 from embrun.param_groups import flatten_groups
 from embrun.sph.kernel_params import BoundarySums, ListSums, NeighbourLists
-from embrun.sph.kernels import KERNEL_IDS
+from embrun.sph.kernels import KERNEL_IDS, cubic_normalisation
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -136,11 +136,12 @@ def scan_row(
     ...
 
 
-# the cubic spline of support H (kernels.kernel_w_dwr), branch-free: its constants, then
+# the cubic spline of support H (kernels.kernel_w_dwr), branch-free: its constants (the
+# normalisation from kernels.py, printed with the 9 digits that give the float32 back), then
 # per pair, from r2 = |x_ij|^2, W(r) in w and W'(r) / r in dwr (0 at r = 0)
-_CUBIC_CONSTANTS = r"""
+_CUBIC_CONSTANTS = f"""
 const float inv_h = 1.0f / H;
-const float s = 8.0f / 3.14159265358979f * inv_h * inv_h * inv_h;
+const float s = {float(cubic_normalisation()):.9e}f * inv_h * inv_h * inv_h;
 const float c_in = 6.0f * s * inv_h * inv_h, c_out = -6.0f * s * inv_h;
 const float tiny = 1.0e-18f * H * H;
 """
