@@ -37,9 +37,9 @@ from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT, Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours, list_sum_divergence, list_sum_pressure
 from embrun.sph.forces import non_pressure
-from embrun.sph.kernel_params import NeighbourLists, NonPressure, SolveState
+from embrun.sph.kernel_params import NeighbourLists, SolveState, Viscosity
 from embrun.sph.particles import SPHSolverBase
-from embrun.sph.steps import Span, SPHFields, SPHParams, launch_span, non_pressure_args, span_mean
+from embrun.sph.steps import Span, SPHFields, SPHParams, launch_span, span_mean, viscosity_args
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -68,12 +68,21 @@ def _alpha_factor(
 
 @wp.func
 @flatten_groups
-def predicted_error(s: SolveState, i: int) -> float:
+def predicted_error(
+    vf: wp.array(dtype=float),
+    rho: wp.array(dtype=float),
+    gb: wp.array(dtype=wp.vec3),
+    lists: NeighbourLists,
+    i: int,
+    dt: float,
+    rho0: float,
+    with_density: int,
+) -> float:
     """Predicted relative density error of particle i after dt: dt (Drho/Dt) / rho0 from the
     continuity equation, plus rho_i / rho0 - 1 for the constant-density solve (with_density 1)."""
-    d = s.dt * list_sum_divergence(s.lists, s.vf, s.gb, i) / s.rho0
-    if s.with_density != 0:
-        d += s.rho[i] / s.rho0 - 1.0
+    d = dt * list_sum_divergence(lists, vf, gb, i) / rho0
+    if with_density != 0:
+        d += rho[i] / rho0 - 1.0
     return d
 
 
@@ -89,7 +98,7 @@ def _stiffness_update(
     err: wp.array(dtype=float),
     with_non_pressure: int,
     xf: wp.array(dtype=float),
-    forces: NonPressure,
+    visc: Viscosity,
     accel: wp.array(dtype=wp.vec3),
 ):
     # DFSPH Jacobi step: kappa_i += max(d_i, 0) rho0 factor_i / dt^2; the increment goes to
@@ -99,7 +108,7 @@ def _stiffness_update(
     k_new = k_old
     e = wp.float32(0.0)
     if s.total[i] >= s.min_nb:
-        d = wp.max(predicted_error(s, i), 0.0)
+        d = wp.max(predicted_error(s.vf, s.rho, s.gb, s.lists, i, s.dt, s.rho0, s.with_density), 0.0)
         w = wp.float32(1.0)
         if s.total[i] > s.lists.count[i]:  # relaxed next to solids (see SolveSettings.omega)
             w = omega
@@ -112,7 +121,7 @@ def _stiffness_update(
     # non-pressure acceleration of the same velocities. If the solve stops here, that is the
     # acceleration the step needs next, and its pass over the lists runs while they are in cache.
     if with_non_pressure != 0:
-        accel[i] = non_pressure(i, xf, s.vf, s.rho, s.lists, forces)
+        accel[i] = non_pressure(i, xf, s.vf, s.rho, s.lists, s.rho0, visc)
 
 
 @wp.kernel
@@ -123,7 +132,7 @@ def _warm_start(start: int, s: SolveState, decay: float, kappa: wp.array(dtype=f
     i = wp.tid() + start
     k = wp.float32(0.0)
     if s.total[i] >= s.min_nb and kappa[i] > 0.0:
-        if predicted_error(s, i) > 0.0:
+        if predicted_error(s.vf, s.rho, s.gb, s.lists, i, s.dt, s.rho0, s.with_density) > 0.0:
             k = decay * kappa[i]
     kappa[i] = k
 
@@ -243,7 +252,7 @@ def dfsph_solve(particles, span: Span, nbrs: FluidNeighbours, boundary: Boundary
         kappa.zero_()
     iterations = 0
     inputs = [*state, scratch.factor, cfg.omega, kappa, dkappa, fields.err]
-    non_pressure_inputs = [particles.xf, *non_pressure_args(boundary, params), fields.accel]
+    non_pressure_inputs = [particles.xf, *viscosity_args(boundary, params), fields.accel]
     while True:
         last_chance = with_non_pressure and iterations >= min(cfg.min_iterations, cfg.max_iterations)
         launch_span(_stiffness_update, span, [*inputs, int(last_chance), *non_pressure_inputs], device)

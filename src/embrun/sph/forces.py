@@ -8,7 +8,7 @@ from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import cell_coord, nonneg, support_row_range
 from embrun.param_groups import flatten_groups
 from embrun.sph.fluid_neighbours import vec3_at
-from embrun.sph.kernel_params import NeighbourLists, NonPressure
+from embrun.sph.kernel_params import NeighbourLists, Viscosity
 from embrun.sph.kernels import kernel_grad
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
@@ -22,17 +22,18 @@ def non_pressure(
     vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     lists: NeighbourLists,
-    f: NonPressure,
+    rho0: float,
+    f: Viscosity,
 ) -> wp.vec3:
     """Gravity + Laplacian viscosity (Monaghan 2005 / Morris 1997 form) of particle i:
     a_i = 2(d+2) nu sum_j (m_j/rho_j) (v_ij . x_ij) / (|x_ij|^2 + 0.01 h^2) grad W_ij,
     boundary particles as neighbours at rest with volume psi_b / rho0 (viscosity nu_b);
     xf and vf are the flat float views of positions and velocities."""
-    a = f.sph.gravity
-    if f.sph.nu > 0.0:
+    a = f.gravity
+    if f.nu > 0.0:
         xi = vec3_at(xf, i)
         vi = vec3_at(vf, i)
-        eps = 0.01 * 0.25 * f.sph.H * f.sph.H
+        eps = 0.01 * 0.25 * f.H * f.H
         sx = wp.float32(0.0)
         sy = wp.float32(0.0)
         sz = wp.float32(0.0)
@@ -52,20 +53,20 @@ def non_pressure(
             sz += w * lists.gz[p]
             p += 1
         s = wp.vec3(sx, sy, sz)
-        if f.nb > 0 and f.sph.nu_b > 0.0:
+        if f.nb > 0 and f.nu_b > 0.0:
             c = cell_coord(xi, f.bgrid)
             for row in range(9):
-                slots = support_row_range(xi, c, row, f.bgrid, f.sph.H)
+                slots = support_row_range(xi, c, row, f.bgrid, f.H)
                 b = slots[0]
                 while b < slots[1]:
                     xib = xi - f.xb[b]
                     r2 = wp.dot(xib, xib)
-                    if r2 < f.sph.H * f.sph.H:
-                        sb += (f.psi[b] / f.sph.rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
-                            xib, f.sph.H, f.sph.kind
+                    if r2 < f.H * f.H:
+                        sb += (f.psi[b] / rho0 * wp.dot(vi, xib) / (r2 + eps)) * kernel_grad(
+                            xib, f.H, f.kind
                         )
                     b += 1
-        a += (10.0 * f.sph.nu) * s + (10.0 * f.sph.nu_b) * sb
+        a += (10.0 * f.nu) * s + (10.0 * f.nu_b) * sb
     return a
 
 
@@ -77,11 +78,12 @@ def non_pressure_accel(
     vf: wp.array(dtype=float),
     rho: wp.array(dtype=float),
     lists: NeighbourLists,
-    f: NonPressure,
+    rho0: float,
+    f: Viscosity,
     accel: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + start
-    accel[i] = non_pressure(i, xf, vf, rho, lists, f)
+    accel[i] = non_pressure(i, xf, vf, rho, lists, rho0, f)
 
 
 @wp.kernel

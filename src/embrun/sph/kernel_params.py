@@ -61,16 +61,20 @@ class SPHParams(ParamGroup):
     gravity: wp.vec3
 
 
-class NonPressure(ParamGroup):
-    """The boundary and material inputs of the non-pressure acceleration
-    (:func:`embrun.sph.forces.non_pressure`): the boundary particles' grid, positions, psi
-    and count, and the SPH parameters."""
+class Viscosity(ParamGroup):
+    """The boundary and material inputs of the viscosity (:func:`embrun.sph.forces.non_pressure`,
+    which takes rho0 beside them): the boundary particles' grid, positions, psi and count,
+    support, kernel id, fluid and boundary viscosity, gravity."""
 
     bgrid: GridInfo
     xb: wp.array(dtype=wp.vec3)
     psi: wp.array(dtype=float)
     nb: int
-    sph: SPHParams
+    H: float
+    kind: int
+    nu: float
+    nu_b: float
+    gravity: wp.vec3
 
 
 class SolveState(ParamGroup):

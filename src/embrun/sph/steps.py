@@ -26,7 +26,7 @@ from embrun.backend import launch_gather
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
-from embrun.sph.kernel_params import NonPressure, SPHParams
+from embrun.sph.kernel_params import SPHParams, Viscosity
 
 
 @dataclass(frozen=True)
@@ -113,16 +113,17 @@ def add_boundary(particles, boundary: Boundary, nbrs: FluidNeighbours, fields: S
     boundary.add_sums(particles.x, particles.n, fields.rho, fields.gb, nbrs.total)
 
 
-def non_pressure_args(boundary: Boundary, params: SPHParams) -> list:
-    """The :class:`~embrun.sph.kernel_params.NonPressure` launch arguments."""
-    return NonPressure.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n, sph=params)
+def viscosity_args(boundary: Boundary, params: SPHParams) -> list:
+    """The :class:`~embrun.sph.kernel_params.Viscosity` launch arguments."""
+    return Viscosity.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n, H=params.H,
+                          kind=params.kind, nu=params.nu, nu_b=params.nu_b, gravity=params.gravity)
 
 
 def compute_non_pressure(particles, span: Span, nbrs: FluidNeighbours, boundary: Boundary, params: SPHParams,
                          fields: SPHFields, device: str) -> None:
     """accel = gravity + viscosity over the span."""
     launch_span(non_pressure_accel, span,
-                [particles.xf, particles.vf, fields.rho, *nbrs.args, *non_pressure_args(boundary, params),
+                [particles.xf, particles.vf, fields.rho, *nbrs.args, params.rho0, *viscosity_args(boundary, params),
                  fields.accel], device)
 
 
