@@ -39,7 +39,7 @@ from embrun.neighbors import CellGrid, GridInfo, cell_coord, nonneg, support_row
 from embrun.param_groups import flatten_groups
 from embrun.sph import native_lists
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
-from embrun.sph.kernel_params import ListSums, NeighbourLists
+from embrun.sph.kernel_params import ListPlanes, ListSums, NeighbourLists
 from embrun.sph.kernels import kernel_w, kernel_w_dwr
 from embrun.sph.native_lists import build_cubic_lists
 
@@ -102,10 +102,12 @@ def _build_lists(
     grid: GridInfo,
     H: float,
     kind: int,
-    lists: NeighbourLists,
+    capacity: int,
+    lists: ListPlanes,
     sums: ListSums,
     vf: wp.array(dtype=float),
     with_divergence: int,
+    divergence: wp.array(dtype=float),
 ):
     # Two passes over particle i's slots. 1: every candidate of the 9 rows of cells is written
     # to the next free slot and the slot is kept only if it is within the support, without a
@@ -116,8 +118,8 @@ def _build_lists(
     xi = x[i]
     mi = mass[i]
     c = cell_coord(xi, grid)
-    base = nonneg(i * lists.cap)
-    last = base + lists.cap - 1
+    base = nonneg(i * capacity)
+    last = base + capacity - 1
     H2 = H * H
     hits = wp.int32(0)
     for row in range(9):
@@ -136,7 +138,7 @@ def _build_lists(
     if with_divergence != 0:
         vi = vec3_at(vf, i)
     p = base
-    end = base + wp.min(hits, lists.cap)
+    end = base + wp.min(hits, capacity)
     q = base
     while p < end:
         j = nonneg(lists.index[p])
@@ -168,7 +170,7 @@ def _build_lists(
     sums.grad_sum[i] = gs
     sums.grad_sq[i] = sq
     if with_divergence != 0:
-        sums.divergence[i] = div
+        divergence[i] = div
 
 
 class FluidNeighbours:
@@ -207,10 +209,12 @@ class FluidNeighbours:
         return NeighbourLists.pack(count=self.count, index=self.index, gx=self.gx, gy=self.gy, gz=self.gz,
                                    cap=self.capacity)
 
-    def sums_args(self, rho: wp.array) -> list:
-        """The :class:`ListSums` launch arguments of the build, the density into ``rho``."""
-        return ListSums.pack(rho=rho, grad_sum=self.grad_sum, grad_sq=self.grad_sq, total=self.total,
-                             divergence=self.divergence)
+    def build_args(self, rho: wp.array) -> list:
+        """The build's launch arguments ``capacity``, :class:`ListPlanes`, :class:`ListSums`
+        (the density into ``rho``)."""
+        planes = ListPlanes.pack(count=self.count, index=self.index, gx=self.gx, gy=self.gy, gz=self.gz)
+        sums = ListSums.pack(rho=rho, grad_sum=self.grad_sum, grad_sq=self.grad_sq, total=self.total)
+        return [self.capacity, *planes, *sums]
 
     def mass_gradients(self) -> np.ndarray:
         """m_j grad W_ij as an (num, capacity, 3) array (for inspection and tests)."""
@@ -229,16 +233,15 @@ class FluidNeighbours:
         native = self.native and native_lists.applies(self.device, kind)
         xf = x.view(float).flatten() if native else None  # the native loops read x as flat floats
         while True:
-            lists, sums = self.args, self.sums_args(rho)
+            out = self.build_args(rho)
             if native:  # the same lists, native inner loops (see embrun.sph.native_lists)
                 launch_gather(build_cubic_lists, n,
-                              [x, xf, xf if vf is None else vf, mass, grid.info, H, *lists, *sums, int(self.simd)],
-                              self.device)
+                              [x, xf, xf if vf is None else vf, mass, grid.info, H, *out, self.divergence,
+                               int(self.simd)], self.device)
             else:
                 launch_gather(_build_lists, n,
-                              [x, mass, grid.info, H, kind, *lists, *sums,
-                               self.divergence if vf is None else vf, int(vf is not None)],
-                              self.device)
+                              [x, mass, grid.info, H, kind, *out, self.divergence if vf is None else vf,
+                               int(vf is not None), self.divergence], self.device)
             # the build needs a slot for the particle itself as well
             most = int(self.total.numpy()[:n].max()) + 1 if n else 0
             if most <= self.capacity:

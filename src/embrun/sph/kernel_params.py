@@ -15,29 +15,32 @@ from embrun.neighbors import GridInfo
 from embrun.param_groups import ParamGroup
 
 
-class NeighbourLists(ParamGroup):
-    """Fluid neighbour lists (:mod:`embrun.sph.fluid_neighbours`): particle i's entries are
-    slots ``i * cap .. i * cap + count[i]``, each a neighbour index and m_j grad W_ij as
-    three component planes."""
+class ListPlanes(ParamGroup):
+    """What the list build writes: per particle its entry count, and per slot a neighbour
+    index and m_j grad W_ij as three component planes (the build takes the stride apart)."""
 
     count: wp.array(dtype=wp.int32)
     index: wp.array(dtype=wp.int32)
     gx: wp.array(dtype=float)
     gy: wp.array(dtype=float)
     gz: wp.array(dtype=float)
+
+
+class NeighbourLists(ListPlanes):
+    """Fluid neighbour lists (:mod:`embrun.sph.fluid_neighbours`): the planes and their stride
+    ``cap``; particle i's entries are slots ``i * cap .. i * cap + count[i]``."""
+
     cap: int
 
 
 class ListSums(ParamGroup):
     """What the list build writes per particle besides the lists: the fluid density, the
-    alpha factor's sums, the neighbour count (fluid, uncut; the boundary adds its own) and
-    the fluid velocity divergence."""
+    alpha factor's sums and the neighbour count (fluid, uncut; the boundary adds its own)."""
 
     rho: wp.array(dtype=float)
     grad_sum: wp.array(dtype=wp.vec3)
     grad_sq: wp.array(dtype=float)
     total: wp.array(dtype=wp.int32)
-    divergence: wp.array(dtype=float)
 
 
 class BoundarySums(ParamGroup):

@@ -37,7 +37,7 @@ import warp as wp
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
 from embrun.param_groups import flatten_groups
-from embrun.sph.kernel_params import BoundarySums, ListSums, NeighbourLists
+from embrun.sph.kernel_params import BoundarySums, ListPlanes, ListSums
 from embrun.sph.kernels import KERNEL_IDS, cubic_normalisation
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
@@ -224,22 +224,24 @@ def build_cubic_lists(
     mass: wp.array(dtype=float),
     grid: GridInfo,
     H: float,
-    lists: NeighbourLists,
+    capacity: int,
+    lists: ListPlanes,
     sums: ListSums,
+    divergence: wp.array(dtype=float),
     simd: int,
 ):
     # fluid_neighbours._build_lists for the cubic spline, with native inner loops
     i = wp.tid() + start
     xi = x[i]
     c = cell_coord(xi, grid)
-    base = nonneg(i * lists.cap)
+    base = nonneg(i * capacity)
     hits = wp.int32(0)
     for row in range(9):
         slots = support_row_range(xi, c, row, grid, H)
-        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, lists.index, base, lists.cap, hits, simd)
-    n = wp.min(hits, lists.cap)
+        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, lists.index, base, capacity, hits, simd)
+    n = wp.min(hits, capacity)
     cubic_list_sums(i, base, n, xf, vf, mass, H, lists.index, lists.gx, lists.gy, lists.gz, sums.rho, sums.grad_sum,
-                    sums.grad_sq, sums.divergence)
+                    sums.grad_sq, divergence)
     lists.count[i] = n
     sums.total[i] = hits
 
