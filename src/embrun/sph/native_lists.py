@@ -36,7 +36,9 @@ import warp as wp
 
 from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import GridInfo, cell_coord, cell_index, nonneg, support_row_range
-from embrun.sph.kernels import KERNEL_IDS
+from embrun.param_groups import flatten_groups
+from embrun.sph.kernel_params import BoundarySums, ListPlanes, ListSums
+from embrun.sph.kernels import KERNEL_IDS, cubic_normalisation
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
@@ -134,11 +136,12 @@ def scan_row(
     ...
 
 
-# the cubic spline of support H (kernels.kernel_w_dwr), branch-free: its constants, then
+# the cubic spline of support H (kernels.kernel_w_dwr), branch-free: its constants (the
+# normalisation from kernels.py, printed with the 9 digits that give the float32 back), then
 # per pair, from r2 = |x_ij|^2, W(r) in w and W'(r) / r in dwr (0 at r = 0)
-_CUBIC_CONSTANTS = r"""
+_CUBIC_CONSTANTS = f"""
 const float inv_h = 1.0f / H;
-const float s = 8.0f / 3.14159265358979f * inv_h * inv_h * inv_h;
+const float s = {float(cubic_normalisation()):.9e}f * inv_h * inv_h * inv_h;
 const float c_in = 6.0f * s * inv_h * inv_h, c_out = -6.0f * s * inv_h;
 const float tiny = 1.0e-18f * H * H;
 """
@@ -212,6 +215,7 @@ def cubic_list_sums(
 
 
 @wp.kernel
+@flatten_groups
 def build_cubic_lists(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -221,15 +225,8 @@ def build_cubic_lists(
     grid: GridInfo,
     H: float,
     capacity: int,
-    nbr_count: wp.array(dtype=wp.int32),
-    nbr_index: wp.array(dtype=wp.int32),
-    nbr_gx: wp.array(dtype=float),
-    nbr_gy: wp.array(dtype=float),
-    nbr_gz: wp.array(dtype=float),
-    rho: wp.array(dtype=float),
-    grad_sum: wp.array(dtype=wp.vec3),
-    grad_sq: wp.array(dtype=float),
-    total_count: wp.array(dtype=wp.int32),
+    lists: ListPlanes,
+    sums: ListSums,
     divergence: wp.array(dtype=float),
     simd: int,
 ):
@@ -241,12 +238,12 @@ def build_cubic_lists(
     hits = wp.int32(0)
     for row in range(9):
         slots = support_row_range(xi, c, row, grid, H)
-        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, nbr_index, base, capacity, hits, simd)
+        hits = scan_row(xf, slots[0], slots[1], i, xi, H * H, lists.index, base, capacity, hits, simd)
     n = wp.min(hits, capacity)
-    cubic_list_sums(i, base, n, xf, vf, mass, H, nbr_index, nbr_gx, nbr_gy, nbr_gz, rho, grad_sum, grad_sq,
-                    divergence)
-    nbr_count[i] = n
-    total_count[i] = hits
+    cubic_list_sums(i, base, n, xf, vf, mass, H, lists.index, lists.gx, lists.gy, lists.gz, sums.rho, sums.grad_sum,
+                    sums.grad_sq, divergence)
+    lists.count[i] = n
+    sums.total[i] = hits
 
 
 _CUBIC_BOUNDARY_ROW = r"""
@@ -294,6 +291,7 @@ def cubic_boundary_row(
 
 
 @wp.kernel
+@flatten_groups
 def cubic_boundary_sums(
     start: int,
     x: wp.array(dtype=wp.vec3),
@@ -302,16 +300,14 @@ def cubic_boundary_sums(
     psi: wp.array(dtype=float),
     near: wp.array(dtype=wp.uint8),
     H: float,
-    rho: wp.array(dtype=float),
-    gb: wp.array(dtype=wp.vec3),
-    count: wp.array(dtype=wp.int32),
+    out: BoundarySums,
 ):
     # boundary._boundary_sums for the cubic spline, with a native (vectorised) row loop
     i = wp.tid() + start
     xi = x[i]
     c = cell_coord(xi, grid)
-    gb[i] = wp.vec3(0.0)
+    out.gb[i] = wp.vec3(0.0)
     if near[cell_index(c, grid)] != wp.uint8(0):
         for row in range(9):
             slots = support_row_range(xi, c, row, grid, H)
-            cubic_boundary_row(xbf, psi, slots[0], slots[1], i, xi, H, rho, gb, count)
+            cubic_boundary_row(xbf, psi, slots[0], slots[1], i, xi, H, out.rho, out.gb, out.count)
