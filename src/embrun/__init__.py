@@ -7,23 +7,40 @@ Python entry points::
     seq = embrun.read_sequence("out/dam_break")
 """
 
-__version__ = "0.1.0"
+import warp as _wp
 
-import warp as _wp  # noqa: E402
+from embrun.version import __version__
 
 _wp.config.log_level = _wp.LOG_ERROR  # Warp banners and module-load lines stay out of embrun output
 _wp.config.enable_backward = False  # no autodiff in the solvers: faster builds
 
+from embrun.errors import (  # noqa: E402
+    BlowUpError,
+    DeviceError,
+    EmbrunError,
+    GeometryError,
+    OutputExistsError,
+    SceneError,
+    SequenceError,
+    SolverError,
+)
 from embrun.io.sequence import Frame, Sequence, read_sequence  # noqa: E402
-from embrun.scene import Scene, SceneError, load_scene  # noqa: E402
+from embrun.scene import Scene, load_scene  # noqa: E402
 from embrun.simulation import RunSummary, simulate  # noqa: E402
 
 __all__ = [
+    "BlowUpError",
+    "DeviceError",
+    "EmbrunError",
     "Frame",
+    "GeometryError",
+    "OutputExistsError",
     "RunSummary",
     "Scene",
     "SceneError",
     "Sequence",
+    "SequenceError",
+    "SolverError",
     "__version__",
     "load_scene",
     "read_sequence",

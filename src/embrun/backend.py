@@ -38,13 +38,10 @@ from typing import Any
 import warp as wp
 
 from embrun import cpu_launch, cpu_pool
+from embrun.errors import DeviceError
 
 _VALID_DEVICES = ("auto", "cpu", "cuda")
 _num_threads: int | None = None
-
-
-class DeviceError(ValueError):
-    """The requested compute device does not exist on this machine."""
 
 
 def init() -> None:
@@ -63,8 +60,8 @@ def resolve_device(name: str = "auto") -> str:
     if name == "cuda" or name.startswith("cuda:"):
         if wp.get_cuda_device_count() == 0:
             raise DeviceError(
-                f"device '{name}' was asked for, but this machine has no CUDA device; "
-                "use --device cpu or --device auto"
+                f"'{name}' was asked for, but this machine has no CUDA device; use 'cpu' or 'auto'",
+                param="device",
             )
         return "cuda:0" if name == "cuda" else name
     raise DeviceError(f"unknown device '{name}'; allowed: auto, cpu, cuda, cuda:N")

@@ -2,6 +2,9 @@
 
 A Scene is one validated description of a run. Bad input is refused before any
 work starts with a :class:`SceneError` naming the field and what is allowed.
+The shapes come from :mod:`embrun.geometry.shapes` (and are importable from here);
+the ``solver`` section is one of the registered solvers' config models
+(:mod:`embrun.solvers`).
 """
 
 from __future__ import annotations
@@ -11,131 +14,59 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
-from embrun.geometry.motion import RigidMotion
+from embrun import solvers
+from embrun.errors import SceneError
+from embrun.geometry.shapes import (
+    BoxShape,
+    Domain,
+    FluidBox,
+    FluidMesh,
+    FluidSphere,
+    FluidVolume,
+    MeshShape,
+    Obstacle,
+    ObstacleBox,
+    ObstacleMesh,
+    ObstacleSphere,
+    SphereShape,
+)
+from embrun.schema import PositiveFloat, SchemaModel, SolverSettings, Vec3
 
-Vec3 = tuple[float, float, float]
-PositiveFloat = Annotated[float, Field(gt=0)]
-
-
-class SceneError(ValueError):
-    """A scene that cannot be run: malformed file, bad field, impossible geometry."""
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-# --------------------------------------------------------------------------- shapes
-
-
-class BoxShape(_Model):
-    shape: Literal["box"] = "box"
-    min: Vec3
-    max: Vec3
-
-    @model_validator(mode="after")
-    def _positive_size(self) -> BoxShape:
-        if any(hi <= lo for lo, hi in zip(self.min, self.max, strict=True)):
-            raise ValueError(f"box max {self.max} must be greater than min {self.min} on every axis")
-        return self
-
-    def bounds(self) -> tuple[Vec3, Vec3]:
-        return self.min, self.max
-
-
-class SphereShape(_Model):
-    shape: Literal["sphere"] = "sphere"
-    center: Vec3
-    radius: PositiveFloat
-
-    def bounds(self) -> tuple[Vec3, Vec3]:
-        c, r = self.center, self.radius
-        return (c[0] - r, c[1] - r, c[2] - r), (c[0] + r, c[1] + r, c[2] + r)
-
-
-class MeshShape(_Model):
-    """A closed triangle mesh (OBJ, STL or PLY), scaled then translated."""
-
-    shape: Literal["mesh"] = "mesh"
-    path: str
-    scale: PositiveFloat = 1.0
-    translate: Vec3 = (0.0, 0.0, 0.0)
-
-
-class FluidBox(BoxShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
-
-
-class FluidSphere(SphereShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
-
-
-class FluidMesh(MeshShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
-
-
-class _Motion(_Model):
-    """An obstacle's rigid motion: a constant ``velocity`` (m/s) and ``angular_velocity``
-    (rad/s, about ``pivot``: by default the centre of the obstacle's bounds) from t = 0 until
-    ``stop_time`` (s; None: it never stops), then at rest (see embrun.geometry.motion).
-    Moving obstacles need the FLIP solver (the SPH boundary particles are static)."""
-
-    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="translation velocity in m/s (FLIP only)")
-    angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot (FLIP only)")
-    pivot: Vec3 | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
-    stop_time: PositiveFloat | None = Field(None, description="time in s the obstacle stops at (none: never)")
-
-    @property
-    def moving(self) -> bool:
-        return any(v != 0.0 for v in (*self.velocity, *self.angular_velocity))
-
-    def motion(self, bounds_centre) -> RigidMotion:
-        """The motion, its pivot defaulting to ``bounds_centre`` (the obstacle's bounds' centre)."""
-        pivot = tuple(self.pivot) if self.pivot is not None else tuple(float(c) for c in bounds_centre)
-        return RigidMotion(tuple(self.velocity), tuple(self.angular_velocity), pivot, self.stop_time)
-
-    def displacement(self, t: float) -> tuple[float, float, float]:
-        """How far the pivot has moved at time t."""
-        te = RigidMotion(stop_time=self.stop_time).elapsed(t)
-        return tuple(float(v) * te for v in self.velocity)
-
-
-class ObstacleBox(BoxShape, _Motion):
-    pass
-
-
-class ObstacleSphere(SphereShape, _Motion):
-    pass
-
-
-class ObstacleMesh(MeshShape, _Motion):
-    pass
-
-
-FluidVolume = Annotated[FluidBox | FluidSphere | FluidMesh, Field(discriminator="shape")]
-Obstacle = Annotated[ObstacleBox | ObstacleSphere | ObstacleMesh, Field(discriminator="shape")]
-
+__all__ = [
+    "ATTRIBUTES",
+    "BoxShape",
+    "Domain",
+    "FluidBox",
+    "FluidMesh",
+    "FluidSphere",
+    "FluidVolume",
+    "Material",
+    "MeshShape",
+    "Obstacle",
+    "ObstacleBox",
+    "ObstacleMesh",
+    "ObstacleSphere",
+    "Output",
+    "PositiveFloat",
+    "Scene",
+    "SceneError",
+    "SolverConfig",
+    "SolverSettings",
+    "SphereShape",
+    "Vec3",
+    "apply_overrides",
+    "json_schema",
+    "load_scene",
+    "read_scene_dict",
+    "scene_from_dict",
+]
 
 # --------------------------------------------------------------------------- parts
 
 
-class Domain(_Model):
-    """The simulation box. With ``walls`` its six faces are solid."""
-
-    min: Vec3 = (0.0, 0.0, 0.0)
-    max: Vec3 = (1.0, 1.0, 1.0)
-    walls: bool = True
-
-    @model_validator(mode="after")
-    def _positive_size(self) -> Domain:
-        if any(hi <= lo for lo, hi in zip(self.min, self.max, strict=True)):
-            raise ValueError(f"domain max {self.max} must be greater than min {self.min} on every axis")
-        return self
-
-
-class Material(_Model):
+class Material(SchemaModel):
     rest_density: PositiveFloat = 1000.0
     #: kinematic viscosity in m^2/s used by the Laplacian viscosity term
     viscosity: Annotated[float, Field(ge=0)] = 0.001
@@ -143,71 +74,13 @@ class Material(_Model):
     boundary_viscosity: Annotated[float, Field(ge=0)] = 0.0
 
 
-class _SPHSolver(_Model):
-    particle_radius: PositiveFloat = 0.01
-    kernel: Literal["cubic", "wendland", "poly6", "spiky"] = "cubic"
-    #: kernel support = support_factor x particle radius (SPlisHSPlasH uses 4)
-    support_factor: Annotated[float, Field(gt=2, le=8)] = 4.0
-    #: CFL factor lambda: dt = lambda * particle diameter / max speed
-    cfl: Annotated[float, Field(gt=0, le=1)] = 0.4
-    max_dt: PositiveFloat = 0.005
-    min_dt: PositiveFloat = 1e-6
-
-    @model_validator(mode="after")
-    def _dt_order(self) -> _SPHSolver:
-        if self.min_dt > self.max_dt:
-            raise ValueError(f"min_dt {self.min_dt} must not exceed max_dt {self.max_dt}")
-        return self
-
-
-class WCSPHSolver(_SPHSolver):
-    type: Literal["wcsph"] = "wcsph"
-    #: Tait stiffness k in Pa; None derives it from a speed of sound of 10x the
-    #: largest expected speed (sqrt(2 g H))
-    stiffness: PositiveFloat | None = None
-    exponent: Annotated[float, Field(ge=1, le=10)] = 7.0
-
-
-class DFSPHSolver(_SPHSolver):
-    type: Literal["dfsph"] = "dfsph"
-    #: average density error tolerance of the constant-density solve (0.05 %)
-    max_density_error: PositiveFloat = 0.0005
-    #: divergence error tolerance of the divergence-free solve (0.1 %), per second
-    max_divergence_error: PositiveFloat = 0.001
-    min_iterations: Annotated[int, Field(ge=0)] = 2
-    max_iterations: Annotated[int, Field(ge=1)] = 100
-    divergence_solve: bool = True
-
-
-class FLIPSolver(_Model):
-    type: Literal["flip"] = "flip"
-    #: grid cell size in metres; or give ``resolution`` (cells along the longest axis)
-    cell_size: PositiveFloat | None = None
-    resolution: Annotated[int, Field(ge=4, le=1024)] | None = None
-    transfer: Literal["pic", "flip", "blend", "apic"] = "blend"
-    flip_ratio: Annotated[float, Field(ge=0, le=1)] = 0.97
-    particles_per_cell: Annotated[int, Field(ge=1, le=64)] = 8
-    #: CFL number in cells per step
-    cfl: PositiveFloat = 1.5
-    max_dt: PositiveFloat = 0.01
-    pressure_tolerance: PositiveFloat = 1e-3
-    preconditioner: Literal["multigrid", "jacobi"] = "multigrid"
-    max_cg_iterations: Annotated[int, Field(ge=1)] = 500
-    reseed: bool = True
-
-    @model_validator(mode="after")
-    def _one_resolution(self) -> FLIPSolver:
-        if (self.cell_size is None) == (self.resolution is None):
-            raise ValueError("give exactly one of cell_size or resolution")
-        return self
-
-
-SolverConfig = Annotated[WCSPHSolver | DFSPHSolver | FLIPSolver, Field(discriminator="type")]
+#: the ``solver`` section: one of the registered solvers' config models, by ``type``
+SolverConfig = solvers.config_union()
 
 ATTRIBUTES = ("position", "velocity", "density", "pressure", "id", "mass", "kind")
 
 
-class Output(_Model):
+class Output(SchemaModel):
     fps: Annotated[float, Field(gt=0, le=1000)] = 30.0
     end_time: PositiveFloat = 2.0
     #: per-particle attributes written to each frame (position always)
@@ -220,7 +93,7 @@ class Output(_Model):
     checkpoint_every: Annotated[int, Field(ge=0)] = 10
 
 
-class Scene(_Model):
+class Scene(SchemaModel):
     name: str = "scene"
     up_axis: Literal["y", "z"] = "y"
     domain: Domain = Domain()
@@ -228,7 +101,7 @@ class Scene(_Model):
     material: Material = Material()
     fluids: Annotated[list[FluidVolume], Field(min_length=1)]
     obstacles: list[Obstacle] = []
-    solver: SolverConfig = DFSPHSolver()
+    solver: SolverConfig = solvers.DEFAULT_CONFIG()
     output: Output = Output()
 
     @model_validator(mode="after")
@@ -251,18 +124,21 @@ class Scene(_Model):
     def _shapes_are_obstacles(cls, value: Any) -> Any:
         """Plain shapes (BoxShape, SphereShape, MeshShape objects) are obstacles at rest."""
         if isinstance(value, list):
-            return [o.model_dump() if isinstance(o, _Model) else o for o in value]
+            return [o.model_dump() if isinstance(o, SchemaModel) else o for o in value]
         return value
 
     @model_validator(mode="after")
-    def _moving_obstacles_need_flip(self) -> Scene:
+    def _moving_obstacles_supported(self) -> Scene:
+        if self.solver.moving_obstacles:
+            return self
+        movers = solvers.moving_obstacle_solvers()
         for k, o in enumerate(self.obstacles):
-            if o.moving and self.solver.type != "flip":
+            if o.moving:
                 field = "velocity" if any(v != 0.0 for v in o.velocity) else "angular_velocity"
                 raise ValueError(
-                    f"obstacles.{k}.{field}: moving obstacles need solver.type = 'flip' "
-                    f"(the {self.solver.type} boundary is static); set velocity and angular_velocity to "
-                    "[0, 0, 0] or use flip"
+                    f"obstacles.{k}.{field}: moving obstacles need solver.type = "
+                    f"{' or '.join(repr(n) for n in movers)} (the {self.solver.type} boundary is static); "
+                    f"set velocity and angular_velocity to [0, 0, 0] or use {' or '.join(movers)}"
                 )
         return self
 
@@ -298,26 +174,26 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     data = json.loads(json.dumps(data))
     for item in overrides:
         if "=" not in item:
-            raise SceneError(f"--set '{item}': expected key=value, e.g. solver.particle_radius=0.01")
+            raise SceneError(f"'{item}': expected key=value, e.g. solver.particle_radius=0.01", param="overrides")
         key, _, raw = item.partition("=")
         parts = [p for p in key.strip().split(".") if p]
         if not parts:
-            raise SceneError(f"--set '{item}': empty key")
+            raise SceneError(f"'{item}': empty key", param="overrides")
         node: Any = data
         for depth, p in enumerate(parts[:-1]):
             path = ".".join(parts[: depth + 1])
             if isinstance(node, list):
                 if not p.isdigit() or int(p) >= len(node):
-                    raise SceneError(f"--set '{item}': {path} is not an index of a {len(node)}-item list")
+                    raise SceneError(f"'{item}': {path} is not an index of a {len(node)}-item list", param="overrides")
                 node = node[int(p)]
             else:
                 node = node.setdefault(p, {})
             if not isinstance(node, dict | list):
-                raise SceneError(f"--set '{item}': {path} is a value, not a section")
+                raise SceneError(f"'{item}': {path} is a value, not a section", param="overrides")
         last = parts[-1]
         if isinstance(node, list):
             if not last.isdigit() or int(last) >= len(node):
-                raise SceneError(f"--set '{item}': {last} is not an index of a {len(node)}-item list")
+                raise SceneError(f"'{item}': {last} is not an index of a {len(node)}-item list", param="overrides")
             node[int(last)] = _parse_value(raw)
         else:
             node[last] = _parse_value(raw)

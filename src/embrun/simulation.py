@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from embrun import __version__
 from embrun.backend import resolve_device
+from embrun.errors import BlowUpError, OutputExistsError, SceneError, SequenceError
 from embrun.io.atomic import write_json_atomic
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
@@ -25,24 +25,16 @@ from embrun.io.sequence import (
     META_FILE,
     Frame,
     Sequence,
-    SequenceError,
     create_sequence,
     is_sequence,
     write_checkpoint,
     write_frame,
 )
-from embrun.scene import Scene, SceneError, scene_from_dict
+from embrun.scene import Scene, scene_from_dict
 from embrun.solver import PhaseTimer, Solver, make_solver
+from embrun.version import __version__
 
 _DRIVER_KEYS = ("__time", "__step", "__frame")
-
-
-class OutputExistsError(ValueError):
-    """The output folder holds a run already and neither force nor resume was given."""
-
-
-class BlowUpError(RuntimeError):
-    """The simulation produced NaN or particles faster than the time step allows."""
 
 
 @dataclass
@@ -106,8 +98,9 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     if a != b:
         diff = sorted(k for k in a if a[k] != b.get(k))
         raise SceneError(
-            "--resume: the scene differs from the one this run was started with "
-            f"(sections: {', '.join(diff)}); only output.end_time may change"
+            "the scene differs from the one this run was started with "
+            f"(sections: {', '.join(diff)}); only output.end_time may change",
+            param="resume",
         )
     return scene
 
@@ -131,24 +124,24 @@ class Simulation:
         exists = self.out.exists() and any(self.out.iterdir())
         if resume:
             if not is_sequence(self.out):
-                raise SequenceError(f"--resume: '{self.out}' holds no embrun run to resume")
+                raise SequenceError(f"'{self.out}' holds no embrun run to resume", param="resume")
             seq = Sequence(self.out)
             scene = _scene_for_resume(seq.meta["scene"], scene)
             self.resume_from, self._checkpoint = self._latest_checkpoint(seq)
         elif exists and not force:
             raise OutputExistsError(
-                f"output '{self.out}' already exists and is not empty; "
-                "pass --force to replace it or --resume to continue it"
+                f"output '{self.out}' already exists and is not empty",
+                switches={"force": "replace it", "resume": "continue it"},
             )
         elif exists and force and not is_sequence(self.out):
             raise OutputExistsError(
-                f"output '{self.out}' is not an embrun run; --force replaces only embrun runs"
+                f"output '{self.out}' is not an embrun run; only embrun runs are replaced", param="force"
             )
         if scene is None:
             raise SceneError("no scene given")
         if end_time is not None:
             if not end_time > 0:
-                raise SceneError(f"--end-time must be > 0, got {end_time}")
+                raise SceneError(f"must be > 0, got {end_time}", param="end_time")
             scene = scene.model_copy(update={"output": scene.output.model_copy(update={"end_time": end_time})})
         self.scene = scene
         self.force = force and exists and not resume
@@ -169,7 +162,8 @@ class Simulation:
                 continue  # a corrupt checkpoint: fall back to an earlier one
             if all(k in data for k in _DRIVER_KEYS):
                 return idx, data
-        raise SequenceError(f"--resume: '{seq.path}' has no usable checkpoint (start it again with --force)")
+        raise SequenceError(f"'{seq.path}' has no usable checkpoint", param="resume",
+                            switches={"force": "start it again"})
 
     def _save_checkpoint(self, frame: int, t: float, step: int) -> None:
         data = dict(self.solver.checkpoint())

@@ -1,4 +1,4 @@
-"""The Solver interface every method plugs into, and the phase timer.
+"""The Solver interface every method plugs into, the phase timer, and solver lookup.
 
 A solver owns the state arrays of one method and advances them. It never prints
 and never writes files: the driver (:mod:`embrun.simulation`) does the time loop,
@@ -9,10 +9,14 @@ Particle state: every particle solver reports its particles through
 the stable particle ``id``. Solvers that mix particles of different masses
 (e.g. the hybrid band's light band particles and heavy fictitious particles)
 report per-particle ``mass`` and ``kind`` (see :class:`ParticleKind`).
+
+Solvers are registered in :mod:`embrun.solvers` (one line each, with their scene
+section); :func:`make_solver` builds the one a scene's ``solver.type`` names.
 """
 
 from __future__ import annotations
 
+import importlib
 import time
 from abc import ABC, abstractmethod
 from collections import defaultdict
@@ -23,6 +27,8 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
+from embrun import solvers
+from embrun.errors import SolverError
 from embrun.scene import Scene
 
 
@@ -30,10 +36,6 @@ class ParticleKind(IntEnum):
     FLUID = 0
     FICTITIOUS = 1
     SPLASH = 2
-
-
-class SolverError(RuntimeError):
-    """A solver cannot go on (e.g. a setup that produces no particles)."""
 
 
 class PhaseTimer:
@@ -64,15 +66,17 @@ class PhaseTimer:
 class Solver(ABC):
     """One simulation method. Construct with the scene, a Warp device and a PhaseTimer."""
 
-    #: registered name, as in ``solver.type`` of the scene
-    name: str = ""
-
     def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
         self.scene = scene
         self.device = device
         self.timer = timer or PhaseTimer(device)
         #: statistics of the last step, e.g. {"pressure_iterations": 4, "density_error": 3e-4}
         self.step_stats: dict[str, float] = {}
+
+    @property
+    def name(self) -> str:
+        """The registered name, as in ``solver.type`` of the scene."""
+        return self.scene.solver.type
 
     # -- time stepping ---------------------------------------------------------
     @abstractmethod
@@ -89,9 +93,10 @@ class Solver(ABC):
         """Displacement in one step (m) above which the step is taken as broken."""
 
     @property
-    @abstractmethod
     def particle_radius(self) -> float:
-        """Radius of one output particle (m), written to the Sequence metadata."""
+        """Radius of one output particle (m), written to the Sequence metadata (as the
+        scene's solver section gives it)."""
+        return self.scene.solver.output_radius(self.scene.domain)
 
     # -- state -----------------------------------------------------------------
     @abstractmethod
@@ -114,21 +119,13 @@ class Solver(ABC):
         """Load a state written by :meth:`checkpoint`."""
 
 
-_REGISTRY: dict[str, type[Solver]] = {}
-
-
-def register(cls: type[Solver]) -> type[Solver]:
-    """Class decorator: make a solver available under ``cls.name``."""
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
 def solver_class(name: str) -> type[Solver]:
-    import embrun.solvers  # noqa: F401  (imports register every built-in solver)
-
-    if name not in _REGISTRY:
-        raise SolverError(f"unknown solver '{name}'; available: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name]
+    """The Solver class registered as ``name`` (imported on first use)."""
+    entry = solvers.registered(name)
+    if entry is None:
+        raise SolverError(f"unknown solver '{name}'; available: {', '.join(sorted(solvers.names()))}")
+    module, _, cls = entry.solver.partition(":")
+    return getattr(importlib.import_module(module), cls)
 
 
 def make_solver(scene: Scene, device: str, timer: PhaseTimer | None = None) -> Solver:

@@ -10,10 +10,7 @@ from typing import Any, TypeVar
 import typer
 from rich.console import Console
 
-from embrun.backend import DeviceError
-from embrun.io.sequence import SequenceError
-from embrun.scene import SceneError
-from embrun.simulation import OutputExistsError
+from embrun.errors import DeviceError, EmbrunError, OutputExistsError, SceneError, SequenceError
 
 app = typer.Typer(
     name="embrun",
@@ -38,6 +35,20 @@ class UsageError(ValueError):
 BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError)
 
 
+#: library parameters whose option is not ``--`` and the parameter with dashes
+_OPTION_OF = {"overrides": "--set", "fmt": "--format", "out_dir": "--output"}
+
+
+def option_name(param: str, switch: bool) -> str:
+    """The command-line option that gives the library parameter ``param``."""
+    return _OPTION_OF.get(param, "--" + param.replace("_", "-"))
+
+
+def message_of(e: Exception) -> str:
+    """The error's message, naming the options that give the parameters it names."""
+    return e.render(option_name) if isinstance(e, EmbrunError) else str(e)
+
+
 def fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, markup=True, soft_wrap=True)
     raise typer.Exit(EXIT_BAD_INPUT)
@@ -53,7 +64,7 @@ def handles_bad_input(fn: F) -> F:
         except BAD_INPUT as e:
             from rich.markup import escape
 
-            err_console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {escape(message_of(e))}", soft_wrap=True)
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except KeyboardInterrupt:
             err_console.print("interrupted; complete frames are kept (continue with --resume)")

@@ -9,9 +9,9 @@ import typer
 
 from embrun.cli.common import app, console, handles_bad_input
 from embrun.cli.progress import frame_progress
+from embrun.errors import SceneError
 from embrun.io.exporters import FORMATS, export_sequence, parse_frames
 from embrun.io.sequence import read_sequence
-from embrun.scene import SceneError
 
 
 @app.command()

@@ -12,8 +12,9 @@ from rich.table import Table
 
 from embrun import backend
 from embrun.cli.common import UsageError, app, console, err_console, handles_bad_input
+from embrun.errors import BlowUpError
 from embrun.scene import json_schema, load_scene
-from embrun.simulation import BlowUpError, RunSummary, Simulation
+from embrun.simulation import RunSummary, Simulation
 
 #: exit code of a run stopped by the NaN / blow-up guard (its complete frames stay on disk)
 EXIT_BLOWUP = 3

@@ -6,12 +6,17 @@ and a lattice sample test for anything involving a mesh.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from embrun.geometry.mesh import GeometryError
+from embrun.errors import GeometryError, SceneError
 from embrun.geometry.sampling import lattice, shape_bounds
 from embrun.geometry.sdf import signed_distance
-from embrun.scene import BoxShape, MeshShape, Scene, SceneError, SphereShape
+from embrun.geometry.shapes import BoxShape, MeshShape, SphereShape
+
+if TYPE_CHECKING:
+    from embrun.scene import Scene
 
 _EPS = 1e-9
 #: most points in one overlap sample test
@@ -20,17 +25,6 @@ _MAX_SAMPLES = 40_000
 
 def _label(section: str, k: int, shape) -> str:
     return f"{section}.{k} ({shape.shape})"
-
-
-def _scene_spacing(scene: Scene) -> float:
-    """The resolution of the run: particle diameter (SPH) or cell size (FLIP)."""
-    sv = scene.solver
-    if hasattr(sv, "particle_radius"):
-        return 2.0 * sv.particle_radius
-    if getattr(sv, "cell_size", None):
-        return float(sv.cell_size)
-    extent = np.subtract(scene.domain.max, scene.domain.min).max()
-    return float(extent) / float(sv.resolution)
 
 
 def _boxes_overlap(alo, ahi, blo, bhi, tol: float) -> bool:
@@ -77,7 +71,7 @@ def check_scene_geometry(scene: Scene, source: str = "scene") -> None:
     dlo, dhi = np.asarray(scene.domain.min, dtype=float), np.asarray(scene.domain.max, dtype=float)
     scale = float((dhi - dlo).max())
     tol = _EPS * scale
-    spacing = _scene_spacing(scene)
+    spacing = scene.solver.spacing(scene.domain)  # the run's resolution
 
     def bounds_of(section: str, k: int, shape):
         try:

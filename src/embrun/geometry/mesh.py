@@ -16,11 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from embrun.scene import MeshShape, SceneError
-
-
-class GeometryError(SceneError):
-    """A mesh or shape that cannot be used: missing, malformed, not closed, misplaced."""
+from embrun.errors import GeometryError
+from embrun.geometry.shapes import MeshShape
 
 
 @dataclass

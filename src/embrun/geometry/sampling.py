@@ -9,14 +9,19 @@ boundary particles: fluid must never leak through).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import warp as wp
 
 from embrun.backend import init
-from embrun.geometry.mesh import GeometryError, TriangleMesh, load_shape_mesh
+from embrun.errors import GeometryError
+from embrun.geometry.mesh import TriangleMesh, load_shape_mesh
 from embrun.geometry.sdf import signed_distance
-from embrun.scene import BoxShape, Domain, MeshShape, Scene, SphereShape
+from embrun.geometry.shapes import BoxShape, Domain, MeshShape, SphereShape
+
+if TYPE_CHECKING:
+    from embrun.scene import Scene
 
 _TOL = 1e-4  # relative tolerance (fraction of spacing) for "on the boundary" tests
 

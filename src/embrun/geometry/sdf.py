@@ -7,12 +7,18 @@ the generalized winding number for a robust inside/outside sign
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import warp as wp
 
 from embrun.backend import init, launch_gather
-from embrun.geometry.mesh import GeometryError, load_shape_mesh, warp_mesh
-from embrun.scene import BoxShape, Domain, MeshShape, Scene, SphereShape
+from embrun.errors import GeometryError
+from embrun.geometry.mesh import load_shape_mesh, warp_mesh
+from embrun.geometry.shapes import BoxShape, Domain, MeshShape, SphereShape
+
+if TYPE_CHECKING:
+    from embrun.scene import Scene
 
 # shape kinds understood by shape_sdf
 KIND_BOX = 0

@@ -38,10 +38,12 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.errors import SceneError, SolverError
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
 from embrun.grid.active import Band, FluidNodes, SolidNodes
+from embrun.grid.config import FLIPSolver as FLIPConfig
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
 from embrun.grid.particles import ParticleArrays
@@ -50,9 +52,8 @@ from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
 from embrun.grid.solids import Solids
 from embrun.neighbors import CellGrid
-from embrun.scene import FLIPSolver as FLIPConfig
-from embrun.scene import Scene, SceneError
-from embrun.solver import Solver, SolverError, register
+from embrun.scene import Scene
+from embrun.solver import Solver
 
 #: fewest cells along the longest domain axis
 MIN_CELLS = 8
@@ -89,7 +90,7 @@ def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
     lo, hi = np.asarray(scene.domain.min, dtype=np.float64), np.asarray(scene.domain.max, dtype=np.float64)
     extent = hi - lo
     field = "solver.cell_size" if cfg.cell_size is not None else "solver.resolution"
-    h = float(cfg.cell_size) if cfg.cell_size is not None else float(extent.max() / cfg.resolution)
+    h = cfg.cell_size_in(scene.domain)
     if not h > 0.0:
         raise SceneError(f"{field}: the cell size must be positive (got {h})")
     dims = tuple(int(max(1, math.ceil(e / h - 1e-6))) for e in extent)
@@ -123,10 +124,7 @@ def estimate_bytes(num_cells: int, capacity: int) -> int:
     return num_cells * MACGrid.bytes_per_cell() + capacity * ParticleArrays.BYTES_PER_PARTICLE
 
 
-@register
 class FLIPLiquid(Solver):
-    name = "flip"
-
     def __init__(self, scene: Scene, device: str, timer=None) -> None:
         super().__init__(scene, device, timer)
         cfg = scene.solver
@@ -135,7 +133,7 @@ class FLIPLiquid(Solver):
         self.cfg = cfg
         h, dims = grid_layout(scene)
         self.h = h
-        self.spacing = h / cfg.particles_per_cell ** (1.0 / 3.0)
+        self.spacing = cfg.particle_spacing(scene.domain)
         num_cells = dims[0] * dims[1] * dims[2]
         # a first bound from the fluids' bounding boxes, before any sampling work
         bound = int(CAPACITY_FACTOR * _fluid_box_volume(scene) / self.spacing**3) + 1024
@@ -228,10 +226,6 @@ class FLIPLiquid(Solver):
     @property
     def blowup_distance(self) -> float:
         return 5.0 * self.h
-
-    @property
-    def particle_radius(self) -> float:
-        return 0.5 * self.spacing
 
     def num_particles(self) -> int:
         return self.particles.n

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path
-from embrun.io.sequence import SequenceError
 
 MAGIC = b"BgeoV"
 VERSION = 5

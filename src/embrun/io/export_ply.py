@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path
-from embrun.io.sequence import SequenceError
 
 # PLY type names <-> little-endian numpy dtypes
 _PLY_TYPES = {

@@ -11,12 +11,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from embrun.errors import SceneError
 from embrun.io.bgeo import write_bgeo
 from embrun.io.export_ply import write_points_ply
 from embrun.io.export_vtk import write_pvd, write_vtu_points
 from embrun.io.owned_outputs import claim_outputs
 from embrun.io.sequence import Sequence
-from embrun.scene import SceneError
 
 #: format -> per-frame file extension (None: one file for the whole Sequence)
 FORMATS: dict[str, str | None] = {"ply": ".ply", "vtk": ".vtu", "usd": None, "bgeo": ".bgeo"}
@@ -35,11 +35,11 @@ def parse_frames(spec: str | None, n: int) -> list[int]:
             i = int(spec)
             sl = slice(i, i + 1 if i != -1 else None)
     except ValueError:
-        raise SceneError(f"--frames '{spec}': expected a:b (e.g. 0:10) or one frame number") \
+        raise SceneError(f"'{spec}': expected a:b (e.g. 0:10) or one frame number", param="frames") \
             from None
     frames = list(range(n))[sl]
     if not frames:
-        raise SceneError(f"--frames '{spec}' selects no frame (the sequence has {n} frames)")
+        raise SceneError(f"'{spec}' selects no frame (the sequence has {n} frames)", param="frames")
     return frames
 
 
@@ -53,7 +53,7 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
                     progress: Callable[[int, int], None] | None = None) -> list[Path]:
     """Write ``frames`` (default all) of ``seq`` as ``fmt``; return the files written."""
     if fmt not in FORMATS:
-        raise SceneError(f"--format '{fmt}' is not one of {', '.join(FORMATS)}")
+        raise SceneError(f"'{fmt}' is not one of {', '.join(FORMATS)}", param="fmt")
     out = Path(out_dir) if out_dir is not None else seq.path / "export" / fmt
     frames = list(range(len(seq))) if frames is None else frames
     if not frames:

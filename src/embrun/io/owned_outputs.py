@@ -14,14 +14,10 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
+from embrun.errors import OutputCollisionError
 from embrun.io.atomic import write_json_atomic
-from embrun.io.sequence import SequenceError
 
 MANIFEST = ".embrun-outputs.json"
-
-
-class OutputCollisionError(SequenceError):
-    """An output path exists and was not written by embrun."""
 
 
 def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]:
@@ -34,7 +30,7 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
             owned = set(json.loads(manifest.read_text(encoding="utf-8")).get("files", []))
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
-                                       "--output folder") from None
+                                       "output folder") from None
     paths = [Path(p) for p in paths]
     names = []
     for p in paths:
@@ -45,7 +41,7 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
         if p.exists() and name not in owned:
             raise OutputCollisionError(
                 f"'{p}' already exists and was not written by embrun; move it away or pick "
-                "another --output folder")
+                "another output folder")
         names.append(name)
     if not set(names) <= owned:
         write_json_atomic(manifest, {"files": sorted(owned | set(names))})

@@ -6,7 +6,7 @@ Layout::
       sequence.json                 metadata: format version, scene, solver, fps, particle radius, ...
       frames/frame_00000.npz        one file per frame: time, step, per-particle attributes,
                                     and the per-step diagnostics of the steps that led to it
-      checkpoints/state_00010.npz   full solver state at a frame (for --resume)
+      checkpoints/state_00010.npz   full solver state at a frame (to resume from)
       summary.json                  timing statistics of the last run
 
 Frames and checkpoints are written atomically (temporary name, then rename), so a
@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
 
 FORMAT = "embrun-sequence"
@@ -33,10 +34,6 @@ META_FILE = "sequence.json"
 FRAMES_DIR = "frames"
 CHECKPOINTS_DIR = "checkpoints"
 STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
-
-
-class SequenceError(ValueError):
-    """A Sequence folder that cannot be read: missing metadata, missing or corrupt frame."""
 
 
 def frame_name(index: int) -> str:

@@ -6,7 +6,7 @@ particle velocity SPH-interpolated to the vertices. Written atomically as
 
     OUT/surface/mesh_00000.obj    positions, normals, triangles (any DCC tool)
     OUT/surface/mesh_00000.ply    the same plus per-vertex velocity (vx, vy, vz)
-    OUT/surface/surface.json      the parameters used (checked by --resume)
+    OUT/surface/surface.json      the parameters used (checked on resume)
 
 Lengths (smoothing length, cube size) are in multiples of the particle radius, as in
 splashsurf.
@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SceneError, SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
 from embrun.io.export_ply import read_ply, write_ply
 from embrun.io.owned_outputs import claim_outputs
-from embrun.io.sequence import Frame, Sequence, SequenceError
-from embrun.scene import SceneError
+from embrun.io.sequence import Frame, Sequence
 
 SURFACE_DIR = "surface"
 PARAMS_FILE = "surface.json"
@@ -42,12 +42,10 @@ class SurfaceParams:
     def check(self) -> None:
         for name in ("smoothing_length", "iso", "cube_size"):
             if not getattr(self, name) > 0:
-                raise SceneError(f"--{name.replace('_', '-')} must be > 0, "
-                                 f"got {getattr(self, name)}")
+                raise SceneError(f"must be > 0, got {getattr(self, name)}", param=name)
         for name in ("mesh_smoothing", "normal_smoothing"):
             if getattr(self, name) < 0:
-                raise SceneError(f"--{name.replace('_', '-')} must be >= 0, "
-                                 f"got {getattr(self, name)}")
+                raise SceneError(f"must be >= 0, got {getattr(self, name)}", param=name)
 
 
 @dataclass
@@ -170,8 +168,8 @@ def mesh_sequence(seq: Sequence, params: SurfaceParams | None = None,
     if resume and params_path.is_file():
         before = json.loads(params_path.read_text(encoding="utf-8"))
         if before != asdict(params):
-            raise SceneError(f"--resume: meshes in '{out}' were made with {before}, not "
-                             f"{asdict(params)}; use the same options or drop --resume")
+            raise SceneError(f"meshes in '{out}' were made with {before}, not {asdict(params)}; "
+                             "use the same parameters or start without resume", param="resume")
     todo = [i for i in frames if not (resume and _meshed(root, i))]
     claim_outputs(out, [params_path] + [p for i in todo for p in _mesh_files(root, i)])
     write_json_atomic(params_path, asdict(params))

@@ -15,14 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SceneError, SequenceError
 from embrun.io.atomic import atomic_path
 from embrun.io.owned_outputs import claim_outputs
-from embrun.io.sequence import Sequence, SequenceError
+from embrun.io.sequence import Sequence
 from embrun.io.surface import read_surface_mesh, surface_mesh_path
 from embrun.render.camera import camera_for_bounds
 from embrun.render.frame import View, obstacle_meshes, render_frame, visible_particles
 from embrun.render.video import write_mp4
-from embrun.scene import SceneError
 
 Progress = Callable[[int, int], None]
 SPEED_SAMPLE_FRAMES = 24
@@ -31,8 +31,8 @@ SPEED_SAMPLE_FRAMES = 24
 def check_size(width: int, height: int) -> None:
     for name, v in (("width", width), ("height", height)):
         if v < 16 or v > 8192 or v % 2:
-            raise SceneError(f"--{name} {v}: must be an even number of pixels in 16..8192 "
-                             "(H.264 with yuv420p needs even sizes)")
+            raise SceneError(f"{v} is not an even number of pixels in 16..8192 "
+                             "(H.264 with yuv420p needs even sizes)", param=name)
 
 
 def speed_scale(seqs: list[Sequence]) -> float:

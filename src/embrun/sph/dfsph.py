@@ -25,7 +25,6 @@ import warp as wp
 from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
 from embrun.neighbors import GridInfo
-from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.fluid_neighbours import list_sum_divergence, list_sum_pressure
 from embrun.sph.forces import non_pressure
@@ -216,10 +215,7 @@ def _apply_stiffness(
     v[i] = v[i] - dt * list_sum_pressure(count, index, gx, gy, gz, cap, dkappa, gb, i)
 
 
-@register
 class DFSPH(SPHSolverBase):
-    name = "dfsph"
-
     def __init__(self, scene, device, timer=None) -> None:
         super().__init__(scene, device, timer)
         n = self.n

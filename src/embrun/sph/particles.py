@@ -16,10 +16,11 @@ import numpy as np
 import warp as wp
 
 from embrun.backend import launch_gather
+from embrun.errors import SolverError
 from embrun.geometry.sampling import sample_fluids, sample_solid_shells
 from embrun.neighbors import CellGrid
 from embrun.scene import Scene
-from embrun.solver import ParticleKind, PhaseTimer, Solver, SolverError
+from embrun.solver import ParticleKind, PhaseTimer, Solver
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
@@ -175,10 +176,6 @@ class SPHSolverBase(Solver):
     @property
     def blowup_distance(self) -> float:
         return 5.0 * self.spacing
-
-    @property
-    def particle_radius(self) -> float:
-        return self.r
 
     def num_particles(self) -> int:
         return self.n

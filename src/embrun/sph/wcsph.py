@@ -16,7 +16,6 @@ import warp as wp
 
 from embrun.backend import launch_gather
 from embrun.cpu_flags import REASSOCIATE
-from embrun.solver import register
 from embrun.sph.fluid_neighbours import list_sum_pressure
 from embrun.sph.particles import SPHSolverBase
 
@@ -57,10 +56,7 @@ def _pressure_accel(
     accel[i] = accel[i] - list_sum_pressure(count, index, gx, gy, gz, cap, p_over_rho2, gb, i)
 
 
-@register
 class WCSPH(SPHSolverBase):
-    name = "wcsph"
-
     def __init__(self, scene, device, timer=None) -> None:
         super().__init__(scene, device, timer)
         cfg = scene.solver
