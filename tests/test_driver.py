@@ -123,7 +123,7 @@ def test_existing_output_refused_without_force(tmp_path, ballistic):
     out = tmp_path / "run"
     simulation.simulate(small_scene(end_time=0.1), out, device="cpu")
     before = {p: p.read_bytes() for p in out.rglob("*.npz")}
-    with pytest.raises(simulation.OutputExistsError, match="--force"):
+    with pytest.raises(simulation.OutputExistsError, match="force=True"):
         simulation.simulate(small_scene(end_time=0.2), out, device="cpu")
     assert {p: p.read_bytes() for p in out.rglob("*.npz")} == before
     simulation.simulate(small_scene(end_time=0.2), out, device="cpu", force=True)
@@ -168,7 +168,7 @@ def test_blowup_guard_names_the_fix(tmp_path, ballistic):
 
 def test_bad_end_time_writes_nothing(tmp_path, ballistic):
     out = tmp_path / "run"
-    with pytest.raises(simulation.SceneError, match="end-time"):
+    with pytest.raises(simulation.SceneError, match="end_time"):
         simulation.simulate(small_scene(), out, device="cpu", end_time=-1.0)
     assert not out.exists()
 
