@@ -89,7 +89,7 @@ class Output(SchemaModel):
         "velocity",
         "density",
     ]
-    #: full solver state every N frames (for --resume); 0 disables checkpoints
+    #: full solver state every N frames (to resume from); 0 disables checkpoints
     checkpoint_every: Annotated[int, Field(ge=0)] = 10
 
 
