@@ -36,7 +36,7 @@ def test_every_registered_solver_resolves(name):
 
 def test_unknown_solver_names_the_registered_ones():
     """A solver.type that no registry line gives is refused naming the ones that exist."""
-    with pytest.raises(errors.SolverError, match="available: dfsph, flip, wcsph"):
+    with pytest.raises(errors.SolverError, match=f"available: {', '.join(sorted(solvers.names()))}"):
         solver_class("iisph")
 
 
