@@ -8,7 +8,8 @@ Particle state: every particle solver reports its particles through
 :meth:`Solver.state` as a dict of NumPy arrays, one row per particle, ordered by
 the stable particle ``id``. Solvers that mix particles of different masses
 (e.g. the hybrid band's light band particles and heavy fictitious particles)
-report per-particle ``mass`` and ``kind`` (see :class:`ParticleKind`).
+report per-particle ``mass`` and ``kind`` (see :class:`embrun.particles.ParticleKind`); the
+particle solvers keep their particles in an :class:`embrun.particles.ParticleSet`.
 
 Solvers are registered in :mod:`embrun.solvers` (one line each, with their scene
 section); :func:`make_solver` builds the one a scene's ``solver.type`` names.
@@ -22,7 +23,6 @@ from abc import ABC, abstractmethod
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from enum import IntEnum
 
 import numpy as np
 import warp as wp
@@ -30,12 +30,6 @@ import warp as wp
 from embrun import solvers
 from embrun.errors import SolverError
 from embrun.scene import Scene
-
-
-class ParticleKind(IntEnum):
-    FLUID = 0
-    FICTITIOUS = 1
-    SPLASH = 2
 
 
 class PhaseTimer:
