@@ -101,4 +101,4 @@ def test_bad_frame_exits_2_naming_it_and_keeps_earlier_meshes(tmp_path, damage):
 def test_bad_parameter_exits_2(tmp_path):
     seq = falling_sphere(tmp_path / "s", frames=1)
     r = runner.invoke(app, ["surface", str(seq.path), "--cube-size", "0"])
-    assert r.exit_code == EXIT_BAD_INPUT and "cube_size" in r.output
+    assert r.exit_code == EXIT_BAD_INPUT and "--cube-size" in r.output

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import warp as wp
 
-
-class DeviceError(ValueError):
-    """The requested compute device does not exist on this machine."""
+from embrun.errors import DeviceError
 
 
 def init() -> None:
@@ -29,8 +27,8 @@ def resolve_device(name: str = "auto") -> str:
     if name == "cuda" or name.startswith("cuda:"):
         if wp.get_cuda_device_count() == 0:
             raise DeviceError(
-                f"device '{name}' was asked for, but this machine has no CUDA device; "
-                "use --device cpu or --device auto"
+                f"'{name}' was asked for, but this machine has no CUDA device; use 'cpu' or 'auto'",
+                param="device",
             )
         return "cuda:0" if name == "cuda" else name
     raise DeviceError(f"unknown device '{name}'; allowed: auto, cpu, cuda, cuda:N")

@@ -45,9 +45,9 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from embrun.errors import SolverError
 from embrun.launch import launch
 from embrun.neighbors import CellGrid, gather
-from embrun.solver import SolverError
 
 
 class ParticleKind(IntEnum):

@@ -39,10 +39,12 @@ import numpy as np
 import warp as wp
 
 from embrun import particles as particle_set
+from embrun.errors import SceneError, SolverError
 from embrun.grid import active, levelset, mac, pressure, reduce, reseed, transfer
 from embrun.grid import advect as advect_mod
 from embrun.grid import extrapolate as extrap_mod
 from embrun.grid.active import Band, FluidNodes
+from embrun.grid.config import FLIPSolver as FLIPConfig
 from embrun.grid.density import DensityCorrection
 from embrun.grid.extrapolate import Extrapolator
 from embrun.grid.mac import MACGrid
@@ -53,9 +55,8 @@ from embrun.grid.reseed import Reseeder
 from embrun.grid.solids import Solids
 from embrun.grid.steps import SolidBoundary, rasterize
 from embrun.neighbors import CellGrid
-from embrun.scene import FLIPSolver as FLIPConfig
-from embrun.scene import Scene, SceneError
-from embrun.solver import Solver, SolverError, register
+from embrun.scene import Scene
+from embrun.solver import Solver
 
 #: fewest cells along the longest domain axis
 MIN_CELLS = 8
@@ -80,7 +81,7 @@ def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
     lo, hi = np.asarray(scene.domain.min, dtype=np.float64), np.asarray(scene.domain.max, dtype=np.float64)
     extent = hi - lo
     field = "solver.cell_size" if cfg.cell_size is not None else "solver.resolution"
-    h = float(cfg.cell_size) if cfg.cell_size is not None else float(extent.max() / cfg.resolution)
+    h = cfg.cell_size_in(scene.domain)
     if not h > 0.0:
         raise SceneError(f"{field}: the cell size must be positive (got {h})")
     dims = tuple(int(max(1, math.ceil(e / h - 1e-6))) for e in extent)
@@ -115,10 +116,7 @@ def estimate_bytes(num_cells: int, capacity: int, apic: bool = True) -> int:
     return num_cells * MACGrid.bytes_per_cell() + capacity * bytes_per_particle(apic)
 
 
-@register
 class FLIPLiquid(Solver):
-    name = "flip"
-
     def __init__(self, scene: Scene, device: str, timer=None) -> None:
         super().__init__(scene, device, timer)
         cfg = scene.solver
@@ -128,7 +126,7 @@ class FLIPLiquid(Solver):
         apic = cfg.transfer == "apic"
         h, dims = grid_layout(scene)
         self.h = h
-        self.spacing = h / cfg.particles_per_cell ** (1.0 / 3.0)
+        self.spacing = cfg.particle_spacing(scene.domain)
         num_cells = dims[0] * dims[1] * dims[2]
         # a first bound from the fluids' bounding boxes, before any sampling work
         bound = int(CAPACITY_FACTOR * _fluid_box_volume(scene) / self.spacing**3) + 1024
@@ -218,10 +216,6 @@ class FLIPLiquid(Solver):
     @property
     def blowup_distance(self) -> float:
         return 5.0 * self.h
-
-    @property
-    def particle_radius(self) -> float:
-        return 0.5 * self.spacing
 
     def num_particles(self) -> int:
         return self.particles.n

@@ -18,14 +18,10 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
+from embrun.errors import OutputCollisionError
 from embrun.io.atomic import write_json_atomic
-from embrun.io.sequence import SequenceError
 
 MANIFEST = ".embrun-outputs.json"
-
-
-class OutputCollisionError(SequenceError):
-    """An output path exists and was not written by embrun."""
 
 
 def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]:

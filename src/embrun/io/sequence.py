@@ -7,7 +7,7 @@ Layout::
                                     (and derived_from for the output of a post-process)
       frames/frame_00000.npz        one file per frame: time, step, per-particle attributes,
                                     and the per-step diagnostics of the steps that led to it
-      checkpoints/state_00010.npz   full solver state at a frame (for --resume)
+      checkpoints/state_00010.npz   full solver state at a frame (to resume from)
       summary.json                  timing statistics of the last run
 
 Frames and checkpoints are written atomically (temporary name, then rename), so a
@@ -27,16 +27,14 @@ from typing import Any
 
 import numpy as np
 
+from embrun.errors import SequenceError
+
 FORMAT = "embrun-sequence"
 FORMAT_VERSION = 1
 META_FILE = "sequence.json"
 FRAMES_DIR = "frames"
 CHECKPOINTS_DIR = "checkpoints"
 STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
-
-
-class SequenceError(ValueError):
-    """A Sequence folder that cannot be read: missing metadata, missing or corrupt frame."""
 
 
 def frame_name(index: int) -> str:

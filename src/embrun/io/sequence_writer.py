@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from embrun import __version__
+from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
@@ -35,10 +35,10 @@ from embrun.io.sequence import (
     STEP_PREFIX,
     Frame,
     Sequence,
-    SequenceError,
     checkpoint_name,
     frame_name,
 )
+from embrun.version import __version__
 
 
 def _now() -> str:

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path
 from embrun.io.export_ply import read_ply, write_ply
-from embrun.io.sequence import SequenceError
 
 SURFACE_DIR = "surface"
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 
-from embrun.backend import DeviceError
+from embrun.errors import DeviceError
 
 #: how long a native worker spins for the next launch before it sleeps, in microseconds:
 #: longer than the Python between two launches of a step, so that a worker is still awake

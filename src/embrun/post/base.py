@@ -1,7 +1,7 @@
 """The post-process base: a Sequence in, frame by frame, to a new Sequence or a folder of files.
 
 A post-process is a subclass with a ``name``, a parameters dataclass (``params_type``, with
-an optional ``check()`` that raises :class:`~embrun.scene.SceneError` naming the field) and
+an optional ``check()`` that raises :class:`~embrun.errors.SceneError` naming the field) and
 ``process_frame(frame, seq)``. The runner, :meth:`PostProcess.run`, does the rest:
 
 - it writes to ``INPUT/<name>`` unless told another folder, and claims every output there
@@ -26,9 +26,10 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
+from embrun.errors import SequenceError
 from embrun.io.atomic import write_json_atomic
 from embrun.io.owned_outputs import claim_outputs
-from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, SequenceError, frame_name, is_sequence
+from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name, is_sequence
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter, params_difference
 
 #: ``progress(done, total, frame_index)``, called after each frame

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
-from embrun.io.sequence import Frame, Sequence, SequenceError
+from embrun.io.sequence import Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.post.base import FilePostProcess, Progress
-from embrun.scene import SceneError
 
 
 @dataclass
@@ -37,10 +37,10 @@ class SurfaceParams:
     def check(self) -> None:
         for name in ("smoothing_length", "iso", "cube_size"):
             if not getattr(self, name) > 0:
-                raise SceneError(f"{name} must be > 0, got {getattr(self, name)}")
+                raise SceneError(f"must be > 0, got {getattr(self, name)}", param=name)
         for name in ("mesh_smoothing", "normal_smoothing"):
             if getattr(self, name) < 0:
-                raise SceneError(f"{name} must be >= 0, got {getattr(self, name)}")
+                raise SceneError(f"must be >= 0, got {getattr(self, name)}", param=name)
 
 
 def reconstruct_frame(frame: Frame, particle_radius: float, params: SurfaceParams) -> SurfaceMesh:

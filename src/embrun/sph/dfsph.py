@@ -33,7 +33,6 @@ import warp as wp
 
 from embrun.launch.flags import REASSOCIATE
 from embrun.param_groups import flatten_groups
-from embrun.solver import register
 from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT, Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours, list_sum_divergence, list_sum_pressure
 from embrun.sph.forces import non_pressure
@@ -267,10 +266,7 @@ def dfsph_solve(particles, span: Span, nbrs: FluidNeighbours, boundary: Boundary
     return SolveResult(iterations, error)
 
 
-@register
 class DFSPH(SPHSolverBase):
-    name = "dfsph"
-
     def __init__(self, scene, device, timer=None) -> None:
         super().__init__(scene, device, timer)
         n = self.n

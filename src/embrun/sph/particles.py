@@ -18,12 +18,13 @@ import math
 import numpy as np
 import warp as wp
 
+from embrun.errors import SolverError
 from embrun.geometry.sampling import sample_fluids, sample_solid_shells
 from embrun.launch import launch
 from embrun.neighbors import CellGrid
 from embrun.particles import ParticleSet
 from embrun.scene import Scene
-from embrun.solver import PhaseTimer, Solver, SolverError
+from embrun.solver import PhaseTimer, Solver
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
@@ -184,10 +185,6 @@ class SPHSolverBase(Solver):
     @property
     def blowup_distance(self) -> float:
         return 5.0 * self.spacing
-
-    @property
-    def particle_radius(self) -> float:
-        return self.r
 
     def num_particles(self) -> int:
         return self.n

@@ -16,7 +16,6 @@ import warp as wp
 
 from embrun.launch.flags import REASSOCIATE
 from embrun.param_groups import flatten_groups
-from embrun.solver import register
 from embrun.sph.fluid_neighbours import FluidNeighbours, list_sum_pressure
 from embrun.sph.kernel_params import NeighbourLists
 from embrun.sph.particles import SPHSolverBase
@@ -67,10 +66,7 @@ def pressure_accel(span: Span, nbrs: FluidNeighbours, fields: SPHFields, p_over_
     launch_span(_pressure_accel, span, [fields.gb, *nbrs.args, p_over_rho2, fields.accel], device)
 
 
-@register
 class WCSPH(SPHSolverBase):
-    name = "wcsph"
-
     def __init__(self, scene, device, timer=None) -> None:
         super().__init__(scene, device, timer)
         cfg = scene.solver
