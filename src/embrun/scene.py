@@ -14,9 +14,24 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from embrun.geometry.motion import RigidMotion
+from embrun.scene_fields import (
+    NUMBER_RULES,
+    AngularVelocity,
+    Density,
+    Duration,
+    Gravity,
+    Length,
+    Point,
+    Scale,
+    Velocity,
+    Viscosity,
+)
+from embrun.scene_limits import SceneLimitError, check_depth, check_file_size, unique_keys
 
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
+#: most fluid volumes, and most obstacles, of one scene
+MAX_SHAPES = 1000
 
 
 class SceneError(ValueError):
@@ -24,7 +39,7 @@ class SceneError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, **NUMBER_RULES)
 
 
 # --------------------------------------------------------------------------- shapes
@@ -32,8 +47,8 @@ class _Model(BaseModel):
 
 class BoxShape(_Model):
     shape: Literal["box"] = "box"
-    min: Vec3
-    max: Vec3
+    min: Point
+    max: Point
 
     @model_validator(mode="after")
     def _positive_size(self) -> BoxShape:
@@ -47,8 +62,8 @@ class BoxShape(_Model):
 
 class SphereShape(_Model):
     shape: Literal["sphere"] = "sphere"
-    center: Vec3
-    radius: PositiveFloat
+    center: Point
+    radius: Length
 
     def bounds(self) -> tuple[Vec3, Vec3]:
         c, r = self.center, self.radius
@@ -60,20 +75,20 @@ class MeshShape(_Model):
 
     shape: Literal["mesh"] = "mesh"
     path: str
-    scale: PositiveFloat = 1.0
-    translate: Vec3 = (0.0, 0.0, 0.0)
+    scale: Scale = 1.0
+    translate: Point = (0.0, 0.0, 0.0)
 
 
 class FluidBox(BoxShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class FluidSphere(SphereShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class FluidMesh(MeshShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class _Motion(_Model):
@@ -82,10 +97,12 @@ class _Motion(_Model):
     ``stop_time`` (s; None: it never stops), then at rest (see embrun.geometry.motion).
     Moving obstacles need the FLIP solver (the SPH boundary particles are static)."""
 
-    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="translation velocity in m/s (FLIP only)")
-    angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot (FLIP only)")
-    pivot: Vec3 | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
-    stop_time: PositiveFloat | None = Field(None, description="time in s the obstacle stops at (none: never)")
+    velocity: Velocity = Field((0.0, 0.0, 0.0),
+                               description="translation velocity in m/s, magnitude at most 1000 (FLIP only)")
+    angular_velocity: AngularVelocity = Field(
+        (0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot, magnitude at most 1000 (FLIP only)")
+    pivot: Point | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
+    stop_time: Duration | None = Field(None, description="time in s the obstacle stops at, at most 1e5 (none: never)")
 
     @property
     def moving(self) -> bool:
@@ -124,8 +141,8 @@ Obstacle = Annotated[ObstacleBox | ObstacleSphere | ObstacleMesh, Field(discrimi
 class Domain(_Model):
     """The simulation box. With ``walls`` its six faces are solid."""
 
-    min: Vec3 = (0.0, 0.0, 0.0)
-    max: Vec3 = (1.0, 1.0, 1.0)
+    min: Point = (0.0, 0.0, 0.0)
+    max: Point = (1.0, 1.0, 1.0)
     walls: bool = True
 
     @model_validator(mode="after")
@@ -136,11 +153,11 @@ class Domain(_Model):
 
 
 class Material(_Model):
-    rest_density: PositiveFloat = 1000.0
+    rest_density: Density = 1000.0
     #: kinematic viscosity in m^2/s used by the Laplacian viscosity term
-    viscosity: Annotated[float, Field(ge=0)] = 0.001
+    viscosity: Viscosity = 0.001
     #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
-    boundary_viscosity: Annotated[float, Field(ge=0)] = 0.0
+    boundary_viscosity: Viscosity = 0.0
 
 
 class _SPHSolver(_Model):
@@ -209,7 +226,7 @@ ATTRIBUTES = ("position", "velocity", "density", "pressure", "id", "mass", "kind
 
 class Output(_Model):
     fps: Annotated[float, Field(gt=0, le=1000)] = 30.0
-    end_time: PositiveFloat = 2.0
+    end_time: Duration = 2.0
     #: per-particle attributes written to each frame (position always)
     attributes: list[Literal["position", "velocity", "density", "pressure", "id", "mass", "kind"]] = [
         "position",
@@ -224,10 +241,10 @@ class Scene(_Model):
     name: str = "scene"
     up_axis: Literal["y", "z"] = "y"
     domain: Domain = Domain()
-    gravity: Vec3 = (0.0, -9.81, 0.0)
+    gravity: Gravity = (0.0, -9.81, 0.0)
     material: Material = Material()
-    fluids: Annotated[list[FluidVolume], Field(min_length=1)]
-    obstacles: list[Obstacle] = []
+    fluids: Annotated[list[FluidVolume], Field(min_length=1, max_length=MAX_SHAPES)]
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_SHAPES)] = []
     solver: SolverConfig = DFSPHSolver()
     output: Output = Output()
 
@@ -272,6 +289,15 @@ class Scene(_Model):
 # --------------------------------------------------------------------------- loading
 
 
+#: pydantic error types that say a value has the wrong type (their message names the value)
+_TYPE_ERRORS = ("float_type", "int_type", "bool_type", "string_type", "finite_number", "tuple_type", "list_type")
+
+
+def _shown(value: Any) -> str:
+    text = f"the string {value!r}" if isinstance(value, str) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scene"]
     for e in err.errors():
@@ -281,6 +307,8 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
             msg = "unknown field"
         elif e["type"] == "union_tag_invalid":
             msg = f"{msg}"
+        elif e["type"] in _TYPE_ERRORS:
+            msg = f"{msg}, got {_shown(e['input'])}"
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
 
@@ -289,8 +317,10 @@ def _parse_value(text: str) -> Any:
     """Parse an override value: JSON when it parses (numbers, lists, true), else a string."""
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         return text
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise SceneError(f"--set value '{text[:40]}...': a number too long to read ({str(e).partition(':')[0]})") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -329,19 +359,27 @@ def read_scene_dict(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise SceneError(f"scene file '{p}' does not exist")
-    text = p.read_text(encoding="utf-8", errors="replace")
     suffix = p.suffix.lower()
+    if suffix not in (".json", ".toml"):
+        raise SceneError(f"scene file '{p}': unknown format '{suffix}'; allowed: .json, .toml")
     try:
+        check_file_size(p.stat().st_size)
+        text = p.read_text(encoding="utf-8", errors="replace")
         if suffix == ".toml":
             data = tomllib.loads(text)
-        elif suffix == ".json":
-            data = json.loads(text)
         else:
-            raise SceneError(f"scene file '{p}': unknown format '{suffix}'; allowed: .json, .toml")
+            data = json.loads(text, object_pairs_hook=unique_keys)
+        check_depth(data)
     except json.JSONDecodeError as e:
         raise SceneError(f"scene file '{p}': malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"scene file '{p}': malformed TOML: {e}") from None
+    except SceneLimitError as e:
+        raise SceneError(f"scene file '{p}': {e}") from None
+    except RecursionError:
+        raise SceneError(f"scene file '{p}': nested too deeply (a scene nests a few levels)") from None
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise SceneError(f"scene file '{p}': a number too long to read ({str(e).partition(':')[0]})") from None
     if not isinstance(data, dict):
         raise SceneError(f"scene file '{p}': the top level must be an object/table")
     return data
@@ -359,7 +397,10 @@ def _resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
 def scene_from_dict(data: dict[str, Any], source: str = "scene", check_geometry: bool = True) -> Scene:
     """Validate a raw dict into a Scene (and, by default, check its meshes and overlaps)."""
     try:
+        check_depth(data)
         scene = Scene.model_validate(data)
+    except SceneLimitError as e:
+        raise SceneError(f"{source}: {e}") from None
     except ValidationError as e:
         raise SceneError(_format_validation_error(e, source)) from None
     if check_geometry:
