@@ -92,7 +92,7 @@ def through_walls(shape, domain, h: float):
             lo[a] = domain.min[a] - far
         if hi[a] >= domain.max[a] - 0.5 * h:
             hi[a] = domain.max[a] + far
-    return BoxShape(min=tuple(lo), max=tuple(hi))
+    return BoxShape.model_construct(min=tuple(lo), max=tuple(hi))  # beyond the walls: may pass the coordinate limit
 
 
 class _Moving:
