@@ -77,8 +77,8 @@ NON_FINITE = {
                            "fluids.0.box.max.1", "finite"),
     "-Infinity gravity": (json.dumps(changed("gravity", [0, -1e999, 0])), "gravity.1", "finite"),
     "Infinity end time": (json.dumps(changed("output.end_time", 1e999)), "output.end_time", "finite"),
-    "overflow to infinity in the domain": (json.dumps(changed("domain.max", [1, 1e400, 1])).replace("Infinity", "1e400"),
-                                           "domain.max.1", "finite"),
+    "overflow to infinity in the domain": ('{"fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.3, 0.3, 0.3]}], '
+                                           '"domain": {"max": [1, 1e400, 1]}}', "domain.max.1", "finite"),
     "NaN particle radius": (json.dumps(changed("solver.particle_radius", float("nan"))),
                             "solver.dfsph.particle_radius", "finite"),
     "NaN sphere radius": (json.dumps(changed("fluids.0", {"shape": "sphere", "center": [0.5] * 3, "radius": "x"}))

@@ -320,7 +320,8 @@ def _parse_value(text: str) -> Any:
     except (json.JSONDecodeError, RecursionError):
         return text
     except ValueError as e:  # an integer of more digits than Python converts
-        raise SceneError(f"--set value '{text[:40]}...': a number too long to read ({str(e).partition(':')[0]})") from None
+        raise SceneError(f"--set value '{text[:40]}...': a number too long to read "
+                         f"({str(e).partition(':')[0]})") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
