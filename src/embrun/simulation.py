@@ -19,6 +19,7 @@ import numpy as np
 from embrun import __version__
 from embrun.backend import resolve_device
 from embrun.io.atomic import write_json_atomic
+from embrun.io.lock import LOCK_FILE
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
     FRAMES_DIR,
@@ -128,7 +129,7 @@ class Simulation:
         self.device = resolve_device(device)
         self.resume_from: int | None = None
         self._checkpoint: dict[str, np.ndarray] | None = None
-        exists = self.out.exists() and any(self.out.iterdir())
+        exists = self.out.exists() and any(p.name != LOCK_FILE for p in self.out.iterdir())
         if resume:
             if not is_sequence(self.out):
                 raise SequenceError(f"--resume: '{self.out}' holds no embrun run to resume")

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from embrun.cli.common import app, console, handles_bad_input
+from embrun.cli.locking import writes_into_run
 from embrun.cli.progress import frame_progress
 from embrun.io.exporters import FORMATS, export_sequence, parse_frames
 from embrun.io.sequence import read_sequence
@@ -16,6 +17,7 @@ from embrun.scene import SceneError
 
 @app.command()
 @handles_bad_input
+@writes_into_run("out", "output")
 def export(
     out: Annotated[Path, typer.Argument(help="Sequence folder (written by `embrun run`).")],
     format: Annotated[str, typer.Option("--format", "-f",

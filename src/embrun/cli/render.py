@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from embrun.cli.common import UsageError, app, console, handles_bad_input
+from embrun.cli.locking import writes_into_run
 from embrun.cli.progress import frame_progress
 from embrun.io.exporters import parse_frames
 from embrun.io.owned_outputs import claim_outputs
@@ -18,6 +19,7 @@ from embrun.render.preview import render_sequence, render_side_by_side
 
 @app.command()
 @handles_bad_input
+@writes_into_run("out", "output")
 def render(
     out: Annotated[Path, typer.Argument(help="Sequence folder (written by `embrun run`).")],
     output: Annotated[Path | None, typer.Option(

@@ -12,6 +12,7 @@ from rich.table import Table
 
 from embrun import backend
 from embrun.cli.common import UsageError, app, console, err_console, handles_bad_input
+from embrun.cli.locking import writes_run
 from embrun.scene import json_schema, load_scene
 from embrun.simulation import BlowUpError, RunSummary, Simulation
 
@@ -88,6 +89,7 @@ def execute_run(
 
 @app.command()
 @handles_bad_input
+@writes_run("output")
 def run(
     scene: Annotated[Path, typer.Argument(help="scene file (.json or .toml)")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Sequence folder to write")],
@@ -116,6 +118,7 @@ def bundled_scene(name: str) -> Path:
 
 @app.command()
 @handles_bad_input
+@writes_run("output")
 def demo(
     output: Annotated[Path, typer.Option("-o", "--output")] = Path("out/demo"),
     device: Annotated[str, typer.Option(help="auto | cpu | cuda")] = "auto",
