@@ -1,7 +1,8 @@
-"""Device memory actually held by an object: the Warp arrays reachable from it."""
+"""Device memory: what an object holds (the Warp arrays reachable from it) and what a device has."""
 
 from __future__ import annotations
 
+import os
 import types
 from typing import Any
 
@@ -43,3 +44,10 @@ def device_bytes(root: Any) -> int:
         elif hasattr(obj, "__dict__"):
             stack.extend(vars(obj).values())
     return sum(owners.values())
+
+
+def available_memory(device: str) -> int:
+    """Bytes of memory of ``device``: a GPU's total memory, or the machine's physical memory."""
+    if device != "cpu":
+        return int(wp.get_device(device).total_memory)
+    return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))

@@ -14,6 +14,7 @@ from embrun.backend import DeviceError
 from embrun.io.sequence import SequenceError
 from embrun.scene import SceneError
 from embrun.simulation import OutputExistsError
+from embrun.solver import SolverError
 
 app = typer.Typer(
     name="embrun",
@@ -35,7 +36,7 @@ class UsageError(ValueError):
     """Bad command-line input that is not a scene or a sequence problem."""
 
 
-BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError)
+BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, SolverError)
 
 
 def fail(message: str) -> None:

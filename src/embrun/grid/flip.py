@@ -32,7 +32,6 @@ time step, the warm start of the next pressure solve (also in the checkpoint).
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import warp as wp
@@ -49,6 +48,7 @@ from embrun.grid.pressure import PressureSolver
 from embrun.grid.reduce import Reducer
 from embrun.grid.reseed import Reseeder
 from embrun.grid.solids import Solids
+from embrun.memory import available_memory
 from embrun.neighbors import CellGrid
 from embrun.scene import FLIPSolver as FLIPConfig
 from embrun.scene import Scene, SceneError
@@ -99,12 +99,6 @@ def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
             "along the longest domain axis are needed (use a smaller cell_size or a larger resolution)"
         )
     return h, dims
-
-
-def _available_memory(device: str) -> int:
-    if device != "cpu":
-        return int(wp.get_device(device).total_memory)
-    return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
 def _fluid_box_volume(scene: Scene) -> float:
@@ -214,7 +208,7 @@ class FLIPLiquid(Solver):
 
     def _check_memory(self, num_cells: int, capacity: int, upper_bound: bool) -> None:
         need = estimate_bytes(num_cells, capacity)
-        avail = _available_memory(self.device)
+        avail = available_memory(self.device)
         if need > MEMORY_SHARE * avail:
             field = "solver.cell_size" if self.cfg.cell_size is not None else "solver.resolution"
             what = "up to " if upper_bound else ""

@@ -24,6 +24,7 @@ from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.forces import drift, kick, non_pressure_accel
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
+from embrun.sph.memory_estimate import check_sph_scene
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
@@ -46,6 +47,7 @@ class SPHSolverBase(Solver):
 
     def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
         super().__init__(scene, device, timer)
+        check_sph_scene(scene, device)  # memory and sampling work, before any sampling
         cfg = scene.solver
         self.r = float(cfg.particle_radius)
         self.spacing = 2.0 * self.r
