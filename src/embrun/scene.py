@@ -388,7 +388,8 @@ def read_scene_dict(path: str | Path) -> dict[str, Any]:
 
 def _resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
     for section in ("fluids", "obstacles"):
-        for item in data.get(section, []) or []:
+        items = data.get(section)
+        for item in items if isinstance(items, list) else []:  # anything else: the schema refuses it
             if isinstance(item, dict) and item.get("shape") == "mesh" and isinstance(item.get("path"), str):
                 mp = Path(item["path"])
                 if not mp.is_absolute():
