@@ -41,7 +41,10 @@ MAX_TIME = 1e5
 
 
 def _list_as_tuple(value: Any) -> Any:
-    """A JSON/TOML array for a fixed-length vector (strict mode takes only tuples)."""
+    """A JSON/TOML array (or a NumPy array) for a fixed-length vector (strict mode takes
+    only tuples)."""
+    if hasattr(value, "tolist") and not isinstance(value, str | bytes):
+        value = value.tolist()
     return tuple(value) if isinstance(value, list) else value
 
 
