@@ -244,3 +244,15 @@ def test_an_output_that_cannot_be_a_folder_is_refused(tmp_path, kind):
     message = " ".join(result.output.split())
     assert "out_here" in message and ("is a file, not a folder" in message or "which does not exist" in message)
     assert_untouched(before, snapshot(tmp_path))
+
+
+def test_a_foreign_file_of_the_lock_name_is_kept(tmp_path):
+    """A file named like the lock that embrun did not write is neither used nor removed."""
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / LOCK_FILE).write_text("my own notes")
+    before = snapshot(tmp_path)
+    with pytest.raises(RunLockedError, match="is not an embrun lock file"):
+        with run_lock(folder):
+            pass
+    assert_untouched(before, snapshot(tmp_path))

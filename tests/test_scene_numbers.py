@@ -10,19 +10,13 @@ from pathlib import Path
 
 import pytest
 from folder_snapshot import assert_untouched, snapshot
+from test_bad_input import GOOD
 from typer.testing import CliRunner
 
 from embrun.cli import app
 from embrun.scene import load_scene
 
 runner = CliRunner()
-
-GOOD = {
-    "domain": {"min": [0, 0, 0], "max": [1, 1, 1]},
-    "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.3, 0.3, 0.3]}],
-    "solver": {"type": "dfsph", "particle_radius": 0.05},
-    "output": {"end_time": 0.05},
-}
 
 GOOD_TOML = """
 [domain]

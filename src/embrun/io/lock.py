@@ -46,13 +46,17 @@ def _holder_text(info: dict) -> str:
             f"since {info.get('since', '?')})")
 
 
-def _read_holder(fd: int) -> dict:
+def _read_holder(fd: int) -> dict | None:
+    """The recorded holder ({} for an empty file); None when the file is no embrun lock."""
     os.lseek(fd, 0, os.SEEK_SET)
-    try:
-        info = json.loads(os.read(fd, 4096).decode("utf-8", errors="replace") or "{}")
-    except ValueError:
+    text = os.read(fd, 4096).decode("utf-8", errors="replace")
+    if not text:
         return {}
-    return info if isinstance(info, dict) else {}
+    try:
+        info = json.loads(text)
+    except ValueError:
+        return None
+    return info if isinstance(info, dict) and {"pid", "host"} <= info.keys() else None
 
 
 def _alive(info: dict) -> bool:
@@ -99,6 +103,9 @@ def _acquire(folder: Path, command: str) -> int:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
         taken = _flock(fd)
         holder = _read_holder(fd)
+        if holder is None:  # a file of that name that embrun did not write: keep it
+            os.close(fd)
+            raise RunLockedError(f"'{lock}' is not an embrun lock file; move it away to write into '{folder}'")
         if taken is False or (taken is None and holder and holder.get("pid") != os.getpid() and _alive(holder)):
             os.close(fd)
             raise RunLockedError(
