@@ -12,7 +12,8 @@ from embrun.cli.locking import writes_into_run
 from embrun.cli.progress import frame_progress
 from embrun.io.exporters import parse_frames
 from embrun.io.sequence import read_sequence
-from embrun.io.surface import SurfaceParams, mesh_sequence, surface_dir
+from embrun.io.surface_mesh import surface_dir
+from embrun.post.surface import SurfaceParams, mesh_sequence
 
 
 @app.command()

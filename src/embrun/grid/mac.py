@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.backend import launch_gather
+from embrun.launch import launch
 from embrun.neighbors import nonneg
 
 AIR = wp.constant(0)
@@ -98,8 +98,7 @@ def unflat(t: int, d: wp.vec3i) -> wp.vec3i:
 @wp.func
 def _unflat_by(t: int, d: wp.vec3i, mz: wp.uint64, my: wp.uint64) -> wp.vec3i:
     # unflat with the divisions as multiply-shifts (Granlund & Montgomery 1994): z = t // (nx ny)
-    # then y = r // nx on the remainder. Measured over 152k band nodes, one core: 0.28 ms
-    # against 0.84 ms for unflat's signed (Python-style) divisions.
+    # then y = r // nx on the remainder; cheaper than unflat's signed (Python-style) divisions
     if mz == wp.uint64(0):
         return unflat(t, d)
     shift = wp.uint64(DIVISION_SHIFT)
@@ -155,8 +154,8 @@ def trilinear(
     """Trilinear blend of the 2 x 2 x 2 values of ``a`` from flat index ``base`` (strides sx, sy, sz).
 
     Each blend as a + f (b - a), one subtraction and one multiply-add, rather than
-    ``wp.lerp``'s a (1 - f) + b f: measured on the FLIP grid-to-particle pass with advection
-    (64^3, 230k particles, one core, multiply-adds contracted): 20.3-20.4 -> 18.5 ms."""
+    ``wp.lerp``'s a (1 - f) + b f: a shorter dependency chain on the FLIP grid-to-particle
+    pass, which is bound by that chain's latency."""
     base = nonneg(base)
     sx = nonneg(sx)
     sy = nonneg(sy)
@@ -473,6 +472,19 @@ class MACGrid:
         #: velocity of the solid in a cell (moving obstacles; 0 for static solids)
         self.solid_vel = z(self.num_cells, dtype=wp.vec3, device=device)
 
+    @property
+    def layout(self) -> tuple[tuple[int, int, int], int]:
+        """What the scratch of a grid step is sized for: the cells per axis and whether the
+        grid boundary is a wall (1) or open (0)."""
+        return self.dims, int(self.info.walls)
+
+    def check_layout(self, layout, what: str) -> None:
+        """Refuse a step's scratch (``what``, sized for ``layout``) on this grid when it was
+        made for another one: its kernels would index past the arrays."""
+        if tuple(layout) != self.layout:
+            raise ValueError(f"{what} was made for a grid of {layout[0]} cells (walls {layout[1]}), "
+                             f"given one of {self.dims} (walls {self.layout[1]})")
+
     @staticmethod
     def bytes_per_cell() -> int:
         """Estimated device bytes per cell, pressure solver and multigrid included."""
@@ -496,14 +508,14 @@ class MACGrid:
         accel = wp.vec3(*(float(gravity[a] * dt) for a in range(3)))
         friction = 2.0 * float(wall_viscosity) * float(dt) / (self.h * self.h)
         inputs = [nodes.indices, *self.vel, self.flags, self.solid_vel, self.info, accel, friction]
-        launch_gather(apply_forces, nodes.count, inputs, self.device)
+        launch(apply_forces, nodes.count, inputs, self.device, gather=True)
 
     def enforce_solid(self, nodes=None) -> None:
         """Free slip on solids: the solid's normal velocity on the solid faces of ``nodes``."""
         self.apply_forces((0.0, 0.0, 0.0), 0.0, 0.0, nodes)
 
     def divergence(self, out: wp.array) -> None:
-        launch_gather(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device)
+        launch(divergence, self.num_cells, [*self.vel, self.flags, self.info, out], self.device, gather=True)
 
     def save_old(self) -> None:
         for a in range(3):

@@ -21,13 +21,16 @@ solid), or a Jacobi preconditioner. Stops at ||r||_2 <= tol ||b||_2. All scalars
 stay on the device; the only host read per iteration is the convergence check.
 All kernels of the iteration run over lists of the unknowns of each level (the fluid
 cells, :class:`embrun.grid.active.ActiveList`); the entries off the list stay zero.
+
+:class:`PressureSolver` holds the scratch of the solve for one grid layout (the multigrid
+levels, the CG vectors) and the last pressure (the next solve's warm start); the grid it
+builds the operator from and projects is given to each call.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from embrun.backend import launch, launch_gather
 from embrun.grid.active import ActiveList
 from embrun.grid.mac import (
     AIR,
@@ -48,26 +51,22 @@ from embrun.grid.mac import (
     unit,
 )
 from embrun.grid.reduce import Reducer
+from embrun.launch import launch
 from embrun.neighbors import nonneg
 
 #: smallest interface fraction theta (bounds the ghost-fluid diagonal to 1/THETA_MIN): the
-#: surface is put at least half a cell from a liquid cell's centre. Clamped at 0.01, the
+#: surface is put at least half a cell from a liquid cell's centre. Clamped much lower, the
 #: sparse splash cells (holding particles but with a positive kernel level set, so forced to
 #: phi = -0.01 h, see embrun.grid.levelset) got theta ~0.01 towards the air: a hundredfold
 #: face weight that took the whole divergence of the cell through one face, a few surface
-#: faces 1.5-2x faster than the 99.99th percentile of the particles, and those set the CFL
-#: step (measured in the 64^3 dam break of benchmarks/flip.py over 2 s: 395 -> 360 steps,
-#: the level-set volume unchanged; the Martin & Moyce front errors of tests/test_flip.py
-#: +8.1, +8.3, +4.5, -1.9 % -> +6.9, +6.4, +1.9, -1.9 %; the hydrostatic tank at rest to
-#: 2e-5 m/s instead of 0.009 m/s after 1 s)
+#: faces much faster than any particle, and those set the CFL step (more steps, a worse
+#: surge front, a tank that never comes to rest)
 THETA_MIN = wp.constant(0.5)
 #: red-black Gauss-Seidel sweeps (a red and a black half-sweep each) before and after the
-#: coarse-grid correction (measured at 64^3 against 4 damped Jacobi sweeps: see
-#: benchmarks/flip.py)
+#: coarse-grid correction (chosen against damped Jacobi sweeps in benchmarks/flip.py)
 SMOOTH_SWEEPS = 2
-#: damped Jacobi weight and sweeps (even) on the coarsest level (measured in the 64^3
-#: benchmark's dam break over 60 steps from t = 0.7 and 1.1 s: 4.18 MGPCG iterations a
-#: step with 48 or 16 sweeps, 4.17 with 24, 4.53 with 8; a V-cycle 1.30 -> 1.24 ms with 24)
+#: damped Jacobi weight and sweeps (even) on the coarsest level: as many as keep the MGPCG
+#: iterations at their least (far fewer raise them, more cost time without lowering them)
 SMOOTH_OMEGA = 0.8
 COARSEST_SWEEPS = 24
 #: stop coarsening at this many cells along the longest axis
@@ -138,7 +137,7 @@ def _build_operator(
 def stencil_sum(x: wp.array(dtype=float), nbr: wp.array(dtype=wp.int32), strides: wp.vec3i, t: int) -> float:
     """Sum of x over the fluid neighbours of cell t (neighbour of axis a: t -+ strides[a]).
     Branch-free: every neighbour is read (its index clamped into the array) and selected
-    by its mask bit (measured at 64^3, one core: a projection 20.4 ms against 21.0 with branches)."""
+    by its mask bit (faster than a branch per neighbour)."""
     m = nbr[t]
     last = x.shape[0] - 1
     s = wp.float32(0.0)
@@ -557,10 +556,10 @@ class _Level:
         ids, count, dev = self.active.indices, self.active.count, self.active.device
         num_red = 0
         if count > 0:
-            launch_gather(_red_mask, count, [ids, self.vdims, self.mask], dev)
+            launch(_red_mask, count, [ids, self.vdims, self.mask], dev, gather=True)
             wp.utils.array_scan(self.mask[:count], self.tmp_ids[:count], inclusive=True)
             num_red = int(self.tmp_ids[count - 1 : count].numpy()[0])
-            launch_gather(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev)
+            launch(_partition_colours, count, [ids, self.mask, self.tmp_ids, num_red, self.coloured], dev, gather=True)
         self.colours = (self.coloured[:num_red], self.coloured[num_red:count])
 
     def clear_unknowns(self, extra: wp.array) -> None:
@@ -571,18 +570,20 @@ class _Level:
         next warm start), on the others the scratch vector."""
         count = self.active.count
         if count > 0:
-            launch_gather(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device)
+            launch(_zero_at, count, [self.active.indices, self.x, self.r, extra], self.active.device, gather=True)
 
 
 class PressureSolver:
-    """MGPCG (or Jacobi-PCG) pressure projection on one MAC grid; no allocation per solve."""
+    """MGPCG (or Jacobi-PCG) pressure projection on grids of ``grid``'s layout; no allocation
+    per solve. :attr:`pressure` holds the last solution, :attr:`previous` the last
+    projection's (the warm start of the next)."""
 
     def __init__(
         self, grid: MACGrid, preconditioner: str = "multigrid", tolerance: float = 1e-3, max_iterations: int = 500
     ) -> None:
         if preconditioner not in ("multigrid", "jacobi"):
             raise ValueError(f"unknown preconditioner '{preconditioner}'; allowed: multigrid, jacobi")
-        self.grid = grid
+        self.layout = grid.layout
         self.device = grid.device
         self.preconditioner = preconditioner
         self.tolerance = float(tolerance)
@@ -610,17 +611,20 @@ class PressureSolver:
         self.residual = 0.0
 
     # -- operator --------------------------------------------------------------
-    def _build(self) -> None:
-        g = self.grid
+    def build(self, grid: MACGrid) -> None:
+        """Build the operator (all levels) from the flags and liquid level set of ``grid``."""
+        grid.check_layout(self.layout, "PressureSolver")
+        g = grid
         lv0 = self.levels[0]
         wp.copy(lv0.flags, g.flags)
-        launch_gather(
-            _build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr, lv0.mask], self.device
+        launch(
+            _build_operator, lv0.n, [lv0.flags, g.phi, g.info, 1, lv0.diag, lv0.nbr, lv0.mask], self.device, gather=True
         )
         for fine, coarse in zip(self.levels[:-1], self.levels[1:], strict=True):
-            launch_gather(_coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device)
+            launch(_coarsen_flags, coarse.n, [fine.flags, fine.vdims, coarse.vdims, coarse.flags], self.device,
+                   gather=True)
             inputs = [coarse.flags, g.phi, coarse.info, 0, coarse.diag, coarse.nbr, coarse.mask]
-            launch_gather(_build_operator, coarse.n, inputs, self.device)
+            launch(_build_operator, coarse.n, inputs, self.device, gather=True)
         for k, lv in enumerate(self.levels):
             # the pressure too: it stays zero off the unknowns for the next warm start
             lv.clear_unknowns(self.pressure if k == 0 else lv.tmp)
@@ -630,7 +634,7 @@ class PressureSolver:
 
     def _launch(self, kernel, lv: _Level, inputs: list) -> None:
         """Launch a kernel over the unknowns of one level."""
-        launch_gather(kernel, lv.active.count, [lv.active.indices, *inputs], self.device)
+        launch(kernel, lv.active.count, [lv.active.indices, *inputs], self.device, gather=True)
 
     def apply(self, x: wp.array, out: wp.array) -> None:
         lv = self.levels[0]
@@ -641,9 +645,9 @@ class PressureSolver:
         ids = lv.colours[0 if red else 1]
         count = len(ids)
         if from_zero:
-            launch_gather(_diagonal_solve, count, [ids, b, lv.diag, lv.x], self.device)
+            launch(_diagonal_solve, count, [ids, b, lv.diag, lv.x], self.device, gather=True)
         else:
-            launch_gather(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device)
+            launch(_gauss_seidel, count, [ids, lv.x, b, lv.diag, lv.nbr, lv.strides], self.device, gather=True)
 
     def _smooth(self, lv: _Level, b: wp.array, sweeps: int, pre: bool) -> None:
         """Red-black Gauss-Seidel: red then black before the coarse correction (from x = 0),
@@ -669,14 +673,13 @@ class PressureSolver:
         # the pre-smoothing ends with a black half-sweep, which solves the black cells'
         # equations: their residual is zero, and only the red cells' is computed (lv.r stays
         # zero on the black ones from clear_unknowns on)
-        launch_gather(_residual, len(red), [red, lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r], dev)
+        launch(_residual, len(red), [red, lv.x, b, lv.diag, lv.nbr, lv.strides, lv.r], dev, gather=True)
         self._launch(_restrict, coarse, [lv.r, lv.vdims, coarse.vdims, coarse.b])
         self._vcycle(k + 1, coarse.b)
         # the post-smoothing begins with a black half-sweep, which overwrites the black cells
         # (a Gauss-Seidel update does not read the cell's own value): the coarse correction
-        # goes into the red cells only (measured at 64^3: the residual and prolongation
-        # passes 4.1 -> 2.1 ms a step)
-        launch_gather(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev)
+        # goes into the red cells only (half the residual and prolongation work)
+        launch(_prolong_add, len(red), [red, coarse.x, coarse.vdims, lv.vdims, lv.x], dev, gather=True)
         self._smooth(lv, b, SMOOTH_SWEEPS, pre=False)
 
     def _precondition(self, r: wp.array) -> wp.array:
@@ -692,17 +695,17 @@ class PressureSolver:
         act = self.levels[0].active
         self.reducer.dot(a, b, act.count, slot, act.indices)
 
-    def solve(self, b: wp.array, build: bool = True, guess: wp.array | None = None,
+    def solve(self, b: wp.array, grid: MACGrid | None = None, guess: wp.array | None = None,
               guess_scale: float = 1.0, tolerance: float | None = None,
               max_iterations: int | None = None) -> tuple[int, float]:
         """Solve A P = b on the unknowns into :attr:`pressure`, from zero or from
         ``guess_scale * guess``; returns (iterations, relative residual ||r|| / ||b||).
-        ``build=False`` reuses the operator of the last :meth:`build`, :meth:`project` or
-        :meth:`solve`. Tolerance and iteration limit default to the solver's."""
+        The operator is built from ``grid`` first; ``grid`` None reuses the operator of the
+        last :meth:`build`. Tolerance and iteration limit default to the solver's."""
         tol = self.tolerance if tolerance is None else float(tolerance)
         max_it = self.max_iterations if max_iterations is None else int(max_iterations)
-        if build:
-            self._build()
+        if grid is not None:
+            self.build(grid)
         lv0 = self.levels[0]
         n = lv0.active.count
         dev, red = self.device, self.reducer
@@ -747,51 +750,52 @@ class PressureSolver:
         self.iterations, self.residual = it, rel
         return it, rel
 
-    def build(self) -> None:
-        """Build the operator (all levels) from the grid's flags and liquid level set."""
-        self._build()
-
     def density_potential(
-        self, cell_start: wp.array, cell_end: wp.array, particles_per_cell: int, tolerance: float, max_iterations: int
+        self, grid: MACGrid, cell_start: wp.array, cell_end: wp.array, particles_per_cell: int, tolerance: float,
+        max_iterations: int
     ) -> tuple[int, float]:
-        """Solve A Phi = h^2 (n / n0 - 1) into :attr:`pressure` (operator as built; only
-        the over-full share at the free surface), n the particles of a cell and n0 the
-        seeding count: -grad Phi is the particle displacement whose divergence takes the
-        cells back to n0 (see :mod:`embrun.grid.flip`)."""
+        """Solve A Phi = h^2 (n / n0 - 1) into :attr:`pressure` (the operator as last built,
+        from ``grid``; only the over-full share at the free surface), n the particles of a
+        cell (the ranges of a CellGrid on the grid's cells) and n0 the seeding count: -grad
+        Phi is the particle displacement whose divergence takes the cells back to n0 (see
+        :mod:`embrun.grid.density`)."""
         lv0 = self.levels[0]
-        h2 = self.grid.h * self.grid.h
+        h2 = grid.h * grid.h
         inputs = [cell_start, cell_end, lv0.diag, lv0.nbr, 1.0 / float(particles_per_cell), h2, self.b]
         self._launch(_density_rhs, lv0, inputs)
-        return self.solve(self.b, build=False, tolerance=tolerance, max_iterations=max_iterations)
+        return self.solve(self.b, tolerance=tolerance, max_iterations=max_iterations)
 
-    def subtract_gradient(self, potential: wp.array, scale: float, out=None, nodes=None) -> None:
-        """out -= scale grad potential on the faces of ``nodes`` next to fluid (ghost fluid
-        at the surface, solid faces untouched); ``out`` three face arrays (default the grid
-        velocity), ``nodes`` all nodes when None."""
-        g = self.grid
+    def subtract_gradient(self, grid: MACGrid, potential: wp.array, scale: float, out=None, nodes=None) -> None:
+        """out -= scale grad potential on the faces of ``nodes`` next to fluid in ``grid``
+        (ghost fluid at the surface, solid faces untouched); ``out`` three face arrays
+        (default the grid velocity), ``nodes`` all nodes when None."""
+        g = grid
         nodes = nodes or g.all_nodes
         out = out or g.vel
         inputs = [nodes.indices, *out, potential, g.flags, g.phi, g.info, float(scale)]
-        launch_gather(_project, nodes.count, inputs, self.device)
+        launch(_project, nodes.count, inputs, self.device, gather=True)
 
-    def project(self, nodes=None, warm_scale: float | None = None, build: bool = True) -> tuple[int, float]:
-        """Make the grid velocity divergence-free on the fluid cells (velocities set, BCs
-        applied); the faces updated are those of ``nodes`` (all grid nodes when None),
+    def project(self, grid: MACGrid, nodes=None, warm_scale: float | None = None,
+                build: bool = True) -> tuple[int, float]:
+        """Make the velocity of ``grid`` divergence-free on its fluid cells (velocities set,
+        BCs applied); the faces updated are those of ``nodes`` (all grid nodes when None),
         which must hold every face next to a fluid cell.
 
         ``warm_scale``: start CG from the last projection's P times this factor (the ratio
         of the time steps, as P = dt p / rho), where that cell is fluid again. The liquid
         changes little in one step, so the start residual is small and the same tolerance
         takes fewer iterations. None: start from zero. ``build=False``: the operator of
-        the last :meth:`build` (same flags).
+        the last :meth:`build` (the same grid's flags and level set).
         """
-        g = self.grid
+        g = grid
         if build:
-            self._build()
+            self.build(g)
+        else:
+            g.check_layout(self.layout, "PressureSolver")
         lv0 = self.levels[0]
         self._launch(_rhs, lv0, [*g.vel, g.info, self.b])
         guess = self.previous if warm_scale is not None else None
-        result = self.solve(self.b, build=False, guess=guess, guess_scale=warm_scale or 1.0)
+        result = self.solve(self.b, guess=guess, guess_scale=warm_scale or 1.0)
         wp.copy(self.previous, self.pressure)
-        self.subtract_gradient(self.pressure, 1.0, nodes=nodes)
+        self.subtract_gradient(g, self.pressure, 1.0, nodes=nodes)
         return result
