@@ -256,3 +256,15 @@ def test_a_foreign_file_of_the_lock_name_is_kept(tmp_path):
         with run_lock(folder):
             pass
     assert_untouched(before, snapshot(tmp_path))
+
+
+def test_the_python_api_holds_the_lock_too(held_run, tmp_path):
+    """simulate() into a folder another process holds raises RunLockedError (a SequenceError)."""
+    from embrun import simulate
+    from embrun.scene import scene_from_dict
+
+    out, holder = held_run
+    before = snapshot(out)
+    with pytest.raises(RunLockedError, match=f"pid {holder.proc.pid}"):
+        simulate(scene_from_dict(SCENE), out, device="cpu", force=True)
+    assert_untouched(before, snapshot(out))

@@ -18,7 +18,7 @@ import numpy as np
 
 from embrun.backend import resolve_device
 from embrun.io.atomic import write_json_atomic
-from embrun.io.lock import LOCK_FILE
+from embrun.io.lock import LOCK_FILE, run_lock
 from embrun.io.owned_outputs import owned_folders
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
@@ -379,7 +379,9 @@ def simulate(
     """Run ``scene`` into the Sequence folder ``out_dir`` and return its summary.
 
     With ``resume`` the run continues from the last checkpoint of ``out_dir``
-    (``scene`` may be None: the stored scene is used).
+    (``scene`` may be None: the stored scene is used). It holds the folder's run lock
+    (:mod:`embrun.io.lock`): another writer of ``out_dir`` raises RunLockedError.
     """
-    return Simulation(scene, out_dir, device=device, end_time=end_time, resume=resume,
-                      force=force).run(progress=progress)
+    with run_lock(out_dir, "embrun.simulate"):
+        return Simulation(scene, out_dir, device=device, end_time=end_time, resume=resume,
+                          force=force).run(progress=progress)
