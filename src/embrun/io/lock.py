@@ -101,31 +101,39 @@ def _acquire(folder: Path, command: str) -> int:
     lock = folder / LOCK_FILE
     for _ in range(5):
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        taken = _flock(fd)
-        holder = _read_holder(fd)
-        if holder is None:  # a file of that name that embrun did not write: keep it
-            os.close(fd)
-            raise RunLockedError(f"'{lock}' is not an embrun lock file; move it away to write into '{folder}'")
-        if taken is False or (taken is None and holder and holder.get("pid") != os.getpid() and _alive(holder)):
-            os.close(fd)
-            raise RunLockedError(
-                f"'{folder}' is in use: {_holder_text(holder)} writes into it; wait for it to finish "
-                f"(a lock of a process that no longer runs is taken over; its lock file is '{lock}')"
-            )
         try:
-            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
-        except FileNotFoundError:
-            same = False
-        if not same:  # the holder released (removed) it between our open and flock: again
+            if _take(fd, folder, lock, command):
+                return fd
+        except BaseException:
             os.close(fd)
-            continue
-        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
-                "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, json.dumps(info).encode())
-        return fd
+            raise
+        os.close(fd)
     raise RunLockedError(f"'{folder}': could not take its lock '{lock}' (it changes hands constantly)")
+
+
+def _take(fd: int, folder: Path, lock: Path, command: str) -> bool:
+    """Take the lock through the open lock file ``fd``: True taken (the holder recorded),
+    False when the file was replaced meanwhile (try again); RunLockedError when held."""
+    taken = _flock(fd)
+    holder = _read_holder(fd)
+    if holder is None:  # a file of that name that embrun did not write: keep it
+        raise RunLockedError(f"'{lock}' is not an embrun lock file; move it away to write into '{folder}'")
+    if taken is False or (taken is None and holder and holder.get("pid") != os.getpid() and _alive(holder)):
+        raise RunLockedError(
+            f"'{folder}' is in use: {_holder_text(holder)} writes into it; wait for it to finish "
+            f"(a lock of a process that no longer runs is taken over; its lock file is '{lock}')"
+        )
+    try:
+        if os.stat(lock).st_ino != os.fstat(fd).st_ino:
+            return False
+    except FileNotFoundError:  # the holder released (removed) it between our open and flock
+        return False
+    info = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
+            "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    os.ftruncate(fd, 0)
+    os.lseek(fd, 0, os.SEEK_SET)
+    os.write(fd, json.dumps(info).encode())
+    return True
 
 
 def _remove_empty(created: list[Path]) -> None:
