@@ -32,7 +32,12 @@ from embrun.geometry.shapes import (
     ObstacleSphere,
     SphereShape,
 )
+from embrun.scene_fields import Density, Duration, Gravity, Viscosity
+from embrun.scene_limits import SceneLimitError, check_depth, check_file_size, unique_keys
 from embrun.schema import PositiveFloat, SchemaModel, SolverSettings, Vec3
+
+#: most fluid volumes, and most obstacles, of one scene
+MAX_SHAPES = 1000
 
 __all__ = [
     "ATTRIBUTES",
@@ -67,11 +72,11 @@ __all__ = [
 
 
 class Material(SchemaModel):
-    rest_density: PositiveFloat = 1000.0
+    rest_density: Density = 1000.0
     #: kinematic viscosity in m^2/s used by the Laplacian viscosity term
-    viscosity: Annotated[float, Field(ge=0)] = 0.001
+    viscosity: Viscosity = 0.001
     #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
-    boundary_viscosity: Annotated[float, Field(ge=0)] = 0.0
+    boundary_viscosity: Viscosity = 0.0
 
 
 #: the ``solver`` section: one of the registered solvers' config models, by ``type``
@@ -82,7 +87,7 @@ ATTRIBUTES = ("position", "velocity", "density", "pressure", "id", "mass", "kind
 
 class Output(SchemaModel):
     fps: Annotated[float, Field(gt=0, le=1000)] = 30.0
-    end_time: PositiveFloat = 2.0
+    end_time: Duration = 2.0
     #: per-particle attributes written to each frame (position always)
     attributes: list[Literal["position", "velocity", "density", "pressure", "id", "mass", "kind"]] = [
         "position",
@@ -97,10 +102,10 @@ class Scene(SchemaModel):
     name: str = "scene"
     up_axis: Literal["y", "z"] = "y"
     domain: Domain = Domain()
-    gravity: Vec3 = (0.0, -9.81, 0.0)
+    gravity: Gravity = (0.0, -9.81, 0.0)
     material: Material = Material()
-    fluids: Annotated[list[FluidVolume], Field(min_length=1)]
-    obstacles: list[Obstacle] = []
+    fluids: Annotated[list[FluidVolume], Field(min_length=1, max_length=MAX_SHAPES)]
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_SHAPES)] = []
     solver: SolverConfig = solvers.DEFAULT_CONFIG()
     output: Output = Output()
 
@@ -148,6 +153,15 @@ class Scene(SchemaModel):
 # --------------------------------------------------------------------------- loading
 
 
+#: pydantic error types that say a value has the wrong type (their message names the value)
+_TYPE_ERRORS = ("float_type", "int_type", "bool_type", "string_type", "finite_number", "tuple_type", "list_type")
+
+
+def _shown(value: Any) -> str:
+    text = f"the string {value!r}" if isinstance(value, str) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scene"]
     for e in err.errors():
@@ -157,6 +171,8 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
             msg = "unknown field"
         elif e["type"] == "union_tag_invalid":
             msg = f"{msg}"
+        elif e["type"] in _TYPE_ERRORS:
+            msg = f"{msg}, got {_shown(e['input'])}"
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
 
@@ -165,8 +181,11 @@ def _parse_value(text: str) -> Any:
     """Parse an override value: JSON when it parses (numbers, lists, true), else a string."""
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         return text
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise SceneError(f"value '{text[:40]}...': a number too long to read ({str(e).partition(':')[0]})",
+                         param="overrides") from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -205,19 +224,27 @@ def read_scene_dict(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise SceneError(f"scene file '{p}' does not exist")
-    text = p.read_text(encoding="utf-8", errors="replace")
     suffix = p.suffix.lower()
+    if suffix not in (".json", ".toml"):
+        raise SceneError(f"scene file '{p}': unknown format '{suffix}'; allowed: .json, .toml")
     try:
+        check_file_size(p.stat().st_size)
+        text = p.read_text(encoding="utf-8", errors="replace")
         if suffix == ".toml":
             data = tomllib.loads(text)
-        elif suffix == ".json":
-            data = json.loads(text)
         else:
-            raise SceneError(f"scene file '{p}': unknown format '{suffix}'; allowed: .json, .toml")
+            data = json.loads(text, object_pairs_hook=unique_keys)
+        check_depth(data)
     except json.JSONDecodeError as e:
         raise SceneError(f"scene file '{p}': malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"scene file '{p}': malformed TOML: {e}") from None
+    except SceneLimitError as e:
+        raise SceneError(f"scene file '{p}': {e}") from None
+    except RecursionError:
+        raise SceneError(f"scene file '{p}': nested too deeply (a scene nests a few levels)") from None
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise SceneError(f"scene file '{p}': a number too long to read ({str(e).partition(':')[0]})") from None
     if not isinstance(data, dict):
         raise SceneError(f"scene file '{p}': the top level must be an object/table")
     return data
@@ -225,7 +252,8 @@ def read_scene_dict(path: str | Path) -> dict[str, Any]:
 
 def _resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
     for section in ("fluids", "obstacles"):
-        for item in data.get(section, []) or []:
+        items = data.get(section)
+        for item in items if isinstance(items, list) else []:  # anything else: the schema refuses it
             if isinstance(item, dict) and item.get("shape") == "mesh" and isinstance(item.get("path"), str):
                 mp = Path(item["path"])
                 if not mp.is_absolute():
@@ -235,7 +263,10 @@ def _resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
 def scene_from_dict(data: dict[str, Any], source: str = "scene", check_geometry: bool = True) -> Scene:
     """Validate a raw dict into a Scene (and, by default, check its meshes and overlaps)."""
     try:
+        check_depth(data)
         scene = Scene.model_validate(data)
+    except SceneLimitError as e:
+        raise SceneError(f"{source}: {e}") from None
     except ValidationError as e:
         raise SceneError(_format_validation_error(e, source)) from None
     if check_geometry:

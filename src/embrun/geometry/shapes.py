@@ -12,13 +12,14 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from embrun.geometry.motion import RigidMotion
-from embrun.schema import PositiveFloat, SchemaModel, Vec3
+from embrun.scene_fields import AngularVelocity, Duration, Length, Point, Scale, Velocity
+from embrun.schema import SchemaModel, Vec3
 
 
 class BoxShape(SchemaModel):
     shape: Literal["box"] = "box"
-    min: Vec3
-    max: Vec3
+    min: Point
+    max: Point
 
     @model_validator(mode="after")
     def _positive_size(self) -> BoxShape:
@@ -32,8 +33,8 @@ class BoxShape(SchemaModel):
 
 class SphereShape(SchemaModel):
     shape: Literal["sphere"] = "sphere"
-    center: Vec3
-    radius: PositiveFloat
+    center: Point
+    radius: Length
 
     def bounds(self) -> tuple[Vec3, Vec3]:
         c, r = self.center, self.radius
@@ -45,20 +46,20 @@ class MeshShape(SchemaModel):
 
     shape: Literal["mesh"] = "mesh"
     path: str
-    scale: PositiveFloat = 1.0
-    translate: Vec3 = (0.0, 0.0, 0.0)
+    scale: Scale = 1.0
+    translate: Point = (0.0, 0.0, 0.0)
 
 
 class FluidBox(BoxShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class FluidSphere(SphereShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class FluidMesh(MeshShape):
-    velocity: Vec3 = (0.0, 0.0, 0.0)
+    velocity: Velocity = (0.0, 0.0, 0.0)
 
 
 class _Motion(SchemaModel):
@@ -67,10 +68,12 @@ class _Motion(SchemaModel):
     ``stop_time`` (s; None: it never stops), then at rest (see embrun.geometry.motion).
     Moving obstacles need the FLIP solver (the SPH boundary particles are static)."""
 
-    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="translation velocity in m/s (FLIP only)")
-    angular_velocity: Vec3 = Field((0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot (FLIP only)")
-    pivot: Vec3 | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
-    stop_time: PositiveFloat | None = Field(None, description="time in s the obstacle stops at (none: never)")
+    velocity: Velocity = Field((0.0, 0.0, 0.0),
+                               description="translation velocity in m/s, magnitude at most 1000 (FLIP only)")
+    angular_velocity: AngularVelocity = Field(
+        (0.0, 0.0, 0.0), description="angular velocity in rad/s about the pivot, magnitude at most 1000 (FLIP only)")
+    pivot: Point | None = Field(None, description="the point it rotates about, at t = 0 (none: its bounds' centre)")
+    stop_time: Duration | None = Field(None, description="time in s the obstacle stops at, at most 1e5 (none: never)")
 
     @property
     def moving(self) -> bool:
@@ -106,8 +109,8 @@ Obstacle = Annotated[ObstacleBox | ObstacleSphere | ObstacleMesh, Field(discrimi
 class Domain(SchemaModel):
     """The simulation box. With ``walls`` its six faces are solid."""
 
-    min: Vec3 = (0.0, 0.0, 0.0)
-    max: Vec3 = (1.0, 1.0, 1.0)
+    min: Point = (0.0, 0.0, 0.0)
+    max: Point = (1.0, 1.0, 1.0)
     walls: bool = True
 
     @model_validator(mode="after")
