@@ -16,27 +16,23 @@ border cells, so every particle belongs to exactly one cell.
   cell c + 1 starts, so both are views of one array of ``num_cells + 1`` starts
   (``cell_end`` is ``cell_start`` one entry on), filled straight from the sorted keys:
   no per-cell counts, no prefix sum, no atomics (4 bytes per cell instead of 12, and no
-  per-particle cell array: about 30 bytes less peak memory per fluid particle on the
-  dam break, the grid build as fast as before, 1.2 ms on one core at 59k particles).
+  per-particle cell array).
 
 The sort: on a GPU ``wp.utils.radix_sort_pairs``, the cell ranges then read off the
 sorted keys. On the CPU a counting sort in one sequential pass (count per cell, prefix
 sum, place), which leaves the starts behind itself: three passes over the particles
-instead of the radix sort's eight. Measured at 128^3 in the FLIP benchmark (2.1M
-particles, 2.1M cells, 2 cores): the build 25-29 ms against 47-53 ms. Both give the same
-order and ranges (tested).
+instead of the radix sort's eight. Both give the same order and ranges (tested).
 
 Row order rather than Z-order: the neighbour loop then reads 9 contiguous rows
-instead of 27 cells. Measured on the 59k-particle dam break (2 cores): the scan over
-candidate neighbours took 13.9 ms in row order against 22.2 ms over 27 Z-ordered cells.
+instead of 27 cells (a shorter scan over the candidates).
 
 Cells of one support, not finer: the 9 trimmed rows scan about 4.9 times the support
 ball (128 candidates for 28 neighbours on the dam break at t = 0.5 s). Cells of H / 2
 (25 rows, each trimmed to the cells the ball's chord touches) halve that (68 candidates),
-yet the fluid list build took 46-60 ms on one core against 39.5 ms: 18 short rows
-instead of 7 long ones, each with its own range computation and mispredicted loop exit.
-Boxes of H / 4 along x only (9 rows, 90 candidates) gained 4 % at best (38.0 ms): not
-kept, for a heavier row function that the boundary kernels share.
+yet the fluid list build is slower: 18 short rows instead of 7 long ones, each with its
+own range computation and mispredicted loop exit. Boxes of H / 4 along x only gain too
+little for the heavier row function the boundary kernels would share
+(benchmarks/DESIGN_MEASUREMENTS.md has the numbers).
 
 ``reorder(a, b, ...)`` permutes arrays in place into sorted order; afterwards
 particle k of those arrays is the one in sorted slot k.
@@ -70,7 +66,7 @@ def nonneg(k: int) -> int:
     """k (known to the caller to be >= 0) in a form the compiler can prove >= 0. Warp wraps
     negative array indices Python-style, a few instructions per access that the compiler can
     drop only for indices it knows are non-negative; in the SPH list loops that was a third of
-    their instructions (measured: 15-25 % less time per pass)."""
+    their instructions."""
     return wp.max(k, 0)
 
 
@@ -226,7 +222,7 @@ _GATHERS: dict[Any, Any] = {}
 
 def gather_of(dtype: Any) -> Any:
     """The concrete ``_gather`` of one dtype: a generic kernel's launch resolves its types
-    each time (46 us on the CPU, against 8 us for a concrete one, packed directly)."""
+    each time, a concrete one is packed directly."""
     k = _GATHERS.get(dtype)
     if k is None:
         arr = wp.array(dtype=dtype)

@@ -61,9 +61,8 @@ def _dilate_rows(
 ):
     """dst = 1 where a nonzero src lies within ``radius`` along ``axis`` (one thread per row).
     Rows are numbered x fastest across the other two axes (neighbouring threads read
-    neighbouring entries) and walked by a flat index and stride: measured on the 65^3 blocks
-    of the 128^3 benchmark, the three passes take 2.8 ms on 2 cores against 12.2 ms when the
-    rows ran z fastest and each entry's coordinates were indexed into a vec3i."""
+    neighbouring entries) and walked by a flat index and stride, not z fastest with each
+    entry's coordinates indexed into a vec3i (several times slower)."""
     r = wp.tid() + start
     b0 = wp.where(axis == 0, 1, 0)  # the faster of the two other axes
     b1 = 3 - axis - b0

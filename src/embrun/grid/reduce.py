@@ -13,7 +13,7 @@ from embrun.launch.flags import REASSOCIATE
 from embrun.neighbors import nonneg
 
 # the block sums may add in the order the compiler likes (vectorised; still the same bits on
-# every run and thread count): the CG dot products over the unknowns 133 -> 75 us at 64^3
+# every run and thread count)
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
 
 #: elements summed by one thread of the partial pass

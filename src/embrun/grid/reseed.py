@@ -6,8 +6,7 @@ in the cell, with the grid velocity there (and the APIC affine matrix); cells
 holding more than ``max_count`` lose the extras. Kept particles keep their order;
 new ones are appended with fresh ids. The cells are visited over the liquid's band, not
 the whole grid, and the particles only when a cell is over-full (the band pass finds the
-fullest cell): at 128^3 in the benchmark's dam break (t = 0.4 s) 30 -> 8 ms a step. The
-same band pass marks the extras of the over-full cells (the particles are sorted by cell,
+fullest cell). The same band pass marks the extras of the over-full cells (the particles are sorted by cell,
 so they are the slots after a cell's first ``max_count``); the particles are then
 compacted once.
 """
@@ -168,8 +167,7 @@ class Reseeder:
             return 0, 0
         self.n_add.zero_()
         # the first max_count particles of each cell are kept: only over-full cells lose some
-        # (marked by the band pass instead of a pass over the particles: measured at 64^3, one
-        # core, 2.0 ms a step less)
+        # (marked by the band pass, not by a pass over the particles)
         self.keep[:n].fill_(1)
         inputs = [band.indices, cells.info, grid.flags, grid.info, self.min_count, self.max_count, self.n_add,
                   self.keep]

@@ -107,7 +107,7 @@ class Boundary:
         self.grid.release_sort_buffers()
         #: per cell of the grid: 1 if a boundary particle lies in the 3 x 3 x 3 cells around it.
         #: The boundary is static, so most fluid particles (those away from solids) skip their
-        #: 9-row scan of empty cells (measured: the boundary pass 25 % shorter on the 59k dam break).
+        #: 9-row scan of empty cells.
         self.near = wp.array(self._near_cells(), dtype=wp.uint8, device=device)
         #: the boundary positions as flat floats, for the native sums
         self.xf = self.x.view(float).flatten()

@@ -3,11 +3,11 @@ gradient sums that DFSPH's alpha factor needs (one pass over the 27 cells).
 
 For particle i the list holds, for each fluid neighbour j != i within the support H,
 the index j and ``m_j grad W_ij`` (precomputed once per step so that solver
-iterations only stream the list; measured 2.5x faster per solver iteration than
-recomputing it), the gradient stored as three component planes ``gx, gy, gz`` (not
-vec3s) so that the loops over a list are plain float sums the compiler vectorises
-(see embrun.launch.flags; with vec3s it cannot). Lists have a fixed stride ``capacity``, a little above the neighbour
-count of the rest lattice; when a particle has more, the lists grow and are rebuilt, so
+iterations only stream the list instead of recomputing it), the gradient stored as
+three component planes ``gx, gy, gz`` (not vec3s) so that the loops over a list are
+plain float sums the compiler vectorises (see embrun.launch.flags; with vec3s it
+cannot). Lists have a fixed stride ``capacity``, a little above the neighbour count of
+the rest lattice; when a particle has more, the lists grow and are rebuilt, so
 no neighbour is ever dropped.
 
 Kernels take the lists as six plain parameters ``count, index, gx, gy, gz, cap``, declared
@@ -19,9 +19,7 @@ through flat float views (``vf[3 j + k]``, ``SPHSolverBase.vf``) for the same re
 Plain array parameters (declared as a parameter group, :mod:`embrun.param_groups`), not
 a struct, and ``while`` loops over a running offset rather than ``range``: Warp
 specialises contiguous top-level arrays to constant strides, not arrays inside structs,
-and its ``range`` iterator adds work per entry. Measured on the
-59k-particle dam break (one core): 29 % less time per pressure-apply pass, 36 % less per
-stiffness-update pass.
+and its ``range`` iterator adds work per entry.
 
 On the CPU with the cubic spline the build runs native inner loops instead of
 ``_build_lists`` (the same lists: :mod:`embrun.sph.native_lists`); the particle itself is
@@ -111,8 +109,8 @@ def _build_lists(
 ):
     # Two passes over particle i's slots. 1: every candidate of the 9 rows of cells is written
     # to the next free slot and the slot is kept only if it is within the support, without a
-    # branch (a miss is overwritten by the next candidate; measured 11 % faster than branching
-    # on the hit, results bitwise equal). 2: the hits (i itself among them) are compacted and
+    # branch (a miss is overwritten by the next candidate: faster than branching on the hit,
+    # results bitwise equal). 2: the hits (i itself among them) are compacted and
     # get their kernel values: density summation, m_j grad W_ij, the alpha factor's sums.
     i = wp.tid() + start
     xi = x[i]

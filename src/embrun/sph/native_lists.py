@@ -18,10 +18,6 @@ up to rounding, tested), with its two inner loops written as native C++ snippets
 - :func:`cubic_boundary_row`, the boundary density and gradient sums over one row of
   boundary particles (``boundary._boundary_sums``), vectorised the same way.
 
-Measured on the 59k-particle dam break (SPlisHSPlasH's, t = 0.5 s; one core): the
-candidate scan 20.2 -> ~11 ms (of which ~3 ms is the row ranges, shared), the kernel
-sums ~20 -> 5.1 ms; the boundary sums 6.0 -> 3.9 ms.
-
 The arrays are read through their ``data`` pointers: they must be contiguous (the
 solver's own arrays are). CPU only: :class:`~embrun.sph.fluid_neighbours.FluidNeighbours`
 and :class:`~embrun.sph.boundary.Boundary` run the Warp kernels on a GPU and for the other
