@@ -60,13 +60,17 @@ class ParamGroup:
 
     @classmethod
     def fields(cls) -> dict[str, Any]:
-        """Field name -> Warp type (or ParamGroup subclass), in declaration order."""
-        out: dict[str, Any] = {}
-        for klass in reversed(cls.__mro__):
-            if klass in (ParamGroup, object):
-                continue
-            out.update(inspect.get_annotations(klass, eval_str=True))
-        return out
+        """Field name -> Warp type (or ParamGroup subclass), in declaration order. Read from the
+        annotations once per class (launches pack groups every call: no re-evaluation there)."""
+        cached = cls.__dict__.get("_fields_cache")
+        if cached is None:
+            cached = {}
+            for klass in reversed(cls.__mro__):
+                if klass in (ParamGroup, object):
+                    continue
+                cached.update(inspect.get_annotations(klass, eval_str=True))
+            cls._fields_cache = cached
+        return cached
 
     @classmethod
     def flat(cls, prefix: str) -> list[tuple[str, Any]]:
