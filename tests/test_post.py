@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 import embrun.cli.info  # noqa: F401  (registers the command)
 from embrun import simulation
 from embrun.cli.common import app
-from embrun.io.owned_outputs import OutputCollisionError, claim_outputs
+from embrun.io.owned_outputs import MANIFEST, OutputCollisionError, claim_outputs
 from embrun.io.sequence import META_FILE, SequenceError, read_sequence
 from embrun.post.base import FilePostProcess, SequencePostProcess
 from embrun.scene import SceneError
@@ -156,7 +156,7 @@ def test_force_rerun_clears_what_post_processes_of_the_run_made(tmp_path, ballis
     (out / "notes" / "mine.txt").write_text("keep me")
     simulation.simulate(small_scene(end_time=0.1), out, device="cpu", force=True)
     left = sorted(p.name for p in Path(out).iterdir())
-    assert left == ["checkpoints", "frames", "notes", META_FILE, "summary.json"]
+    assert left == [MANIFEST, "checkpoints", "frames", "notes", META_FILE, "summary.json"]
     assert (out / "notes" / "mine.txt").read_text() == "keep me"
 
 

@@ -16,9 +16,10 @@ from embrun.io import sequence_writer
 from embrun.io.sequence import META_FILE, Frame, SequenceError, read_sequence
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter, meta_identity
 
-#: the keys of sequence.json, in order, as embrun has always written them for a run
+#: the keys of sequence.json, in order, as embrun has always written them for a run, and the
+#: settings record added at the end (resume checks it)
 RUN_KEYS = ["format", "version", "embrun_version", "solver", "fps", "particle_radius", "domain",
-            "up_axis", "attributes", "device", "created", "scene"]
+            "up_axis", "attributes", "device", "created", "scene", "settings"]
 
 
 def meta(**changes) -> SequenceMeta:

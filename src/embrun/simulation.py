@@ -8,8 +8,9 @@ advance their state (see :mod:`embrun.solver`).
 from __future__ import annotations
 
 import math
-import shutil
+import re
 import time
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,23 +18,26 @@ from typing import Any
 import numpy as np
 
 from embrun.backend import resolve_device
-from embrun.errors import BlowUpError, OutputExistsError, SceneError, SequenceError
+from embrun.errors import BlowUpError, OutputCollisionError, OutputExistsError, SceneError, SequenceError
 from embrun.io.atomic import write_json_atomic
+from embrun.io.frame_check import check_frames
 from embrun.io.lock import LOCK_FILE, run_lock
-from embrun.io.owned_outputs import owned_folders
+from embrun.io.owned_outputs import MANIFEST, claim_outputs, plan_removal
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
     FRAMES_DIR,
     META_FILE,
     Frame,
     Sequence,
-    is_sequence,
+    sequence_problem,
 )
-from embrun.io.sequence_writer import SequenceMeta, SequenceWriter
+from embrun.io.sequence_writer import SequenceMeta, SequenceWriter, settings_difference
 from embrun.scene import Scene, scene_from_dict
 from embrun.solver import PhaseTimer, Solver, make_solver
 
 _DRIVER_KEYS = ("__time", "__step", "__frame")
+#: in every checkpoint: the ``all`` hash of the run's settings record (sequence_writer.settings_record)
+_SETTINGS_KEY = "__settings"
 
 
 @dataclass
@@ -52,6 +56,8 @@ class RunSummary:
     phase_times: dict[str, float] = field(default_factory=dict)
     step_means: dict[str, float] = field(default_factory=dict)
     resumed_from_frame: int | None = None
+    #: files ``force`` left in the folder: not written by embrun, or changed since it wrote them
+    kept: list[str] = field(default_factory=list)
 
     @property
     def wall_per_simulated_second(self) -> float:
@@ -104,20 +110,46 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     return scene
 
 
-def clear_previous_run(out: Path) -> None:
-    """Remove what an earlier run into ``out`` wrote (for ``force``): its Sequence, its
-    summary, and the folders that renders, exports and post-processes of it claimed (each
-    holds an :mod:`embrun.io.owned_outputs` manifest)."""
-    for folder in owned_folders(out):
-        shutil.rmtree(folder, ignore_errors=True)
-        for parent in folder.parents:  # e.g. export/ once export/ply/ is gone
-            if parent == out or not parent.is_relative_to(out) or any(parent.iterdir()):
-                break
-            parent.rmdir()
-    for sub in (FRAMES_DIR, CHECKPOINTS_DIR):
-        shutil.rmtree(out / sub, ignore_errors=True)
-    for f in (META_FILE, "summary.json"):
-        (out / f).unlink(missing_ok=True)
+_LEGACY_RUN_FILES = {".": rf"{re.escape(META_FILE)}|summary\.json", FRAMES_DIR: r"frame_\d{5,}\.npz",
+                     CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
+
+
+def clear_previous_run(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
+    """Remove what embrun wrote into ``out`` (for ``force``) and return what it kept.
+
+    Removed: the files the outputs manifests below ``out`` list (the run's frames,
+    checkpoints, metadata and summary; what renders, exports and post-processes of it
+    wrote), then the folders that held them if that left them empty. Kept: every other
+    file, and files embrun wrote whose size or modification time changed since (someone
+    edited them). If one of the files kept is one the new run would write (``to_write``),
+    nothing is removed: OutputCollisionError names it. A run made before embrun kept
+    manifests has its own files recognised by their exact names.
+    """
+    plan = plan_removal(out)
+    if not (out / MANIFEST).is_file():
+        plan.remove += [p for sub, pattern in _LEGACY_RUN_FILES.items() if (out / sub).is_dir()
+                        for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
+    removed = set(plan.remove)
+    changed = set(plan.changed)
+    for p in to_write:
+        if p.exists() and p not in removed:
+            why = "was changed since embrun wrote it" if p in changed else "was not written by embrun"
+            raise OutputCollisionError(f"'{p}' {why}; move it away, then run again", param="force")
+    return [p for p in plan.apply() if p != out / LOCK_FILE]
+
+
+def _checkpoint_problem(data: dict[str, np.ndarray], index: int, fps: float, settings: str) -> str | None:
+    """Why checkpoint ``index`` cannot continue the run (None: it can): its settings hash is
+    not the run's, or its frame or time is not its own (an edited or copied checkpoint)."""
+    if _SETTINGS_KEY not in data:
+        return "holds no record of the settings it was made with"
+    if str(data[_SETTINGS_KEY]) != settings:
+        return f"was made with other settings than '{META_FILE}' records"
+    if int(data["__frame"]) != index:
+        return f"holds frame {int(data['__frame'])}, not frame {index}"
+    if float(data["__time"]) != index / fps:
+        return f"holds the time {float(data['__time'])!r} s, not frame {index}'s time {index / fps!r} s"
+    return None
 
 
 class Simulation:
@@ -138,20 +170,23 @@ class Simulation:
         self._checkpoint: dict[str, np.ndarray] | None = None
         exists = self.out.exists() and any(p.name != LOCK_FILE for p in self.out.iterdir())
         if resume:
-            if not is_sequence(self.out):
-                raise SequenceError(f"'{self.out}' holds no embrun run to resume", param="resume")
+            if (why := sequence_problem(self.out)) is not None:
+                raise SequenceError(f"'{self.out}' holds no embrun run to resume: {why}", param="resume")
             seq = Sequence(self.out)
+            if (why := settings_difference(seq.meta)) is not None:
+                raise SequenceError(f"cannot resume '{self.out}': in '{seq.path / META_FILE}', {why}",
+                                    param="resume", switches={"force": "start it again"})
             scene = _scene_for_resume(seq.meta["scene"], scene)
-            self.resume_from, self._checkpoint = self._latest_checkpoint(seq)
+            self.resume_from, self._checkpoint = self._latest_checkpoint(seq, scene.output.fps)
         elif exists and not force:
             raise OutputExistsError(
                 f"output '{self.out}' already exists and is not empty",
                 switches={"force": "replace it", "resume": "continue it"},
             )
-        elif exists and force and not is_sequence(self.out):
+        elif exists and force and (why := sequence_problem(self.out)) is not None:
             raise OutputExistsError(
-                f"output '{self.out}' is not an embrun run; only embrun runs are replaced", param="force"
-            )
+                f"output '{self.out}' is not an embrun run ({why}); only embrun runs are replaced",
+                param="force")
         if scene is None:
             raise SceneError("no scene given")
         if end_time is not None:
@@ -160,24 +195,35 @@ class Simulation:
             scene = scene.model_copy(update={"output": scene.output.model_copy(update={"end_time": end_time})})
         self.scene = scene
         self.force = force and exists and not resume
+        self.kept: list[Path] = []  # what force left in the folder
         self.timer = PhaseTimer(self.device)
         # Building the solver validates what the schema cannot (sizes vs. memory, empty fluid).
         self.solver: Solver = make_solver(scene, self.device, self.timer)
 
     # ----------------------------------------------------------------- checkpoints
     @staticmethod
-    def _latest_checkpoint(seq: Sequence) -> tuple[int, dict[str, np.ndarray]]:
-        n_frames = len(seq)
+    def _latest_checkpoint(seq: Sequence, fps: float) -> tuple[int, dict[str, np.ndarray]]:
+        """The last checkpoint before the first missing or damaged frame (the frames after it
+        are written again), checked against the run's settings record; SequenceError when
+        there is none or it was edited."""
+        frames = check_frames(seq)
+        first_bad = frames.first_bad
+        usable = len(seq) if first_bad is None else first_bad
         for idx in reversed(seq.checkpoint_indices()):
-            if idx >= n_frames:
+            if idx >= usable:
                 continue
             try:
                 data = seq.read_checkpoint(idx)
             except SequenceError:
                 continue  # a corrupt checkpoint: fall back to an earlier one
             if all(k in data for k in _DRIVER_KEYS):
+                why = _checkpoint_problem(data, idx, fps, seq.meta["settings"]["all"])
+                if why is not None:
+                    raise SequenceError(f"checkpoint {idx} of '{seq.path}' {why}", param="resume",
+                                        switches={"force": "start it again"})
                 return idx, data
-        raise SequenceError(f"'{seq.path}' has no usable checkpoint", param="resume",
+        gap = "" if first_bad is None else f" before frame {first_bad}, which is {frames.damaged[first_bad]}"
+        raise SequenceError(f"'{seq.path}' has no usable checkpoint{gap}", param="resume",
                             switches={"force": "start it again"})
 
     def _save_checkpoint(self, frame: int, t: float, step: int) -> None:
@@ -185,6 +231,7 @@ class Simulation:
         data["__time"] = np.float64(t)
         data["__step"] = np.int64(step)
         data["__frame"] = np.int64(frame)
+        data[_SETTINGS_KEY] = np.str_(self._writer.meta["settings"]["all"])
         self._writer.write_checkpoint(frame, data)
 
     # ----------------------------------------------------------------- output
@@ -214,9 +261,20 @@ class Simulation:
         self._writer.write_frame(Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step,
                                        kinetic_energy=_kinetic_energy(state)))
 
-    def _prepare_output(self) -> None:
+    def _prepare_output(self, n_frames: int) -> None:
+        """Remove stale temporaries and (force) the earlier run, claim the files this run
+        writes (:mod:`embrun.io.owned_outputs`), then open the Sequence."""
+        every = self.scene.output.checkpoint_every
+        first = 0 if self.resume_from is None else self.resume_from + 1
+        to_write = SequenceWriter.planned_files(
+            self.out, range(first, n_frames + 1),
+            range(-(-first // every) * every, n_frames + 1, every) if every else range(0))
+        if self.resume_from is not None:  # the metadata stays; the summary too when nothing is left to do
+            to_write = to_write[1:] if first <= n_frames else []
+        SequenceWriter.remove_stale_temps(self.out)
         if self.force:
-            clear_previous_run(self.out)
+            self.kept = clear_previous_run(self.out, to_write)
+        claim_outputs(self.out, to_write)
         if self.resume_from is None:
             self._writer = SequenceWriter.create(self.out, self._meta())
         else:
@@ -244,10 +302,11 @@ class Simulation:
         fps, end = scene.output.fps, scene.output.end_time
         n_frames = int(math.floor(end * fps + 1e-9))  # frames after frame 0
         every = scene.output.checkpoint_every
-        self._prepare_output()
+        self._prepare_output(n_frames)
 
         if self._checkpoint is not None:
-            solver.restore({k: v for k, v in self._checkpoint.items() if k not in _DRIVER_KEYS})
+            solver.restore({k: v for k, v in self._checkpoint.items()
+                            if k not in _DRIVER_KEYS and k != _SETTINGS_KEY})
             t = float(self._checkpoint["__time"])
             step = int(self._checkpoint["__step"])
             frame = int(self._checkpoint["__frame"])
@@ -291,6 +350,7 @@ class Simulation:
                 bar.update(t, frame, solver.num_particles(), run_steps, time.perf_counter() - wall0)
         finally:
             bar.close()
+            self._writer.close()
 
         wall = time.perf_counter() - wall0
         if run_steps == 0 and self.resume_from is not None:
@@ -298,7 +358,7 @@ class Simulation:
             return RunSummary(output=str(self.out), solver=scene.solver.type, device=self.device,
                               particles=solver.num_particles(), frames_written=0, steps=0,
                               simulated_time=0.0, wall_time=wall, mean_dt=math.nan,
-                              resumed_from_frame=self.resume_from)
+                              resumed_from_frame=self.resume_from, kept=[str(p) for p in self.kept])
         summary = RunSummary(
             output=str(self.out),
             solver=scene.solver.type,
@@ -312,8 +372,10 @@ class Simulation:
             phase_times=dict(self.timer.totals),
             step_means={k: v / run_steps for k, v in means.items()} if run_steps else {},
             resumed_from_frame=self.resume_from,
+            kept=[str(p) for p in self.kept],
         )
         write_json_atomic(self.out / "summary.json", summary.to_dict())
+        self._writer.close(self.out / "summary.json")
         return summary
 
 

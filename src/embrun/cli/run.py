@@ -21,7 +21,16 @@ from embrun.simulation import RunSummary, Simulation
 EXIT_BLOWUP = 3
 
 
+def print_kept(kept: list[str], shown: int = 20) -> None:
+    """Name the files ``--force`` left in place (not embrun's, or changed since it wrote them)."""
+    if kept:
+        more = f" and {len(kept) - shown} more" if len(kept) > shown else ""
+        console.print(f"--force kept {len(kept)} files that embrun did not write or that changed since: "
+                      + ", ".join(kept[:shown]) + more, highlight=False, soft_wrap=True)
+
+
 def print_summary(summary: RunSummary) -> None:
+    print_kept(summary.kept)
     if summary.steps == 0:
         if summary.resumed_from_frame is not None:
             console.print(f"{summary.output}: already complete (resumed at frame {summary.resumed_from_frame}); "

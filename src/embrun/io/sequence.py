@@ -19,6 +19,7 @@ writes them (and defines the metadata).
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -96,6 +97,60 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
         raise SequenceError(f"{what} '{path}' is corrupt: {e}") from None
 
 
+def _finite_positive(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _is_vec3(v: Any) -> bool:
+    return (isinstance(v, list) and len(v) == 3
+            and all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in v))
+
+
+#: the fields every Sequence's metadata holds, each with what it must be
+_META_FIELDS: dict[str, tuple[str, Any]] = {
+    "solver": ("a string", lambda v: isinstance(v, str)),
+    "fps": ("a finite number > 0", _finite_positive),
+    "particle_radius": ("a finite number > 0", _finite_positive),
+    "domain": ("an object with 'min' and 'max' of 3 finite numbers each",
+               lambda v: isinstance(v, dict) and _is_vec3(v.get("min")) and _is_vec3(v.get("max"))),
+    "scene": ("an object", lambda v: isinstance(v, dict)),
+    "attributes": ("a list of names", lambda v: isinstance(v, list) and all(isinstance(a, str) for a in v)),
+}
+
+
+def meta_problem(meta: Any) -> str | None:
+    """Why ``meta`` (parsed ``sequence.json``) is not the metadata of an embrun Sequence:
+    its format marker, version and fields are checked; None when it is."""
+    if not isinstance(meta, dict):
+        return f"it holds a {type(meta).__name__}, not an object"
+    if meta.get("format") != FORMAT:
+        return f"its 'format' is {meta.get('format')!r}, not '{FORMAT}' (not an embrun Sequence)"
+    version = meta.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= FORMAT_VERSION:
+        return f"its 'version' is {version!r}; this embrun reads version 1 to {FORMAT_VERSION}"
+    for key, (what, ok) in _META_FIELDS.items():
+        if key not in meta:
+            return f"it has no '{key}'"
+        if not ok(meta[key]):
+            return f"its '{key}' must be {what}, got {meta[key]!r}"
+    return None
+
+
+def read_meta(meta_path: Path) -> dict[str, Any]:
+    """The metadata in ``meta_path``, checked (:func:`meta_problem`); SequenceError names the
+    file and the field."""
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise SequenceError(f"'{meta_path}' is corrupt: {e}") from None
+    except OSError as e:
+        raise SequenceError(f"'{meta_path}' cannot be read: {e.strerror or e}") from None
+    why = meta_problem(meta)
+    if why is not None:
+        raise SequenceError(f"'{meta_path}' is not usable Sequence metadata: {why}")
+    return meta
+
+
 def read_frame_file(path: Path, index: int) -> Frame:
     data = load_npz(path, f"frame {index}")
     if "time" not in data or "position" not in data:
@@ -119,12 +174,7 @@ class Sequence:
         meta_path = self.path / META_FILE
         if not meta_path.is_file():
             raise SequenceError(f"'{self.path}' is not an embrun Sequence (no {META_FILE})")
-        try:
-            self.meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise SequenceError(f"'{meta_path}' is corrupt: {e}") from None
-        if self.meta.get("format") != FORMAT:
-            raise SequenceError(f"'{meta_path}' is not embrun Sequence metadata")
+        self.meta: dict[str, Any] = read_meta(meta_path)
         self._indices = self._scan()
 
     def _scan(self) -> list[int]:
@@ -218,5 +268,19 @@ def read_sequence(path: str | Path) -> Sequence:
     return Sequence(path)
 
 
+def sequence_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not an embrun Sequence (no metadata, or metadata without embrun's
+    format marker, version and fields); None when it is one. A file named ``sequence.json``
+    alone does not make a folder a Sequence."""
+    meta_path = Path(path) / META_FILE
+    if not meta_path.is_file():
+        return f"it has no {META_FILE}"
+    try:
+        read_meta(meta_path)
+    except SequenceError as e:
+        return str(e)
+    return None
+
+
 def is_sequence(path: str | Path) -> bool:
-    return (Path(path) / META_FILE).is_file()
+    return sequence_problem(path) is None

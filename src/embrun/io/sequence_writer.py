@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -25,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from embrun.errors import SequenceError
-from embrun.io.atomic import atomic_path, write_json_atomic
+from embrun.io.atomic import atomic_path, remove_stale_temps, write_json_atomic
+from embrun.io.owned_outputs import MANIFEST, stamp_outputs
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
     FORMAT,
@@ -49,6 +51,42 @@ def meta_identity(meta: dict[str, Any]) -> str:
     """A hash of a Sequence's metadata: it changes when the Sequence is made again."""
     text = json.dumps(meta, sort_keys=True, separators=(",", ":"))
     return "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+#: the metadata fields that define what a run computes (with the scene, by section)
+SETTINGS_FIELDS = ("solver", "fps", "particle_radius", "domain", "up_axis", "attributes")
+
+
+def _digest(value: Any) -> str:
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def settings_record(meta: dict[str, Any]) -> dict[str, str]:
+    """Hashes of the effective settings in ``meta`` (a ``sequence.json``): each of
+    :data:`SETTINGS_FIELDS`, each section of the scene (``scene.output`` without its
+    ``end_time``, which a resumed run may change), and ``all`` of them together. Stored in
+    the metadata and (``all``) in every checkpoint when a run starts, they show on resume
+    whether either was edited since."""
+    scene = dict(meta.get("scene") or {})
+    if isinstance(scene.get("output"), dict):
+        scene["output"] = {k: v for k, v in scene["output"].items() if k != "end_time"}
+    parts = {k: meta.get(k) for k in SETTINGS_FIELDS} | {f"scene.{k}": v for k, v in scene.items()}
+    record = {k: _digest(v) for k, v in parts.items()}
+    record["all"] = _digest(record)
+    return record
+
+
+def settings_difference(meta: dict[str, Any]) -> str | None:
+    """Why the settings in ``meta`` are not those its run was started with (None: they are)."""
+    stored = meta.get("settings")
+    if not isinstance(stored, dict) or "all" not in stored:
+        return "it holds no record of the settings the run was started with"
+    now = settings_record(meta)
+    if stored.get("all") == now["all"]:
+        return None
+    differ = [k for k in dict.fromkeys([*now, *stored]) if k != "all" and stored.get(k) != now.get(k)]
+    return f"{', '.join(differ) or 'its settings'} changed since the run was started"
 
 
 def params_difference(before: dict[str, Any], now: dict[str, Any]) -> str | None:
@@ -124,6 +162,7 @@ class SequenceMeta:
             data["device"] = self.device
         data["created"] = self.created
         data["scene"] = self.scene
+        data["settings"] = settings_record(data)
         if self.derived_from is not None:
             data["derived_from"] = self.derived_from.to_json()
         return data
@@ -172,6 +211,33 @@ class SequenceWriter:
     def __init__(self, path: Path, meta: dict[str, Any]) -> None:
         self.path = Path(path)
         self.meta = meta
+        self._written: list[Path] = []  # to stamp in the outputs manifest on close()
+
+    #: the files of a Sequence, as regular expressions (to find their stale temporaries)
+    _FILES = {".": rf"{re.escape(META_FILE)}|summary\.json|{re.escape(MANIFEST)}",
+              FRAMES_DIR: r"frame_\d{5,}\.npz", CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
+
+    @classmethod
+    def remove_stale_temps(cls, path: str | Path) -> list[Path]:
+        """Remove the temporaries of this Sequence's files left by a killed writer (call it
+        under the run lock); return them."""
+        return [p for sub, pattern in cls._FILES.items()
+                for p in remove_stale_temps(Path(path) / sub, pattern)]
+
+    @staticmethod
+    def planned_files(path: str | Path, frames: range, checkpoints: range) -> list[Path]:
+        """The files a run writing ``frames`` and ``checkpoints`` (indices) into ``path`` makes,
+        its metadata and summary included (to claim them before writing)."""
+        root = Path(path)
+        return [root / META_FILE, root / "summary.json",
+                *(root / FRAMES_DIR / frame_name(i) for i in frames),
+                *(root / CHECKPOINTS_DIR / checkpoint_name(i) for i in checkpoints)]
+
+    def close(self, *also: Path) -> None:
+        """Stamp what was written (and ``also``) in the outputs manifest, so that ``--force``
+        later sees whether someone changed it; files that were never claimed are skipped."""
+        stamp_outputs(self.path, [*self._written, *also])
+        self._written = []
 
     @classmethod
     def create(cls, path: str | Path, meta: SequenceMeta) -> SequenceWriter:
@@ -180,7 +246,9 @@ class SequenceWriter:
         (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         data = meta.to_json()
         write_json_atomic(root / META_FILE, data)
-        return cls(root, data)
+        writer = cls(root, data)
+        writer._written.append(root / META_FILE)
+        return writer
 
     @classmethod
     def resume(cls, path: str | Path, meta: SequenceMeta | None = None) -> SequenceWriter:
@@ -202,10 +270,12 @@ class SequenceWriter:
         return self.path / CHECKPOINTS_DIR / checkpoint_name(index)
 
     def write_frame(self, frame: Frame) -> Path:
-        return save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame))
+        self._written.append(save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame)))
+        return self._written[-1]
 
     def write_checkpoint(self, index: int, arrays: dict[str, Any]) -> Path:
-        return save_npz_atomic(self.checkpoint_path(index), arrays)
+        self._written.append(save_npz_atomic(self.checkpoint_path(index), arrays))
+        return self._written[-1]
 
     def frame_complete(self, index: int) -> bool:
         """Whether frame ``index`` is on disk whole: an archive holding a time and positions
