@@ -9,7 +9,9 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from embrun.cli.common import app, console, handles_bad_input
+from embrun.cli.common import app, console, err_console, handles_bad_input
+from embrun.errors import SequenceError
+from embrun.io.frame_check import check_frames
 from embrun.io.sequence import read_sequence
 
 
@@ -19,11 +21,14 @@ def info(
     sequence: Annotated[Path, typer.Argument(help="Sequence folder")],
     as_json: Annotated[bool, typer.Option("--json", help="print machine-readable JSON")] = False,
 ) -> None:
-    """Describe a Sequence: solver, frames, particles, time span, checkpoints, last run's timing."""
+    """Describe a Sequence: solver, frames, particles, time span, checkpoints, last run's timing.
+    Its frames are checked: missing or damaged ones are named and the exit code is 2; files
+    in frames/ that are no frame are named in a warning."""
     seq = read_sequence(sequence)
+    report = check_frames(seq)
     n = len(seq)
-    first = seq[0] if n else None
-    last = seq[n - 1] if n else None
+    first = seq[0] if n and 0 not in report.damaged else None
+    last = seq[n - 1] if n and n - 1 not in report.damaged else None
     summary_path = seq.path / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     facts = {
@@ -31,8 +36,8 @@ def info(
         "solver": seq.solver,
         "frames": n,
         "fps": seq.fps,
-        "time": [first.time, last.time] if n else None,
-        "particles": [len(first), len(last)] if n else None,
+        "time": [first.time, last.time] if first is not None and last is not None else None,
+        "particles": [len(first), len(last)] if first is not None and last is not None else None,
         "particle_radius": seq.particle_radius,
         "attributes": sorted(first.attributes) if first else seq.meta.get("attributes"),
         "domain": seq.meta.get("domain"),
@@ -44,10 +49,20 @@ def info(
         facts["derived_from"] = seq.derived_from
     if summary:
         facts["last_run"] = {k: summary[k] for k in ("steps", "wall_time", "mean_dt", "step_means") if k in summary}
+    if report.damaged:
+        facts["damaged_frames"] = {str(i): why for i, why in sorted(report.damaged.items())}
+    if report.extra:
+        facts["extra_files"] = report.extra
     if as_json:
         typer.echo(json.dumps(facts, indent=2))
-        return
-    table = Table(show_header=False, title=f"Sequence {seq.path}")
-    for k, v in facts.items():
-        table.add_row(k, str(v))
-    console.print(table)
+    else:
+        table = Table(show_header=False, title=f"Sequence {seq.path}")
+        for k, v in facts.items():
+            table.add_row(k, str(v))
+        console.print(table)
+    if report.extra:
+        err_console.print(f"warning: '{seq.path / 'frames'}' holds files that are no frame: "
+                          + ", ".join(report.extra), highlight=False, soft_wrap=True)
+    if report.damaged:
+        raise SequenceError(f"'{seq.path}': {report.message()} (a run's `embrun run --resume` "
+                            "writes them again from the checkpoint before them)")
