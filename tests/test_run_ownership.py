@@ -119,20 +119,28 @@ def test_force_keeps_a_symlink_and_its_target(tmp_path, run):
     assert (run / "frames" / "mine_link").is_symlink() and target.read_bytes() == b"outside"
 
 
-def test_force_keeps_an_edited_frame_beyond_the_new_run(tmp_path, run):
-    """A frame embrun wrote and the user changed since (size or time differ) is kept and
-    named; the library returns it in RunSummary.kept."""
-    edited = run / "frames" / "frame_00009.npz"
+@pytest.mark.parametrize("name", ["copied/frames/frame_00002.npz", "copied/sequence.json",
+                                  "export/ply/frame_00004.ply"])
+def test_force_keeps_an_edited_post_process_output(tmp_path, run, name):
+    """An output of a post-process or an export that the user changed since embrun wrote it
+    (size or time differ) is kept and named; the library returns it in RunSummary.kept."""
+    Copy().run(read_sequence(run))
+    assert cli("export", run, "--format", "ply").exit_code == 0
+    edited = run / name
     edited.write_bytes(edited.read_bytes() + b"user edit")
     data = edited.read_bytes()
     s = simulation.simulate(small_scene(end_time=0.1), run, device="cpu", force=True)
     assert s.kept == [str(edited)] and edited.read_bytes() == data
-    assert not (run / "frames" / "frame_00008.npz").exists()
+    assert not (run / "copied" / "frames" / "frame_00001.npz").exists()
+    assert not (run / "export" / "ply" / "frame_00001.ply").exists()
 
 
-@pytest.mark.parametrize("name", ["frames/frame_00001.npz", "checkpoints/state_00000.npz", "summary.json"])
+@pytest.mark.parametrize("name", ["frames/frame_00001.npz", "checkpoints/state_00000.npz", "summary.json",
+                                  "frames/frame_00009.npz", "checkpoints/state_00009.npz"])
 def test_force_refuses_to_overwrite_an_edited_file(tmp_path, run, name):
-    """An edited file that the new run would write again: refused before anything is removed."""
+    """An edited file of the run's own (one the new run writes again, or a frame or
+    checkpoint beyond it, which would be read as part of it): refused before anything is
+    removed."""
     edited = run / name
     edited.write_bytes(b"user edit")
     before = snapshot(run)

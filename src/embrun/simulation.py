@@ -110,7 +110,8 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     return scene
 
 
-_LEGACY_RUN_FILES = {".": rf"{re.escape(META_FILE)}|summary\.json", FRAMES_DIR: r"frame_\d{5,}\.npz",
+#: the run's own files (relative folder -> names), where a kept file would corrupt the new run
+_RUN_FILES = {".": rf"{re.escape(META_FILE)}|summary\.json", FRAMES_DIR: r"frame_\d{5,}\.npz",
                      CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
 
 
@@ -121,17 +122,21 @@ def clear_previous_run(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
     checkpoints, metadata and summary; what renders, exports and post-processes of it
     wrote), then the folders that held them if that left them empty. Kept: every other
     file, and files embrun wrote whose size or modification time changed since (someone
-    edited them). If one of the files kept is one the new run would write (``to_write``),
-    nothing is removed: OutputCollisionError names it. A run made before embrun kept
+    edited them: renders, exports, post-process outputs). If one of the files kept is one the new run would write (``to_write``),
+    nothing is removed: OutputCollisionError names it; so also for an edited frame,
+    checkpoint or metadata of the run's own (kept, it would be read as part of the new run).
+    A run made before embrun kept
     manifests has its own files recognised by their exact names.
     """
     plan = plan_removal(out)
+    run_files = [p for sub, pattern in _RUN_FILES.items() if (out / sub).is_dir()
+                 for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
     if not (out / MANIFEST).is_file():
-        plan.remove += [p for sub, pattern in _LEGACY_RUN_FILES.items() if (out / sub).is_dir()
-                        for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
+        plan.remove += run_files
     removed = set(plan.remove)
     changed = set(plan.changed)
-    for p in to_write:
+    # an edited frame, checkpoint or metadata kept would be read as part of the new run
+    for p in [*to_write, *(p for p in run_files if p in changed)]:
         if p.exists() and p not in removed:
             why = "was changed since embrun wrote it" if p in changed else "was not written by embrun"
             raise OutputCollisionError(f"'{p}' {why}; move it away, then run again", param="force")

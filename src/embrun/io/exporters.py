@@ -15,7 +15,7 @@ from embrun.errors import SceneError
 from embrun.io.bgeo import write_bgeo
 from embrun.io.export_ply import write_points_ply
 from embrun.io.export_vtk import write_pvd, write_vtu_points
-from embrun.io.owned_outputs import claim_outputs
+from embrun.io.owned_outputs import claim_outputs, stamp_outputs
 from embrun.io.sequence import Sequence
 
 #: format -> per-frame file extension (None: one file for the whole Sequence)
@@ -62,7 +62,9 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
         from embrun.io.usd import write_usd  # usd-core is slow to import: only when asked
 
         (path,) = claim_outputs(out, [out / f"{_stem(seq)}.usdc"])
-        return [write_usd(seq, path, frames, progress)]
+        written = [write_usd(seq, path, frames, progress)]
+        stamp_outputs(out, written)
+        return written
     ext = FORMATS[fmt]
     paths = [out / f"frame_{i:05d}{ext}" for i in frames]
     pvd = out / f"{_stem(seq)}.pvd"
@@ -82,4 +84,5 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
     if fmt == "vtk":
         write_pvd(pvd, list(zip(times, paths, strict=True)))
         paths.append(pvd)
+    stamp_outputs(out, paths)  # --force then keeps a file someone changed since
     return paths

@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 
 from embrun.errors import SequenceError
 from embrun.io.atomic import write_json_atomic
-from embrun.io.owned_outputs import claim_outputs
+from embrun.io.owned_outputs import claim_outputs, stamp_outputs
 from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name, is_sequence
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter, params_difference
 
@@ -76,10 +76,13 @@ class PostProcess(ABC):
         todo = [i for i in frames if not (resume and target.complete(i))]
         claim_outputs(folder, target.records() + [p for i in todo for p in target.files(i)])
         target.start()
-        for k, i in enumerate(todo):
-            target.write(i, self.process_frame(seq[i], seq))
-            if progress is not None:
-                progress(k + 1, len(todo), i)
+        try:
+            for k, i in enumerate(todo):
+                target.write(i, self.process_frame(seq[i], seq))
+                if progress is not None:
+                    progress(k + 1, len(todo), i)
+        finally:
+            target.close()
         return todo
 
 
@@ -102,6 +105,11 @@ class _Target(ABC):
 
     @abstractmethod
     def write(self, index: int, result: Any) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stamp what was written in the outputs manifest (``--force`` then keeps it if
+        someone changes it)."""
 
 
 class SequencePostProcess(PostProcess):
@@ -143,6 +151,10 @@ class _SequenceTarget(_Target):
         assert self.writer is not None
         self.writer.write_frame(replace(result, index=index))
 
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
 
 class FilePostProcess(PostProcess):
     """Frames in, files out (meshes, images); the parameters go to ``<folder>/<name>.json``."""
@@ -168,6 +180,7 @@ class _FileTarget(_Target):
         self.process, self.folder = process, folder
         self.params_path = folder / f"{process.name}.json"
         self.params = process.params_json()
+        self.written: list[Path] = []
         if resume and self.params_path.is_file():
             try:
                 before = json.loads(self.params_path.read_text(encoding="utf-8"))
@@ -189,6 +202,12 @@ class _FileTarget(_Target):
 
     def start(self) -> None:
         write_json_atomic(self.params_path, self.params)
+        self.written.append(self.params_path)
 
     def write(self, index: int, result: Any) -> None:
-        self.process.write_outputs(result, self.process.frame_files(self.folder, index))
+        files = self.process.frame_files(self.folder, index)
+        self.process.write_outputs(result, files)
+        self.written += files
+
+    def close(self) -> None:
+        stamp_outputs(self.folder, self.written)

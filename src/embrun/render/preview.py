@@ -17,7 +17,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.atomic import atomic_path
-from embrun.io.owned_outputs import claim_outputs
+from embrun.io.owned_outputs import claim_outputs, stamp_outputs
 from embrun.io.sequence import Sequence
 from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
 from embrun.render.camera import camera_for_bounds
@@ -94,6 +94,7 @@ def _write(out: Path, prefix: str, video: str, indices: list[int], fps: float,
             yield img
 
     write_mp4(mp4, frames(), fps)
+    stamp_outputs(out, [*pngs, mp4])  # --force then keeps a file someone changed since
     return pngs, mp4
 
 
