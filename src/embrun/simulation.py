@@ -24,9 +24,8 @@ from embrun.io.frame_check import check_frames
 from embrun.io.lock import LOCK_FILE, run_lock
 from embrun.io.owned_outputs import MANIFEST, claim_outputs, plan_removal
 from embrun.io.sequence import (
-    CHECKPOINTS_DIR,
-    FRAMES_DIR,
     META_FILE,
+    RUN_FILES,
     Frame,
     Sequence,
     sequence_problem,
@@ -110,26 +109,21 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
     return scene
 
 
-#: the run's own files (relative folder -> names), where a kept file would corrupt the new run
-_RUN_FILES = {".": rf"{re.escape(META_FILE)}|summary\.json", FRAMES_DIR: r"frame_\d{5,}\.npz",
-                     CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
-
-
 def clear_previous_run(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
     """Remove what embrun wrote into ``out`` (for ``force``) and return what it kept.
 
     Removed: the files the outputs manifests below ``out`` list (the run's frames,
     checkpoints, metadata and summary; what renders, exports and post-processes of it
     wrote), then the folders that held them if that left them empty. Kept: every other
-    file, and files embrun wrote whose size or modification time changed since (someone
-    edited them: renders, exports, post-process outputs). If one of the files kept is one the new run would write (``to_write``),
-    nothing is removed: OutputCollisionError names it; so also for an edited frame,
-    checkpoint or metadata of the run's own (kept, it would be read as part of the new run).
-    A run made before embrun kept
-    manifests has its own files recognised by their exact names.
+    file, and the outputs of renders, exports and post-processes whose size or modification
+    time changed since embrun wrote them (someone edited them). A file of the run's own
+    that is not embrun's or was changed (a frame, checkpoint, the metadata: kept, it would
+    be read as part of the new run), or one the new run writes (``to_write``): nothing is
+    removed, OutputCollisionError names it. A run made before embrun kept manifests has its
+    own files recognised by their exact names.
     """
     plan = plan_removal(out)
-    run_files = [p for sub, pattern in _RUN_FILES.items() if (out / sub).is_dir()
+    run_files = [p for sub, pattern in RUN_FILES.items() if (out / sub).is_dir()
                  for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
     if not (out / MANIFEST).is_file():
         plan.remove += run_files

@@ -136,6 +136,7 @@ def demo(
     force: Annotated[bool, typer.Option(help="replace an earlier demo run")] = True,
 ) -> None:
     """Run the dam-break demo to finished frames, a preview video and a diagnostics plot."""
+    from embrun.io.owned_outputs import claim_outputs
     from embrun.io.sequence import read_sequence
     from embrun.render.diagnostics import plot_diagnostics
     from embrun.render.preview import render_sequence
@@ -145,7 +146,8 @@ def demo(
     execute_run(scene, output, device, end_time, False, force, [], None, True)
     seq = read_sequence(output)
     pngs, mp4 = render_sequence(seq, output / "render", 960, 540)
-    plot = plot_diagnostics(seq, output / "diagnostics.png")
+    (png,) = claim_outputs(output, [output / "diagnostics.png"])  # --force replaces it next time
+    plot = plot_diagnostics(seq, png)
     console.print(f"frames: {output / 'frames'}\npreview: {mp4} ({len(pngs)} PNG frames)\ndiagnostics: {plot}")
 
 

@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import Any
 
 
+TEMP_PREFIX = ".tmp-"
+
+
 def temp_name(name: str) -> str:
     """The temporary name a write of the file ``name`` goes through (this process's pid in it)."""
     return f"{TEMP_PREFIX}{os.getpid()}-{name}"
-
-
-TEMP_PREFIX = ".tmp-"
 
 
 def remove_stale_temps(folder: Path, name_pattern: str) -> list[Path]:

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from embrun.io.sequence import FRAMES_DIR, STEP_PREFIX, Sequence
+from embrun.io.sequence import FRAMES_DIR, RUN_FILES, STEP_PREFIX, Sequence
 
-_FRAME_FILE = re.compile(r"frame_\d{5,}\.npz")
+_FRAME_FILE = re.compile(RUN_FILES[FRAMES_DIR])
 _SCALARS = ("time.npy", "step.npy", "kinetic_energy.npy")
 
 

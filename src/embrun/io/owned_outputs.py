@@ -18,6 +18,7 @@ when its writer stopped, or by a writer that does not stamp: it is ours.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,11 +52,24 @@ def _write_manifest(folder: Path, files: set[str], stamps: dict[str, Any]) -> No
     write_json_atomic(folder / MANIFEST, data)
 
 
-def _name_in(folder: Path, p: Path) -> str:
-    try:
-        return p.resolve().relative_to(folder.resolve()).as_posix()
-    except ValueError:
-        raise OutputCollisionError(f"output '{p}' is outside '{folder}'") from None
+class _Names:
+    """The names of paths relative to ``folder``, links resolved (each parent folder once)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.root = folder, os.path.realpath(folder)
+        self.parents: dict[str, str] = {}
+
+    def __call__(self, p: Path) -> str:
+        where, name = os.path.split(os.fspath(p))
+        parent = self.parents.get(where)
+        if parent is None:
+            parent = self.parents[where] = os.path.realpath(where or ".")
+        full = os.path.join(parent, name)
+        if os.path.islink(full):
+            full = os.path.realpath(full)
+        if not full.startswith(self.root + os.sep):
+            raise OutputCollisionError(f"output '{p}' is outside '{self.folder}'")
+        return full[len(self.root) + 1:].replace(os.sep, "/")
 
 
 def _stamp(p: Path) -> list[int] | None:
@@ -74,8 +88,9 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
     owned, stamps = m["files"], m["stamps"]
     paths = [Path(p) for p in paths]
     names = []
+    name_of = _Names(folder)
     for p in paths:
-        name = _name_in(folder, p)
+        name = name_of(p)
         if name not in owned and p.exists():
             raise OutputCollisionError(
                 f"'{p}' already exists and was not written by embrun; move it away or pick "
@@ -93,8 +108,9 @@ def stamp_outputs(folder: str | Path, paths: Iterable[str | Path]) -> None:
     folder = Path(folder)
     m = _read_manifest(folder)
     stamps = dict(m["stamps"])
+    name_of = _Names(folder)
     for p in paths:
-        name = _name_in(folder, Path(p))
+        name = name_of(Path(p))
         if name in m["files"] and (s := _stamp(Path(p))) is not None:
             stamps[name] = s
     if stamps != m["stamps"]:

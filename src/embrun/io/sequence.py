@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -36,6 +37,11 @@ META_FILE = "sequence.json"
 FRAMES_DIR = "frames"
 CHECKPOINTS_DIR = "checkpoints"
 STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
+
+
+#: the files of a run, as regular expressions by folder (relative to the Sequence's)
+RUN_FILES = {".": rf"{re.escape(META_FILE)}|summary\.json", FRAMES_DIR: r"frame_\d{5,}\.npz",
+             CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
 
 
 def frame_name(index: int) -> str:

@@ -34,6 +34,7 @@ from embrun.io.sequence import (
     FORMAT_VERSION,
     FRAMES_DIR,
     META_FILE,
+    RUN_FILES,
     STEP_PREFIX,
     Frame,
     Sequence,
@@ -213,16 +214,12 @@ class SequenceWriter:
         self.meta = meta
         self._written: list[Path] = []  # to stamp in the outputs manifest on close()
 
-    #: the files of a Sequence, as regular expressions (to find their stale temporaries)
-    _FILES = {".": rf"{re.escape(META_FILE)}|summary\.json|{re.escape(MANIFEST)}",
-              FRAMES_DIR: r"frame_\d{5,}\.npz", CHECKPOINTS_DIR: r"state_\d{5,}\.npz"}
-
-    @classmethod
-    def remove_stale_temps(cls, path: str | Path) -> list[Path]:
-        """Remove the temporaries of this Sequence's files left by a killed writer (call it
-        under the run lock); return them."""
-        return [p for sub, pattern in cls._FILES.items()
-                for p in remove_stale_temps(Path(path) / sub, pattern)]
+    @staticmethod
+    def remove_stale_temps(path: str | Path) -> list[Path]:
+        """Remove the temporaries of a Sequence's files (and of its outputs manifest) that a
+        killed writer left (call it under the run lock); return them."""
+        patterns = {**RUN_FILES, ".": f"{RUN_FILES['.']}|{re.escape(MANIFEST)}"}
+        return [p for sub, pattern in patterns.items() for p in remove_stale_temps(Path(path) / sub, pattern)]
 
     @staticmethod
     def planned_files(path: str | Path, frames: range, checkpoints: range) -> list[Path]:
