@@ -21,7 +21,16 @@ from embrun.simulation import RunSummary, Simulation
 EXIT_BLOWUP = 3
 
 
+def print_kept(kept: list[str], shown: int = 20) -> None:
+    """Name the files ``--force`` left in place (not embrun's, or changed since it wrote them)."""
+    if kept:
+        more = f" and {len(kept) - shown} more" if len(kept) > shown else ""
+        console.print(f"--force kept {len(kept)} files that embrun did not write or that changed since: "
+                      + ", ".join(kept[:shown]) + more, highlight=False, soft_wrap=True)
+
+
 def print_summary(summary: RunSummary) -> None:
+    print_kept(summary.kept)
     if summary.steps == 0:
         if summary.resumed_from_frame is not None:
             console.print(f"{summary.output}: already complete (resumed at frame {summary.resumed_from_frame}); "
@@ -127,6 +136,7 @@ def demo(
     force: Annotated[bool, typer.Option(help="replace an earlier demo run")] = True,
 ) -> None:
     """Run the dam-break demo to finished frames, a preview video and a diagnostics plot."""
+    from embrun.io.owned_outputs import claim_outputs
     from embrun.io.sequence import read_sequence
     from embrun.render.diagnostics import plot_diagnostics
     from embrun.render.preview import render_sequence
@@ -136,7 +146,8 @@ def demo(
     execute_run(scene, output, device, end_time, False, force, [], None, True)
     seq = read_sequence(output)
     pngs, mp4 = render_sequence(seq, output / "render", 960, 540)
-    plot = plot_diagnostics(seq, output / "diagnostics.png")
+    (png,) = claim_outputs(output, [output / "diagnostics.png"])  # --force replaces it next time
+    plot = plot_diagnostics(seq, png)
     console.print(f"frames: {output / 'frames'}\npreview: {mp4} ({len(pngs)} PNG frames)\ndiagnostics: {plot}")
 
 
