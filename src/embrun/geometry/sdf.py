@@ -105,7 +105,7 @@ def _sdf_grid_min(
     out[i, j, k] = wp.min(out[i, j, k], shape_sdf(kind, a, b, r, mesh, p))
 
 
-def _params(shape, device: str) -> tuple[int, wp.vec3, wp.vec3, float, int, object]:
+def shape_params(shape, device: str) -> tuple[int, wp.vec3, wp.vec3, float, int, object]:
     """(kind, a, b, r, mesh id, keep-alive) for a scene shape or a Domain (walls)."""
     zero = wp.vec3(0.0, 0.0, 0.0)
     if isinstance(shape, Domain):
@@ -130,7 +130,7 @@ def signed_distance(shape, points: np.ndarray, device: str = "cpu") -> np.ndarra
     pts = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
     if len(pts) == 0:
         return np.zeros(0, dtype=np.float32)
-    kind, a, b, r, mid, keep = _params(shape, device)
+    kind, a, b, r, mid, keep = shape_params(shape, device)
     p_wp = wp.array(pts, dtype=wp.vec3, device=device)
     out = wp.empty(len(pts), dtype=float, device=device)
     launch(_sdf_points, len(pts), [kind, a, b, r, wp.uint64(mid), p_wp, out], device, gather=True)
@@ -139,7 +139,7 @@ def signed_distance(shape, points: np.ndarray, device: str = "cpu") -> np.ndarra
 
 
 def _grid_min_into(out: wp.array, shape, origin, cell_size: float, dims, device: str) -> None:
-    kind, a, b, r, mid, keep = _params(shape, device)
+    kind, a, b, r, mid, keep = shape_params(shape, device)
     nx, ny, nz = (int(d) for d in dims)
     inputs = [kind, a, b, r, wp.uint64(mid), wp.vec3(*map(float, origin)), float(cell_size), nx, ny, nz, out]
     launch(_sdf_grid_min, nx * ny * nz, inputs, device, gather=True)

@@ -12,6 +12,11 @@ an optional ``check()`` that raises :class:`~embrun.errors.SceneError` naming th
 - it records the parameters: in the new Sequence's ``derived_from``, or in ``<name>.json``;
 - it calls ``progress(done, total, frame_index)`` after each frame and never prints.
 
+A post-process that carries state from frame to frame (``stateful = True``: splash
+upsampling) gets its frames in order, all of them from the first, after one call of
+``prepare(seq)`` (which checks the input and starts the state); it refuses ``resume``
+and a selection of frames, since its state at a later frame depends on every frame before.
+
 :class:`SequencePostProcess` returns a :class:`Frame` per frame and writes a new Sequence
 (:class:`~embrun.io.sequence_writer.SequenceWriter`); :class:`FilePostProcess` returns
 anything and writes it to the files ``frame_files`` names (surface meshes, images).
@@ -43,6 +48,8 @@ class PostProcess(ABC):
     name: ClassVar[str]
     #: a dataclass of the parameters; its ``check()``, when defined, refuses bad values
     params_type: ClassVar[type]
+    #: whether frame i's outputs depend on the frames before it (see the module's notes)
+    stateful: ClassVar[bool] = False
 
     def __init__(self, params: Any = None) -> None:
         self.params = self.params_type() if params is None else params
@@ -57,8 +64,20 @@ class PostProcess(ABC):
     def process_frame(self, frame: Frame, seq: Sequence) -> Any:
         """The outputs of one frame of ``seq``."""
 
+    def prepare(self, seq: Sequence) -> None:
+        """Check ``seq`` and start the state before the first frame (default: nothing)."""
+
     @abstractmethod
     def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target: ...
+
+    def _refuse_partial(self, seq: Sequence, frames: list[int], resume: bool) -> None:
+        """A stateful post-process runs over every frame from the first, without resuming."""
+        if resume:
+            raise SequenceError(f"{self.name} carries state from frame to frame and cannot resume; "
+                                "run it again over all frames", param="resume")
+        if frames != list(range(len(seq))):
+            raise SequenceError(f"{self.name} carries state from frame to frame: it runs over all "
+                                f"{len(seq)} frames of '{seq.path}', not a selection", param="frames")
 
     def run(self, seq: Sequence, output: str | Path | None = None, frames: list[int] | None = None,
             resume: bool = False, progress: Progress | None = None) -> list[int]:
@@ -71,6 +90,9 @@ class PostProcess(ABC):
         outside = [i for i in frames if not 0 <= i < len(seq)]
         if outside:
             raise SequenceError(f"frame {outside[0]} is not in '{seq.path}' (it has {len(seq)} frames)")
+        if self.stateful:
+            self._refuse_partial(seq, frames, resume)
+        self.prepare(seq)
         folder = Path(output) if output is not None else seq.path / self.name
         target = self._target(seq, folder, resume)
         todo = [i for i in frames if not (resume and target.complete(i))]

@@ -1,0 +1,188 @@
+"""Splash upsampling as a post-process: a Sequence in, a Sequence with fine splash particles out.
+
+Per frame, in order (the process carries its state from frame to frame):
+
+1. classify the input particles (:mod:`embrun.splash.classify`): splash or bulk;
+2. fly the fine particles from the previous frame's time to this one
+   (:mod:`embrun.splash.ballistic`);
+3. re-entry: a fine particle inside the bulk's level set of this frame is removed; its
+   position and momentum (liquid density x its volume x its velocity) are recorded and,
+   with the wave simulation, become its sources;
+4. upsample the particles that became splash in this frame (:mod:`embrun.splash.upsample`);
+5. write the bulk particles (kind FLUID, the input's radius and ids) and the fine particles
+   (kind SPLASH, their radius, ids from :data:`FINE_ID_BASE` up, never reused); the splash
+   particles themselves are replaced by their fine particles.
+
+The frame's step diagnostics gain ``splash_particles``, ``splash_fine``,
+``splash_reentries``, ``splash_wave_energy`` (one value each) and
+``splash_reentry_position`` / ``splash_reentry_momentum`` ((k, 3) each).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from embrun.errors import SceneError, SequenceError
+from embrun.io.sequence import Frame, Sequence
+from embrun.io.sequence_writer import SequenceMeta
+from embrun.particles import ParticleKind
+from embrun.post.base import Progress, SequencePostProcess
+from embrun.splash.ballistic import AirDrag, Solids, fly
+from embrun.splash.classify import BulkField, Classifier, ClassifyParams, outside_bulk
+from embrun.splash.upsample import neighbour_motion, particle_volume, spawn
+
+#: the first id of the fine particles (input ids must be below it)
+FINE_ID_BASE = 1 << 40
+#: the attributes of the output frames
+OUTPUT_ATTRIBUTES = ["position", "velocity", "id", "kind", "radius"]
+
+
+@dataclass
+class SplashParams:
+    factor: int = 16                # fine particles per splash particle
+    seed: int = 0                   # of the fine particles' placement and jitter
+    substeps: int = 8               # RK4 flight sub-steps per frame
+    jitter: float = 0.5             # x the neighbours' unexplained velocity spread
+    classify: ClassifyParams = field(default_factory=ClassifyParams)
+    drag: AirDrag = field(default_factory=AirDrag)
+
+    def check(self) -> None:
+        if isinstance(self.factor, bool) or not isinstance(self.factor, int) or self.factor < 2:
+            raise SceneError(f"must be an integer >= 2, got {self.factor!r}", param="factor")
+        if self.substeps < 1:
+            raise SceneError(f"must be >= 1, got {self.substeps}", param="substeps")
+        if not self.jitter >= 0:
+            raise SceneError(f"must be >= 0, got {self.jitter}", param="jitter")
+        c = self.classify
+        for name in ("enter", "leave", "min_neighbours"):
+            if getattr(c, name) < 1:
+                raise SceneError(f"must be >= 1, got {getattr(c, name)}", param=name)
+        if not c.tolerance > 0:
+            raise SceneError(f"must be > 0, got {c.tolerance}", param="tolerance")
+        for name in ("rho_air", "drag_coefficient", "rho_liquid"):
+            if not getattr(self.drag, name) >= 0 or (name == "rho_liquid" and not self.drag.rho_liquid > 0):
+                raise SceneError(f"must be >= 0 (rho_liquid > 0), got {getattr(self.drag, name)}", param=name)
+
+
+@dataclass
+class FineParticles:
+    """The fine particles in flight (double precision state)."""
+
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.x, self.v, self.radius, self.id = self.x[mask], self.v[mask], self.radius[mask], self.id[mask]
+
+    def add(self, x: np.ndarray, v: np.ndarray, radius: float, ids: np.ndarray) -> None:
+        self.x, self.v = np.concatenate([self.x, x]), np.concatenate([self.v, v])
+        self.radius = np.concatenate([self.radius, np.full(len(x), radius)])
+        self.id = np.concatenate([self.id, ids])
+
+
+def scene_gravity(scene: dict) -> np.ndarray:
+    return np.asarray((scene or {}).get("gravity", (0.0, -9.81, 0.0)), dtype=np.float64)
+
+
+class SplashUpsampling(SequencePostProcess):
+    """The post-process (see the module's notes); ``INPUT/splash`` by default."""
+
+    name = "splash"
+    params_type = SplashParams
+    stateful = True
+
+    def __init__(self, params: SplashParams | None = None, device: str = "cpu") -> None:
+        super().__init__(params)
+        self.device = device
+
+    def output_meta(self, meta: SequenceMeta) -> SequenceMeta:
+        return replace(meta, attributes=list(OUTPUT_ATTRIBUTES))
+
+    def prepare(self, seq: Sequence) -> None:
+        missing = [i for i in range(len(seq)) if not seq.frame_path(i).is_file()]
+        if missing:
+            raise SequenceError(f"frame {missing[0]} '{seq.frame_path(missing[0])}' is missing")
+        p = self.params
+        self.radius = seq.particle_radius
+        self.lo, self.hi = seq.meta["domain"]["min"], seq.meta["domain"]["max"]
+        self.gravity = scene_gravity(seq.scene)
+        self.solids = Solids(seq.scene, seq.meta["domain"], self.device)
+        self.classifier = Classifier(p.classify, self.gravity, seq.fps)
+        self.fine = FineParticles()
+        self.next_fine = FINE_ID_BASE
+        self.time: float | None = None
+
+    def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        where = f"frame {frame.index} '{seq.frame_path(frame.index)}'"
+        for name in ("id", "velocity"):
+            if name not in frame:
+                raise SequenceError(f"{where} has no '{name}': splash upsampling follows particles by "
+                                    "their persistent id and velocity (`embrun import` gives them to "
+                                    "foreign particles)")
+        ids = np.asarray(frame["id"]).astype(np.int64)
+        if len(ids) and (ids.min() < 0 or ids.max() >= FINE_ID_BASE):
+            raise SequenceError(f"{where}: ids must lie in 0..{FINE_ID_BASE - 1}")
+        if len(np.unique(ids)) != len(ids):
+            raise SequenceError(f"{where}: its ids are not distinct")
+        return ids, frame.position.astype(np.float64), frame.velocity.astype(np.float64)
+
+    def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
+        p, r = self.params, self.radius
+        ids, x, v = self._inputs(frame, seq)
+        # 1. classify
+        ballistic, j = self.classifier.ballistic(ids, x)
+        outside, bulk, _ = outside_bulk(x, r, p.classify.min_neighbours, self.lo, self.hi, self.device)
+        splash, new = self.classifier.update(ids, x, outside & ballistic, j)
+        # 2. flight since the previous frame
+        dt = 0.0 if self.time is None else frame.time - self.time
+        self.time = frame.time
+        fine = self.fine
+        fine.x, fine.v = fly(fine.x, fine.v, fine.radius, p.drag, self.gravity, dt, p.substeps, self.solids)
+        # 3. re-entry into the bulk's level set
+        stays = bulk & ~splash
+        _, phi = BulkField(x[stays], np.ones(int(stays.sum()), np.int32), r, self.lo, self.hi,
+                           self.device).query(fine.x)
+        back = phi < 0.0
+        mass = p.drag.rho_liquid * particle_volume(fine.radius[back])
+        reentry_x, reentry_p = fine.x[back], mass[:, None] * fine.v[back]
+        fine.keep(~back)
+        # 4. upsample the new splash particles
+        if new.any():
+            support = 4.0 * r
+            grads, covs = neighbour_motion(x[new], v[new], x[splash], v[splash], support)
+            fx, fv, rf = spawn(x[new], v[new], ids[new], r, p.factor, grads, covs, p.jitter, p.seed,
+                               frame.index)
+            fx, fv = fly(fx, fv, np.full(len(fx), rf), p.drag, self.gravity, 0.0, 1, self.solids)
+            count = len(fx)
+            fine.add(fx, fv, rf, np.arange(self.next_fine, self.next_fine + count, dtype=np.int64))
+            self.next_fine += count
+        # 5. the output frame
+        keep = ~splash
+        n_bulk, n_fine = int(keep.sum()), len(fine.x)
+        attrs = {
+            "position": np.concatenate([x[keep], fine.x]).astype(np.float32),
+            "velocity": np.concatenate([v[keep], fine.v]).astype(np.float32),
+            "id": np.concatenate([ids[keep], fine.id]).astype(np.int64),
+            "kind": np.concatenate([np.full(n_bulk, int(ParticleKind.FLUID), np.int32),
+                                    np.full(n_fine, int(ParticleKind.SPLASH), np.int32)]),
+            "radius": np.concatenate([np.full(n_bulk, r), fine.radius]).astype(np.float32),
+        }
+        steps = {**frame.steps,
+                 "splash_particles": np.array([int(splash.sum())], dtype=np.int64),
+                 "splash_fine": np.array([n_fine], dtype=np.int64),
+                 "splash_reentries": np.array([len(reentry_x)], dtype=np.int64),
+                 "splash_wave_energy": np.array([0.0]),
+                 "splash_reentry_position": reentry_x.astype(np.float32).reshape(-1, 3),
+                 "splash_reentry_momentum": reentry_p.astype(np.float32).reshape(-1, 3)}
+        return Frame(index=frame.index, time=frame.time, attributes=attrs, steps=steps, step=frame.step)
+
+
+def upsample(seq: Sequence, output=None, params: SplashParams | None = None, device: str = "cpu",
+             progress: Progress | None = None) -> list[int]:
+    """Upsample the splash of every frame of ``seq`` into ``output`` (default ``INPUT/splash``);
+    return the frames written."""
+    return SplashUpsampling(params, device).run(seq, output, progress=progress)

@@ -1,0 +1,210 @@
+"""Splash upsampling (embrun.splash): volume at spawn, ballistic flight, solids, determinism,
+classification with hysteresis, and bad input through the CLI.
+
+The input is synthetic: a pool at rest (a lattice of spacing 2 r on the floor) and a few
+particles thrown over it on exact parabolas, which land on the pool and rest there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from embrun.cli.common import app
+from embrun.geometry.sdf import combined_solid_distance
+from embrun.io.sequence import Frame, read_sequence
+from embrun.io.sequence_writer import SequenceMeta, SequenceWriter
+from embrun.particles import ParticleKind
+from embrun.scene import Scene
+from embrun.splash import SplashParams, upsample
+from embrun.splash.ballistic import AirDrag, Solids, fly
+from embrun.splash.classify import Classifier, ClassifyParams
+from embrun.splash.process import FINE_ID_BASE
+from embrun.splash.upsample import particle_volume
+
+R = 0.02          # particle radius
+FPS = 30.0
+G = np.array([0.0, -9.81, 0.0])
+DOMAIN = {"min": [0.0, 0.0, 0.0], "max": [0.6, 0.6, 0.6]}
+OBSTACLE = {"shape": "box", "min": [0.5, 0.0, 0.0], "max": [0.6, 0.35, 0.6]}
+POOL_TOP = 0.10
+DROPS = 3
+
+
+def pool_and_droplets(path, frames: int = 14, ids: bool = True, skip: int | None = None):
+    """The synthetic Sequence: a pool at rest, and DROPS particles thrown from x = 0.05 that
+    land on the pool's surface (then rest there)."""
+    k = np.arange(R, 0.5, 2 * R)
+    pool = np.stack(np.meshgrid(k, np.arange(R, POOL_TOP, 2 * R), k, indexing="ij"), -1).reshape(-1, 3)
+    x0 = np.array([[0.05, 0.30, 0.20 + 0.1 * d] for d in range(DROPS)])
+    v0 = np.array([[1.0, 1.0, 0.0]] * DROPS)
+    rest = POOL_TOP + R
+    meta = SequenceMeta(scene={"name": "pool", "obstacles": [OBSTACLE], "gravity": list(G)},
+                        solver="synthetic", fps=FPS, particle_radius=R, domain=DOMAIN, up_axis="y",
+                        attributes=["position", "velocity", "id"])
+    writer = SequenceWriter.create(path, meta)
+    for i in range(frames):
+        t = i / FPS
+        x = x0 + v0 * t + 0.5 * G * t * t
+        v = v0 + G * t
+        landed = x[:, 1] < rest
+        x[landed, 1], v[landed] = rest, 0.0
+        attrs = {"position": np.concatenate([pool, x]).astype(np.float32),
+                 "velocity": np.concatenate([np.zeros_like(pool), v]).astype(np.float32)}
+        if ids:
+            attrs["id"] = np.arange(len(pool) + DROPS, dtype=np.int32)
+        if i != skip:
+            writer.write_frame(Frame(index=i, time=t, attributes=attrs, steps={"dt": np.array([1 / FPS])}))
+    return writer.sequence(), len(pool)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("splash")
+    seq, n_pool = pool_and_droplets(root / "in")
+    upsample(seq, root / "out", SplashParams(factor=8, seed=3))
+    return seq, read_sequence(root / "out"), n_pool, root
+
+
+def test_classifies_the_thrown_droplets_not_the_pool(run):
+    """The thrown particles become splash after `enter` frames of free flight (their parent
+    ids leave the output, their fine particles appear); no pool particle ever does; the
+    droplets return to the bulk after they have rested for `leave` frames."""
+    seq, out, n_pool, _ = run
+    drops = set(range(n_pool, n_pool + DROPS))
+    flagged = []
+    for f in out:
+        ids = set(f["id"][f["kind"] == ParticleKind.FLUID].tolist())
+        assert set(range(n_pool)) <= ids                     # the pool stays bulk
+        flagged.append(not (drops & ids))
+        assert int(f.steps["splash_particles"][0]) == (DROPS if flagged[-1] else 0)
+    # history needs frames 0, 1; two candidate frames (2, 3): splash from frame 3
+    assert flagged[:3] == [False] * 3 and flagged[3]
+    first_bulk_again = flagged.index(False, 3)
+    assert all(flagged[3:first_bulk_again]) and not any(flagged[first_bulk_again:])   # no flicker
+
+
+def test_hysteresis_enters_and_leaves_after_streaks():
+    """A particle whose candidate flag flickers never becomes splash; a splash particle
+    stays splash until its `leave`-th other frame in a row."""
+    c = Classifier(ClassifyParams(enter=2, leave=3), G, FPS)
+    ids = np.array([0, 1])
+    j = np.array([-1, -1])
+    got = []
+    flags = [(1, 1), (0, 1), (1, 1), (0, 0), (1, 0), (0, 0), (0, 0), (0, 0)]
+    for k, (a, b) in enumerate(flags):
+        splash, _ = c.update(ids, np.zeros((2, 3)), np.array([a, b], bool), j if k == 0 else np.array([0, 1]))
+        got.append(tuple(splash.tolist()))
+    assert [s[0] for s in got] == [False] * 8
+    assert [s[1] for s in got] == [False, True, True, True, True, False, False, False]
+
+
+def test_fine_particles_hold_the_parents_volume_and_momentum(run):
+    """At spawn (frame 3) each parent's `factor` fine particles hold its volume (2 r)^3
+    (to float32 rounding of the radius) and its momentum, and lie inside its sphere."""
+    seq, out, n_pool, _ = run
+    f, parent = out[3], seq[3]
+    fine = f["kind"] == ParticleKind.SPLASH
+    assert fine.sum() == 8 * DROPS and np.all(f["id"][fine] >= FINE_ID_BASE)
+    for d in range(DROPS):
+        sel = slice(8 * d, 8 * d + 8)
+        rad = f["radius"][fine][sel].astype(np.float64)
+        assert particle_volume(rad).sum() == pytest.approx(particle_volume(R), rel=1e-6)
+        pv = parent.velocity[n_pool + d].astype(np.float64)
+        assert np.allclose(f.velocity[fine][sel].astype(np.float64).mean(0), pv, atol=1e-6)
+        off = np.linalg.norm(f.position[fine][sel] - parent.position[n_pool + d], axis=1)
+        assert np.all(off + rad <= R * (1 + 1e-5))
+
+
+def test_fine_particles_fall_back_into_the_pool(run):
+    """The fine particles fly on and re-enter the pool: every one is removed by the end, each
+    re-entry recorded with its momentum; none is ever in the obstacle or out of the domain."""
+    seq, out, _, _ = run
+    scene = Scene.model_validate({"name": "pool", "domain": {**DOMAIN, "walls": True},
+                                  "obstacles": [OBSTACLE], "fluids": [{"shape": "box", "min": [0.1] * 3, "max": [0.2] * 3}]})
+    total = 0
+    for f in out:
+        fine = f["kind"] == ParticleKind.SPLASH
+        if fine.any():
+            assert combined_solid_distance(scene, f.position[fine]).min() >= 0.0
+        total += int(f.steps["splash_reentries"][0])
+        assert f.steps["splash_reentry_momentum"].shape == (int(f.steps["splash_reentries"][0]), 3)
+    assert total == 8 * DROPS and int(out[len(out) - 1].steps["splash_fine"][0]) == 0
+
+
+def test_same_input_and_seed_give_bitwise_the_same_output(run, tmp_path):
+    """A second run with the same seed writes bitwise the same frames; another seed differs."""
+    seq, out, _, _ = run
+    upsample(seq, tmp_path / "again", SplashParams(factor=8, seed=3))
+    upsample(seq, tmp_path / "other", SplashParams(factor=8, seed=4))
+    again, other = read_sequence(tmp_path / "again"), read_sequence(tmp_path / "other")
+    for a, b in zip(out, again, strict=True):
+        for k in a.attributes:
+            assert np.array_equal(a[k], b[k])
+    assert not np.array_equal(out[5].position, other[5].position)
+
+
+def _path(x, v, radius, drag, h, steps, solids):
+    xs, vs = [x], [v]
+    for _ in range(steps):
+        x, v = fly(x, v, radius, drag, G, h, 1, solids)
+        xs.append(x)
+        vs.append(v)
+    return np.array(xs), np.array(vs)
+
+
+def test_flight_is_gravity_plus_quadratic_drag():
+    """Away from solids the sub-step states follow dv/dt = g - k |v| v: the five-point
+    derivative of the velocities matches it within 1e-6 relative; without drag the path is
+    the exact parabola."""
+    solids = Solids({}, {"min": [-10.0] * 3, "max": [10.0] * 3}, "cpu")
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.1, 0.1, (20, 3))
+    v = rng.normal(0.0, 3.0, (20, 3))
+    radius = np.full(20, 0.5e-3)
+    drag = AirDrag()
+    h = 1e-3
+    xs, vs = _path(x, v, radius, drag, h, 40, solids)
+    dvdt = (vs[:-4] - 8 * vs[1:-3] + 8 * vs[3:-1] - vs[4:]) / (12 * h)
+    k = drag.coefficient(radius)[None, :, None]
+    vk = vs[2:-2]
+    want = G - k * np.linalg.norm(vk, axis=2, keepdims=True) * vk
+    assert np.abs(dvdt - want).max() <= 1e-6 * np.linalg.norm(want, axis=2).min()
+    xs0, _ = _path(x, v, radius, AirDrag(rho_air=0.0), 1.0 / 30, 5, solids)
+    t = np.arange(6)[:, None, None] / 30
+    assert np.allclose(xs0, x + v * t + 0.5 * G * t * t, rtol=0, atol=1e-12)
+
+
+def test_particles_never_enter_an_obstacle_or_leave_the_domain():
+    """Particles shot in every direction at a box and a sphere inside a walled domain stay
+    outside both and inside the walls after every frame."""
+    scene = {"obstacles": [{"shape": "box", "min": [0.3, 0.0, 0.3], "max": [0.7, 0.4, 0.7]},
+                           {"shape": "sphere", "center": [0.5, 0.7, 0.5], "radius": 0.12}]}
+    domain = {"min": [0.0] * 3, "max": [1.0] * 3}
+    solids = Solids(scene, domain, "cpu")
+    check = Scene.model_validate({"name": "c", "domain": {**domain, "walls": True}, "obstacles": scene["obstacles"],
+                                  "fluids": [{"shape": "box", "min": [0.0] * 3, "max": [0.1] * 3}]})
+    rng = np.random.default_rng(2)
+    x = np.column_stack([rng.uniform(0.05, 0.25, 300), rng.uniform(0.5, 0.95, 300), rng.uniform(0.05, 0.95, 300)])
+    v = rng.normal(0.0, 4.0, (300, 3)) + [3.0, 0.0, 0.0]
+    radius = np.full(300, 0.005)
+    for _ in range(30):
+        x, v = fly(x, v, radius, AirDrag(), G, 1.0 / 30, 4, solids)
+        assert combined_solid_distance(check, x).min() >= 0.0
+
+
+@pytest.mark.parametrize("case", ["no_ids", "factor", "missing"])
+def test_bad_input_exits_2(tmp_path, case):
+    """Input without ids, a factor below 2 and a missing frame are refused (exit 2) with a
+    message naming the field, option or file, and nothing is written."""
+    seq, _ = pool_and_droplets(tmp_path / "in", frames=4, ids=case != "no_ids",
+                               skip=2 if case == "missing" else None)
+    args = ["splash", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
+    if case == "factor":
+        args += ["--factor", "1"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2, res.output
+    text = " ".join(res.output.split())
+    assert {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz"}[case] in text
+    assert not (tmp_path / "out" / "frames").exists() or not any((tmp_path / "out" / "frames").iterdir())
