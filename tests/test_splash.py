@@ -59,6 +59,13 @@ def pool_and_droplets(path, frames: int = 14, ids: bool = True, skip: int | None
     return writer.sequence(), len(pool)
 
 
+def walled_scene(obstacles, domain) -> Scene:
+    """A scene with these obstacles in this walled domain (to measure distances to its solids)."""
+    fluid = {"shape": "box", "min": domain["min"], "max": [0.01] * 3}
+    return Scene.model_validate({"name": "check", "domain": {**domain, "walls": True},
+                                 "obstacles": obstacles, "fluids": [fluid]})
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("splash")
@@ -121,8 +128,7 @@ def test_fine_particles_fall_back_into_the_pool(run):
     """The fine particles fly on and re-enter the pool: every one is removed by the end, each
     re-entry recorded with its momentum; none is ever in the obstacle or out of the domain."""
     seq, out, _, _ = run
-    scene = Scene.model_validate({"name": "pool", "domain": {**DOMAIN, "walls": True},
-                                  "obstacles": [OBSTACLE], "fluids": [{"shape": "box", "min": [0.1] * 3, "max": [0.2] * 3}]})
+    scene = walled_scene([OBSTACLE], DOMAIN)
     total = 0
     for f in out:
         fine = f["kind"] == ParticleKind.SPLASH
@@ -183,8 +189,7 @@ def test_particles_never_enter_an_obstacle_or_leave_the_domain():
                            {"shape": "sphere", "center": [0.5, 0.7, 0.5], "radius": 0.12}]}
     domain = {"min": [0.0] * 3, "max": [1.0] * 3}
     solids = Solids(scene, domain, "cpu")
-    check = Scene.model_validate({"name": "c", "domain": {**domain, "walls": True}, "obstacles": scene["obstacles"],
-                                  "fluids": [{"shape": "box", "min": [0.0] * 3, "max": [0.1] * 3}]})
+    check = walled_scene(scene["obstacles"], domain)
     rng = np.random.default_rng(2)
     x = np.column_stack([rng.uniform(0.05, 0.25, 300), rng.uniform(0.5, 0.95, 300), rng.uniform(0.05, 0.95, 300)])
     v = rng.normal(0.0, 4.0, (300, 3)) + [3.0, 0.0, 0.0]

@@ -66,6 +66,7 @@ class PostProcess(ABC):
 
     def prepare(self, seq: Sequence) -> None:
         """Check ``seq`` and start the state before the first frame (default: nothing)."""
+        return None
 
     @abstractmethod
     def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target: ...

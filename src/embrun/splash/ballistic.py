@@ -39,7 +39,7 @@ def solid_distance(p: wp.vec3, kinds: wp.array(dtype=int), a: wp.array(dtype=wp.
                    b: wp.array(dtype=wp.vec3), r: wp.array(dtype=float), meshes: wp.array(dtype=wp.uint64),
                    n: int) -> float:
     """Signed distance to the union of the solids (negative inside one)."""
-    d = float(1.0e6)
+    d = wp.float32(1.0e6)
     for s in range(n):
         d = wp.min(d, shape_sdf(kinds[s], a[s], b[s], r[s], meshes[s], p))
     return d

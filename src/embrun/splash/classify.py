@@ -43,8 +43,8 @@ def _bulk_fields(
     i = wp.tid() + start
     p = queries[i]
     c = cell_coord(p, grid)
-    n = int(0)
-    wsum = float(0.0)
+    n = wp.int32(0)
+    wsum = wp.float32(0.0)
     wx = wp.vec3(0.0, 0.0, 0.0)
     inv2 = 1.0 / (support * support)
     for row in range(9):
