@@ -1,5 +1,6 @@
-"""Splash upsampling: detect the splash of a particle Sequence, replace it by finer particles
-in ballistic flight, and record where they fall back (:mod:`embrun.splash.process`)."""
+"""Splash upsampling (issue 17): detection of the ballistic particles, finer particles seeded from
+them and moved ballistically (:mod:`embrun.splash.process`), and small waves on the calm parts
+of the surface where they land (:mod:`embrun.splash.waves`)."""
 
 from embrun.splash.process import SplashParams, SplashUpsampling, upsample
 
