@@ -126,11 +126,14 @@ def test_fine_particles_hold_the_parents_volume_and_momentum(run):
 
 def test_fine_particles_fall_back_into_the_pool(run):
     """The fine particles fly on and re-enter the pool: every one is removed by the end, each
-    re-entry recorded with its momentum; none is ever in the obstacle or out of the domain."""
+    re-entry recorded with its momentum and raising waves (no wave energy before the first,
+    some after); none is ever in the obstacle or out of the domain."""
     seq, out, _, _ = run
     scene = walled_scene([OBSTACLE], DOMAIN)
     total = 0
     for f in out:
+        energy = float(f.steps["splash_wave_energy"][0])
+        assert (energy > 0.0) == (total + int(f.steps["splash_reentries"][0]) > 0)
         fine = f["kind"] == ParticleKind.SPLASH
         if fine.any():
             assert combined_solid_distance(scene, f.position[fine]).min() >= 0.0

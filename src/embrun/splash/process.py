@@ -6,16 +6,20 @@ Per frame, in order (the process carries its state from frame to frame):
 2. fly the fine particles from the previous frame's time to this one
    (:mod:`embrun.splash.ballistic`);
 3. re-entry: a fine particle inside the bulk's level set of this frame is removed; its
-   position and momentum (liquid density x its volume x its velocity) are recorded and,
-   with the wave simulation, become its sources;
+   position and momentum (liquid density x its volume x its velocity) are recorded, and
+   its impulse becomes a source of the surface waves (:mod:`embrun.splash.wave_coupling`),
+   which step over the frame on the calm parts of the bulk;
 4. upsample the particles that became splash in this frame (:mod:`embrun.splash.upsample`);
 5. write the bulk particles (kind FLUID, the input's radius and ids) and the fine particles
    (kind SPLASH, their radius, ids from :data:`FINE_ID_BASE` up, never reused); the splash
    particles themselves are replaced by their fine particles.
 
 The frame's step diagnostics gain ``splash_particles``, ``splash_fine``,
-``splash_reentries``, ``splash_wave_energy`` (one value each) and
-``splash_reentry_position`` / ``splash_reentry_momentum`` ((k, 3) each).
+``splash_reentries``, ``splash_wave_energy`` (the wave field's energy, m^4/s^2; one value each),
+``splash_reentry_position`` / ``splash_reentry_momentum`` ((k, 3) each), and with the waves
+``splash_wave_height`` (the height field, (nx, nz) float32) and ``splash_wave_grid``
+([lo_a, lo_b, cell] over the two horizontal axes in increasing order), from which the surface
+meshes can be displaced.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ from embrun.particles import ParticleKind
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.splash.ballistic import AirDrag, Solids, fly
 from embrun.splash.classify import BulkField, Classifier, ClassifyParams, outside_bulk
-from embrun.splash.upsample import neighbour_motion, particle_volume, spawn
+from embrun.splash.upsample import fine_radius, neighbour_motion, particle_volume, spawn
+from embrun.splash.wave_coupling import WaveCoupling, WaveParams
 
 #: the first id of the fine particles (input ids must be below it)
 FINE_ID_BASE = 1 << 40
@@ -47,6 +52,7 @@ class SplashParams:
     jitter: float = 0.5             # x the neighbours' unexplained velocity spread
     classify: ClassifyParams = field(default_factory=ClassifyParams)
     drag: AirDrag = field(default_factory=AirDrag)
+    waves: WaveParams = field(default_factory=WaveParams)
 
     def check(self) -> None:
         if isinstance(self.factor, bool) or not isinstance(self.factor, int) or self.factor < 2:
@@ -64,6 +70,8 @@ class SplashParams:
         for name in ("rho_air", "drag_coefficient", "rho_liquid"):
             if not getattr(self.drag, name) >= 0 or (name == "rho_liquid" and not self.drag.rho_liquid > 0):
                 raise SceneError(f"must be >= 0 (rho_liquid > 0), got {getattr(self.drag, name)}", param=name)
+        if not self.waves.quiet_speed > 0:
+            raise SceneError(f"must be > 0, got {self.waves.quiet_speed}", param="quiet_speed")
 
 
 @dataclass
@@ -115,6 +123,9 @@ class SplashUpsampling(SequencePostProcess):
         self.fine = FineParticles()
         self.next_fine = FINE_ID_BASE
         self.time: float | None = None
+        up = {"x": 0, "y": 1, "z": 2}.get(str(seq.meta.get("up_axis", "y")), 1)
+        self.waves = (WaveCoupling(p.waves, seq.meta["domain"], up, fine_radius(self.radius, p.factor), self.device)
+                      if p.waves.enabled else None)
 
     def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         where = f"frame {frame.index} '{seq.frame_path(frame.index)}'"
@@ -147,9 +158,16 @@ class SplashUpsampling(SequencePostProcess):
         _, phi = BulkField(x[stays], np.ones(int(stays.sum()), np.int32), r, self.lo, self.hi,
                            self.device).query(fine.x)
         back = phi < 0.0
-        mass = p.drag.rho_liquid * particle_volume(fine.radius[back])
-        reentry_x, reentry_p = fine.x[back], mass[:, None] * fine.v[back]
+        volume = particle_volume(fine.radius[back])
+        reentry_x, reentry_v = fine.x[back], fine.v[back]
+        reentry_p = p.drag.rho_liquid * volume[:, None] * reentry_v
         fine.keep(~back)
+        wave_steps = {}
+        if self.waves is not None:
+            energy = self.waves.advance(dt, x[stays], v[stays], reentry_x, volume, reentry_v)
+            wave_steps = {"splash_wave_energy": np.array([energy]),
+                          "splash_wave_height": self.waves.waves.height.astype(np.float32),
+                          "splash_wave_grid": self.waves.grid()}
         # 4. upsample the new splash particles
         if new.any():
             support = 4.0 * r
@@ -177,7 +195,8 @@ class SplashUpsampling(SequencePostProcess):
                  "splash_reentries": np.array([len(reentry_x)], dtype=np.int64),
                  "splash_wave_energy": np.array([0.0]),
                  "splash_reentry_position": reentry_x.astype(np.float32).reshape(-1, 3),
-                 "splash_reentry_momentum": reentry_p.astype(np.float32).reshape(-1, 3)}
+                 "splash_reentry_momentum": reentry_p.astype(np.float32).reshape(-1, 3),
+                 **wave_steps}
         return Frame(index=frame.index, time=frame.time, attributes=attrs, steps=steps, step=frame.step)
 
 
