@@ -216,3 +216,21 @@ def test_bad_input_exits_2(tmp_path, case):
     text = " ".join(res.output.split())
     assert {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz"}[case] in text
     assert not (tmp_path / "out" / "frames").exists() or not any((tmp_path / "out" / "frames").iterdir())
+
+
+def test_cli_output_is_a_sequence_that_export_and_render_read(tmp_path):
+    """`embrun splash` writes a Sequence derived from its input, which `embrun export` and
+    `embrun render` (fine particles drawn at their own radius) read."""
+    import embrun.cli  # noqa: F401  (registers the commands)
+
+    pool_and_droplets(tmp_path / "in", frames=6)
+    runner = CliRunner()
+    res = runner.invoke(app, ["splash", str(tmp_path / "in"), "--factor", "4", "--seed", "1"])
+    assert res.exit_code == 0, res.output
+    out = read_sequence(tmp_path / "in" / "splash")
+    assert out.derived_from["process"] == "splash" and out.derived_from["params"]["factor"] == 4
+    assert out.meta["attributes"] == ["position", "velocity", "id", "kind", "radius"]
+    for args in (["export", str(out.path), "-f", "ply"],
+                 ["render", str(out.path), "--width", "64", "--height", "48", "--frames", "3:5"]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.output

@@ -126,7 +126,8 @@ def render_frame(view: View, frame: Frame | None = None, mesh: SurfaceMesh | Non
         speed = (np.linalg.norm(frame.velocity[idx], axis=1) if "velocity" in frame
                  else np.zeros(len(idx)))
         colors = view.cmap(np.clip(speed / view.speed_max, 0.0, 1.0))[:, :3]
-        canvas.spheres(cam, frame.position[idx], view.particle_radius, colors, light_view)
+        radius = frame["radius"][idx] if "radius" in frame else view.particle_radius
+        canvas.spheres(cam, frame.position[idx], radius, colors, light_view)
     img = canvas.image().astype(np.float32) / 255.0
     size = max(7.0, cam.height / 40.0)
     if mesh is None and frame is not None:

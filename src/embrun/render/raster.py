@@ -41,11 +41,13 @@ class Canvas:
         self.rgb[pix[win]] = rgb[win]
 
     # -- particles ---------------------------------------------------------------------
-    def spheres(self, cam: Camera, centers: np.ndarray, radius: float, colors: np.ndarray,
+    def spheres(self, cam: Camera, centers: np.ndarray, radius: float | np.ndarray, colors: np.ndarray,
                 light_view: np.ndarray) -> None:
-        """Shaded sphere sprites of world radius ``radius`` (colours (N, 3) in 0..1)."""
+        """Shaded sphere sprites of world radius ``radius`` (one for all, or (N,) per sphere;
+        colours (N, 3) in 0..1)."""
         px, py, z = cam.project(centers)
         front = z > NEAR
+        radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), front.shape)[front]
         px, py, z, colors = px[front], py[front], z[front], colors[front]
         if len(z) == 0:
             return
@@ -70,7 +72,7 @@ class Canvas:
                 nz = np.sqrt(np.clip(1.0 - d2, 0.0, 1.0))
                 lam = np.clip(dx * light_view[0] - dy * light_view[1] + nz * light_view[2], 0, 1)
                 shade = AMBIENT + DIFFUSE * lam + 0.25 * lam**24  # + a small highlight
-                depth = z[idx, None] - radius * nz
+                depth = z[idx, None] - radius[idx, None] * nz
                 rows = np.broadcast_to(np.arange(len(idx))[:, None], inside.shape)[inside]
                 self.composite(fx[inside].astype(np.int64), fy[inside].astype(np.int64),
                                depth[inside], colors[idx][rows] * shade[inside][:, None])
