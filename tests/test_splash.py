@@ -234,3 +234,17 @@ def test_cli_output_is_a_sequence_that_export_and_render_read(tmp_path):
                  ["render", str(out.path), "--width", "64", "--height", "48", "--frames", "3:5"]):
         res = runner.invoke(app, args)
         assert res.exit_code == 0, res.output
+
+
+def test_stateful_post_process_refuses_resume_and_a_selection(run, tmp_path):
+    """Splash upsampling carries state from frame to frame: resuming, or a selection of frames,
+    is refused naming the parameter, before anything is written."""
+    from embrun.errors import SequenceError
+    from embrun.splash import SplashUpsampling
+
+    seq = run[0]
+    with pytest.raises(SequenceError, match="resume"):
+        SplashUpsampling().run(seq, tmp_path / "a", resume=True)
+    with pytest.raises(SequenceError, match="frames"):
+        SplashUpsampling().run(seq, tmp_path / "b", frames=[2, 3])
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
