@@ -16,10 +16,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from benchmarks.common import run_process
 from benchmarks.peers import PeerMissing
+from embrun.io.legacy_vtk import read_legacy_vtk_points  # noqa: F401  (the benchmark reads frames through it)
 
 _RUNNER = r"""
 import sys, time
@@ -80,57 +79,6 @@ def parse_timing(text: str) -> dict[str, float]:
     if m:
         out["wall"] = float(m.group(1))
     return out
-
-
-def read_legacy_vtk_points(path: Path) -> dict[str, np.ndarray]:
-    """Points and point-data arrays of a legacy (binary, big-endian) VTK file from SPlisHSPlasH."""
-    raw = path.read_bytes()
-    arrays: dict[str, np.ndarray] = {}
-    pos = 0
-
-    def line() -> str:
-        nonlocal pos
-        end = raw.index(b"\n", pos)
-        s = raw[pos:end].decode("ascii", "replace").strip()
-        pos = end + 1
-        return s
-
-    types = {"float": ">f4", "double": ">f8", "int": ">i4", "unsigned_int": ">u4", "char": "i1"}
-    n = 0
-    while pos < len(raw):
-        s = line()
-        parts = s.split()
-        if not parts:
-            continue
-        if parts[0] == "POINTS":
-            n = int(parts[1])
-            dt = np.dtype(types[parts[2]])
-            arrays["position"] = np.frombuffer(raw, dt, 3 * n, pos).reshape(n, 3).astype(np.float32)
-            pos += 3 * n * dt.itemsize
-        elif parts[0] in ("CELLS", "VERTICES"):
-            pos += int(parts[2]) * 4
-        elif parts[0] == "CELL_TYPES":
-            pos += int(parts[1]) * 4
-        elif parts[0] == "SCALARS":
-            name, dt = parts[1], np.dtype(types[parts[2]])
-            comps = int(parts[3]) if len(parts) > 3 else 1
-            line()  # LOOKUP_TABLE default
-            arrays[name] = np.frombuffer(raw, dt, comps * n, pos).astype(np.float32).reshape(n, comps).squeeze()
-            pos += comps * n * dt.itemsize
-        elif parts[0] == "VECTORS":
-            name, dt = parts[1], np.dtype(types[parts[2]])
-            arrays[name] = np.frombuffer(raw, dt, 3 * n, pos).reshape(n, 3).astype(np.float32)
-            pos += 3 * n * dt.itemsize
-        elif parts[0] == "FIELD":
-            for _ in range(int(parts[2])):
-                hdr = line().split()
-                while not hdr:
-                    hdr = line().split()
-                name, comps, count, dt = hdr[0], int(hdr[1]), int(hdr[2]), np.dtype(types[hdr[3]])
-                values = np.frombuffer(raw, dt, comps * count, pos).astype(np.float32)
-                arrays[name] = values.reshape(count, comps).squeeze()
-                pos += comps * count * dt.itemsize
-    return arrays
 
 
 def run_dam_break(particle_radius: float, stop_at: float, work: Path, threads: int) -> dict:

@@ -24,6 +24,7 @@ from embrun.errors import (  # noqa: E402
     SequenceError,
     SolverError,
 )
+from embrun.io.importer import import_points  # noqa: E402
 from embrun.io.sequence import Frame, Sequence, read_sequence  # noqa: E402
 from embrun.scene import Scene, load_scene  # noqa: E402
 from embrun.simulation import RunSummary, simulate  # noqa: E402
@@ -42,6 +43,7 @@ __all__ = [
     "SequenceError",
     "SolverError",
     "__version__",
+    "import_points",
     "load_scene",
     "read_sequence",
     "simulate",

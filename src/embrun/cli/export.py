@@ -26,6 +26,9 @@ def export(
         "--output", "-o", help="Output folder (default OUT/export/FORMAT).")] = None,
     frames: Annotated[str | None, typer.Option(
         help="Frames a:b (b excluded, like Python; either end may be left out).")] = None,
+    attributes: Annotated[str | None, typer.Option(
+        help="Only these attributes besides the positions, comma-separated (e.g. velocity,density; "
+             "'' for positions only).")] = None,
 ) -> None:
     """Export particles for Houdini (bgeo), Blender/MeshLab (ply), ParaView (vtk), Omniverse (usd)."""
     fmt = format.lower()
@@ -34,5 +37,6 @@ def export(
     seq = read_sequence(out)
     selected = parse_frames(frames, len(seq))
     with frame_progress(f"export {fmt}") as update:
-        paths = export_sequence(seq, fmt, output, selected, progress=update)
+        only = None if attributes is None else [a.strip() for a in attributes.split(",") if a.strip()]
+        paths = export_sequence(seq, fmt, output, selected, progress=update, attributes=only)
     console.print(f"wrote {len(paths)} file(s) to {paths[0].parent}")

@@ -50,8 +50,11 @@ def _stem(seq: Sequence) -> str:
 
 def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
                     frames: list[int] | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> list[Path]:
-    """Write ``frames`` (default all) of ``seq`` as ``fmt``; return the files written."""
+                    progress: Callable[[int, int], None] | None = None,
+                    attributes: list[str] | None = None) -> list[Path]:
+    """Write ``frames`` (default all) of ``seq`` as ``fmt``; return the files written.
+    ``attributes``: only these per-particle attributes besides the positions (default all;
+    per-frame formats only)."""
     if fmt not in FORMATS:
         raise SceneError(f"'{fmt}' is not one of {', '.join(FORMATS)}", param="fmt")
     out = Path(out_dir) if out_dir is not None else seq.path / "export" / fmt
@@ -65,6 +68,8 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
         written = [write_usd(seq, path, frames, progress)]
         stamp_outputs(out, written)
         return written
+    if attributes is not None and fmt == "usd":
+        raise SceneError("only the per-frame formats leave attributes out, not usd", param="attributes")
     ext = FORMATS[fmt]
     paths = [out / f"frame_{i:05d}{ext}" for i in frames]
     pvd = out / f"{_stem(seq)}.pvd"
@@ -73,12 +78,14 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
     for k, (i, path) in enumerate(zip(frames, paths, strict=True)):
         fr = seq[i]
         times.append(fr.time)
+        attrs = fr.attributes if attributes is None else \
+            {k: v for k, v in fr.attributes.items() if k == "position" or k in attributes}
         if fmt == "ply":
-            write_points_ply(path, fr.attributes)
+            write_points_ply(path, attrs)
         elif fmt == "vtk":
-            write_vtu_points(path, fr.attributes)
+            write_vtu_points(path, attrs)
         else:
-            write_bgeo(path, fr.attributes, pscale=seq.particle_radius)
+            write_bgeo(path, attrs, pscale=seq.particle_radius if attributes is None else None)
         if progress is not None:
             progress(k + 1, len(frames))
     if fmt == "vtk":
