@@ -141,9 +141,11 @@ def test_dfsph_run_round_trip(tmp_path):
         orig_of_imp = original_ids[0][imp["id"]]  # frame 0's ids are its points' order
         mine = imp.position[np.argsort(orig_of_imp)]
         assert np.array_equal(mine, orig.position[np.argsort(orig["id"])])
-        if 0 < k < len(run) - 1:
-            err = np.abs(imp.velocity[np.argsort(orig_of_imp)] - orig.velocity[np.argsort(orig["id"])])
-            assert float(np.median(err)) < 0.05, k
+        err = np.abs(imp.velocity[np.argsort(orig_of_imp)] - orig.velocity[np.argsort(orig["id"])])
+        # the solver's velocities vary step to step (pressure solves) around the frame mean
+        # the differences see: a small error for most particles, under 0.1 m/s for all
+        # (the front moves at up to 1.5 m/s)
+        assert float(np.median(err)) < 0.01 and float(err.max()) < 0.1, k
 
 
 def test_bgeo_round_trip_takes_ids_and_velocities_from_the_files(sphere, tmp_path):
@@ -298,3 +300,26 @@ def test_bgeo_pscale_and_gz(sphere, tmp_path):
     seq = embrun.import_points(folder, tmp_path / "imported", fps=FPS)
     assert len(seq) == len(sphere)
     assert np.array_equal(by_id(seq[3].position, seq[3]["id"]), sphere[3].position)
+
+
+def test_particles_that_disappear_end_and_new_ones_get_new_ids(sphere, tmp_path):
+    """From frame 4 on, ten particles are gone (their ids end); from frame 5 on, a second
+    small ball falls beside the first (its particles get new ids, the same in every frame
+    they are in); every other particle keeps its id."""
+    folder = tmp_path / "ply"
+    folder.mkdir()
+    n = len(sphere[0])
+    extra0 = sphere[0].position[:5] + np.float32(0.3)
+    for k, fr in enumerate(sphere):
+        pos, ids = fr.position, fr["id"]
+        if k >= 4:
+            pos, ids = pos[10:], ids[10:]
+        if k >= 5:
+            pos = np.concatenate([pos, extra0 + (sphere[k].position[:5] - sphere[0].position[:5])])
+            ids = np.concatenate([ids, np.arange(n, n + 5)])
+        write_ply(folder / f"f_{k}.ply", point_properties({"position": pos}))
+        np.save(tmp_path / f"ids_{k}.npy", ids)
+    seq = embrun.import_points(folder, tmp_path / "imported", fps=FPS, particle_radius=0.01)
+    assert seq.scene["import"]["ids_appeared"] == 5
+    for k, fr in enumerate(seq):
+        assert np.array_equal(fr["id"], np.load(tmp_path / f"ids_{k}.npy")), k

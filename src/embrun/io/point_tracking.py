@@ -3,14 +3,17 @@
 **Ids by matching** (:func:`match_ids`): frame 0's points get ids 0..N-1 in file order.
 Each later frame's points are matched to the previous frame's *predicted* positions: the
 extrapolation of each particle's last positions (x + v dt with v from its last two frames;
-exact for a ballistic particle once it has three: 3 x_k - 3 x_(k-1) + x_(k-2)), then,
-when the two frames hold as many points, shifted by the difference of the two frames' mean
-positions (which takes out a motion shared by all, e.g. the first frame's fall under
-gravity before any velocity is known). Every pair closer than ``reach`` (default: the
-particle spacing) is a candidate; the assignment is one-to-one and greedy by distance (the
-closest pair first, ties by index): mutual-nearest pairs are accepted in rounds, which gives
-the same matching as the global greedy order. A point left without a partner gets a new
-id (a particle that appears); a particle left without one ends.
+exact for a ballistic particle once it has three: 3 x_k - 3 x_(k-1) + x_(k-2)). The
+particles with the longest history are matched first; a shorter history's predictions
+are shifted by the median error they make on the particles matched before (the shared
+acceleration a dt^2 of the two-frame one, the shared motion of a particle that just
+appeared); in frame 1, where no particle has a history, by the difference of the frames'
+mean positions when they hold as many points (the first frame's fall under gravity).
+Every pair closer than ``reach`` (default: the particle spacing) is a candidate; the
+assignment is one-to-one and greedy by distance (the closest pair first, ties by index):
+mutual-nearest pairs are accepted in rounds, which gives the same matching as the global
+greedy order. A point left without a partner gets a new id (a particle that appears); a
+particle left without one ends.
 
 Limits: the matching recovers identity while the prediction error (the change in a
 particle's acceleration times dt^2, plus the motion no shared shift explains in the first
@@ -57,20 +60,33 @@ def greedy_assignment(i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.n
     return np.concatenate(taken_i), np.concatenate(taken_j)
 
 
-def _predict(history: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """Extrapolated next positions of the particles of the last frame in ``history``
-    ((ids, positions) per frame, oldest first), from the earlier frames that hold them."""
+def _predict(history: list[tuple[np.ndarray, np.ndarray]]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Extrapolations of the next positions of the last frame's particles in ``history``
+    ((ids, positions) per frame, oldest first) of each order: 0 (no motion), 1 (x + (x -
+    x_prev)) and 2 (3 x - 3 x_prev + x_prev2, exact for x quadratic in t), NaN where the
+    particle lacks the earlier frames; also each particle's highest order."""
     ids, x = history[-1]
     x = x.astype(np.float64)
-    pred = x.copy()
+    preds = [x, np.full_like(x, np.nan), np.full_like(x, np.nan)]
+    order = np.zeros(len(ids), dtype=np.int64)
     if len(history) >= 2:
         f1, x1 = _lookup(ids, *history[-2])
-        pred[f1] = 2 * x[f1] - x1[f1]                        # x + (x - x_prev)
+        preds[1][f1] = 2 * x[f1] - x1[f1]
+        order[f1] = 1
         if len(history) >= 3:
             f2, x2 = _lookup(ids, *history[-3])
             both = f1 & f2
-            pred[both] = 3 * x[both] - 3 * x1[both] + x2[both]  # exact for x quadratic in t
-    return pred
+            preds[2][both] = 3 * x[both] - 3 * x1[both] + x2[both]
+            order[both] = 2
+    return preds, order
+
+
+def _assign(x: np.ndarray, pred: np.ndarray, rows: np.ndarray, cols: np.ndarray, reach: float):
+    """Greedy one-to-one pairs between the points ``x[rows]`` and the predictions
+    ``pred[cols]`` closer than ``reach``, as indices into x and pred."""
+    i, j, d = pairs_within(x[rows], pred[cols], reach)
+    ai, aj = greedy_assignment(i, j, d)
+    return rows[ai], cols[aj]
 
 
 def match_ids(frames: list[np.ndarray], reach: float) -> tuple[list[np.ndarray], int]:
@@ -82,11 +98,23 @@ def match_ids(frames: list[np.ndarray], reach: float) -> tuple[list[np.ndarray],
     appeared = 0
     for x in frames[1:]:
         prev_ids, prev_x = history[-1]
-        pred = _predict(history)
-        if len(x) == len(prev_x) and len(x):
-            pred = pred + (x.astype(np.float64).mean(axis=0) - pred.mean(axis=0))
-        i, j, d = pairs_within(x, pred, reach)
-        ai, aj = greedy_assignment(i, j, d)
+        preds, order = _predict(history)
+        xs = x.astype(np.float64)
+        ai, aj = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        # the particles with the longest history first; each lower order's predictions are
+        # then shifted by the median error that order makes on the particles matched so far
+        # (the shared acceleration a dt^2 of a first-order one, the shared motion of a
+        # particle that just appeared): a particle whose prediction lags must not take the
+        # place of another
+        for o in sorted(set(order.tolist()), reverse=True):
+            pred = preds[o]
+            if len(ai):
+                pred = pred + np.median(xs[ai] - preds[o][aj], axis=0)
+            elif len(x) == len(prev_x) and len(x):  # the first frames: the motion of the mean
+                pred = pred + (xs.mean(axis=0) - pred[order == o].mean(axis=0))
+            rows = np.setdiff1d(np.arange(len(x)), ai)
+            bi, bj = _assign(x, pred, rows, np.flatnonzero(order == o), reach)
+            ai, aj = np.concatenate([ai, bi]), np.concatenate([aj, bj])
         new = np.full(len(x), -1, dtype=np.int64)
         new[ai] = prev_ids[aj]
         unmatched = new < 0
