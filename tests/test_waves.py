@@ -130,9 +130,22 @@ def test_large_steps_are_sub_stepped_stably(damping, border):
         assert e[-1] < 0.5 * e[0]
 
 
+def test_steps_of_varying_length_keep_the_energy():
+    """Steps of random lengths (sub-steps changing every step): the velocity is moved to each new
+    half step, so without damping the energy stays within 5 % of the start over 200 steps
+    (about 19 % without that resynchronisation)."""
+    w = _pool()
+    _drop(w)
+    e0 = w.energy()
+    rng = np.random.default_rng(1)
+    for dt in rng.uniform(0.001, 0.05, 200):
+        w.step(float(dt))
+        assert w.energy() == pytest.approx(e0, rel=0.05)
+
+
 def test_deterministic_and_the_same_on_any_thread_count():
-    """The same sources and steps give bitwise the same field, whether the launches run on one
-    CPU thread or are split over two."""
+    """The same sources and steps give bitwise the same field, run twice, and on one CPU thread
+    or with the launches free to split over two (gather kernels)."""
     def run():
         w = _pool(damping=0.3)
         w.set_active(_radii(w) < 0.25)
@@ -152,6 +165,30 @@ def test_deterministic_and_the_same_on_any_thread_count():
         set_cpu_threads(before)
     for x, y, z in zip(a, b, c, strict=True):
         assert np.array_equal(x, y) and np.array_equal(y, z)
+
+
+def test_state_and_restore_go_on_bitwise():
+    """A field restored from state() mid-run (onto a new object) ends bitwise where the
+    uninterrupted run does; a state of another grid is refused."""
+    def start():
+        return HeightFieldWaves.for_droplets((-0.2, -0.2), (0.2, 0.2), 0.008)
+
+    a = start()
+    a.set_active(_radii(a) < 0.15)
+    _drop(a)
+    for _ in range(4):
+        a.step(1.0 / 30.0)
+    saved = a.state()
+    for _ in range(4):
+        a.step(1.0 / 30.0)
+    b = start()
+    b.restore(saved)
+    for _ in range(4):
+        b.step(1.0 / 30.0)
+    assert np.array_equal(a.height, b.height) and np.array_equal(a.velocity, b.velocity)
+    assert a.energy() == b.energy() and a.time == b.time
+    with pytest.raises(SceneError, match="^state"):
+        _pool().restore(saved)
 
 
 def test_source_integral_is_the_impulse_over_the_depth():

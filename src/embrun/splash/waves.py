@@ -20,7 +20,10 @@ discrete energy (:meth:`HeightFieldWaves.energy`)
     E = 1/2 sum v^2 dA + 1/2 c^2 <K h, h - tau v> dA,   K = -lap (positive semi-definite)
 
 is positive below that limit, and each sub-step lowers it by ``1/2 sum gamma tau (v+ + v-)^2/2
-dA`` (zero without damping): it never grows without sources. Averaged over a period the
+dA`` (zero without damping): it never grows without sources. A step whose sub-step differs
+from the last first moves the half-step velocity to the new half step (``v += (tau1 - tau2)/2
+dv/dt``, second order): the energy with the velocity at whole steps is kept; the discrete
+energy above moves by ``c^4 |K h|^2 (tau1^2 - tau2^2) / 8 dA``. Averaged over a period the
 kinetic and potential parts are equal, so ``dE/dt = -gamma sum v^2 dA`` gives
 ``E ~ exp(-gamma t)``, and the amplitude decays as ``exp(-gamma t / 2)``.
 
@@ -167,30 +170,12 @@ def _pull(h: wp.array(dtype=wp.float64), active: wp.array(dtype=wp.int8), j: int
     return wp.float64(0.0)
 
 
-@wp.kernel
-def _wave_substep(
-    start: int,
-    nx: int,
-    nz: int,
-    h: wp.array(dtype=wp.float64),
-    v: wp.array(dtype=wp.float64),
-    active: wp.array(dtype=wp.int8),
-    gamma: wp.array(dtype=wp.float64),
-    lap_coef: wp.float64,
-    tau: wp.float64,
-    relax: wp.float64,
-    h_out: wp.array(dtype=wp.float64),
-    v_out: wp.array(dtype=wp.float64),
-):
-    # Damped wave equation, leapfrog with centred damping:
-    # v+ (1 + gamma tau/2) = v- (1 - gamma tau/2) + tau c^2 lap h ;  h+ = h + tau v+
-    i = wp.tid() + start
+@wp.func
+def _neighbour_sum(h: wp.array(dtype=wp.float64), active: wp.array(dtype=wp.int8), nz: int, i: int) -> wp.float64:
+    """sum over the active neighbours j of cell i of h[j] - h[i]: cell^2 times the 5-point
+    Laplacian with no flux to inactive cells or across the grid's border."""
+    nx = h.shape[0] // nz
     hi = h[i]
-    if active[i] == wp.int8(0):
-        # calm no longer: no waves, the height relaxes to 0
-        v_out[i] = wp.float64(0.0)
-        h_out[i] = hi * relax
-        return
     ix = i // nz
     iz = i - ix * nz
     s = wp.float64(0.0)
@@ -202,10 +187,55 @@ def _wave_substep(
         s += _pull(h, active, i - 1, hi)
     if iz < nz - 1:
         s += _pull(h, active, i + 1, hi)
-    a = gamma[i] * tau * wp.float64(0.5)
-    vn = ((wp.float64(1.0) - a) * v[i] + lap_coef * s) / (wp.float64(1.0) + a)
+    return s
+
+
+@wp.kernel
+def _wave_substep(
+    start: int,
+    nz: int,
+    h: wp.array(dtype=wp.float64),
+    v: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=wp.int8),
+    gamma: wp.array(dtype=wp.float64),
+    coefs: wp.vec3d,
+    h_out: wp.array(dtype=wp.float64),
+    v_out: wp.array(dtype=wp.float64),
+):
+    # Damped wave equation, leapfrog with centred damping:
+    # v+ (1 + gamma tau/2) = v- (1 - gamma tau/2) + tau c^2 lap h ;  h+ = h + tau v+
+    # coefs: (c^2 tau / cell^2, tau, the inactive cells' relaxation factor per sub-step)
+    i = wp.tid() + start
+    hi = h[i]
+    if active[i] == wp.int8(0):
+        # calm no longer: no waves, the height relaxes to 0
+        v_out[i] = wp.float64(0.0)
+        h_out[i] = hi * coefs[2]
+        return
+    a = gamma[i] * coefs[1] * wp.float64(0.5)
+    vn = ((wp.float64(1.0) - a) * v[i] + coefs[0] * _neighbour_sum(h, active, nz, i)) / (wp.float64(1.0) + a)
     v_out[i] = vn
-    h_out[i] = hi + tau * vn
+    h_out[i] = hi + coefs[1] * vn
+
+
+@wp.kernel
+def _resync_velocity(
+    start: int,
+    nz: int,
+    h: wp.array(dtype=wp.float64),
+    v: wp.array(dtype=wp.float64),
+    active: wp.array(dtype=wp.int8),
+    gamma: wp.array(dtype=wp.float64),
+    coefs: wp.vec2d,
+    v_out: wp.array(dtype=wp.float64),
+):
+    # A new sub-step: the half-step velocity v(t - tau1/2) becomes v(t - tau2/2),
+    # v += (tau1 - tau2)/2 (c^2 lap h - gamma v); coefs: (c^2 / cell^2, (tau1 - tau2) / 2)
+    i = wp.tid() + start
+    vi = v[i]
+    if active[i] != wp.int8(0):
+        vi += coefs[1] * (coefs[0] * _neighbour_sum(h, active, nz, i) - gamma[i] * vi)
+    v_out[i] = vi
 
 
 @wp.kernel
@@ -294,6 +324,22 @@ class HeightFieldWaves:
         #: total impulse (m^4/s) of sources that fell on no active cell
         self.dropped_impulse = 0.0
 
+    @classmethod
+    def for_droplets(
+        cls,
+        lo: tuple[float, float],
+        hi: tuple[float, float],
+        droplet_diameter: float,
+        device: str = "cpu",
+        up_axis: int = 1,
+        **kwargs,
+    ) -> HeightFieldWaves:
+        """Water waves at the scale of droplets of ``droplet_diameter`` (m):
+        :func:`droplet_wave_defaults`' speed, damping and cell; ``kwargs`` as the constructor's
+        keywords."""
+        d = droplet_wave_defaults(droplet_diameter)
+        return cls(lo, hi, d.cell, d.wave_speed, d.damping, device, up_axis, **kwargs)
+
     # ------------------------------------------------------------ state
 
     @property
@@ -319,7 +365,7 @@ class HeightFieldWaves:
     def energy(self) -> float:
         """The scheme's discrete energy ``1/2 sum v^2 dA + 1/2 c^2 <K h, h - tau v> dA``
         (m^4/s^2: per unit areal density per metre of height), over the active cells; it never
-        grows from one sub-step to the next at one sub-step length."""
+        grows from one sub-step to the next while the sub-step stays (module notes)."""
         h = self._h.numpy().reshape(self.shape).astype(np.float64)
         v = self._v.numpy().reshape(self.shape).astype(np.float64)
         prev = h - self.last_substep * v
@@ -335,6 +381,28 @@ class HeightFieldWaves:
             potential += float(np.sum(np.where(both, dh * dg, 0.0)))
         return kinetic + 0.5 * self.wave_speed**2 * potential
 
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything :meth:`restore` needs to go on bitwise as if uninterrupted (checkpoints)."""
+        return {
+            "height": self.height,
+            "velocity": self.velocity,
+            "active": self.active,
+            "clock": np.array([self.time, self.last_substep, self.dropped_impulse], dtype=np.float64),
+        }
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Take back a :meth:`state` of a height field of this grid."""
+        for key in ("height", "velocity", "active"):
+            if np.shape(state.get(key)) != self.shape:
+                raise SceneError(f"'{key}' must have the grid's shape {self.shape}", param="state")
+        if np.shape(state.get("clock")) != (3,):
+            raise SceneError("'clock' must hold time, last sub-step and dropped impulse", param="state")
+        self._active_host = np.asarray(state["active"], dtype=bool).copy()
+        self._active.assign(wp.array(self._active_host.ravel().astype(np.int8), dtype=wp.int8, device=self.device))
+        for key, arr in (("height", self._h), ("velocity", self._v)):
+            arr.assign(wp.array(np.asarray(state[key], dtype=np.float64).ravel(), dtype=wp.float64, device=self.device))
+        self.time, self.last_substep, self.dropped_impulse = (float(x) for x in state["clock"])
+
     def set_active(self, mask: np.ndarray) -> None:
         """Where waves run: (nx, nz) bools, True on the quasi-static surface. Cells that turn
         inactive lose their velocity and their height relaxes to 0 from then on; cells that
@@ -344,10 +412,11 @@ class HeightFieldWaves:
             raise SceneError(f"must have the grid's shape {self.shape}, got {m.shape}", param="mask")
         m = m.astype(bool)
         changed = m != self._active_host
-        if np.any(changed):
-            v = self._v.numpy().reshape(self.shape).copy()
-            v[changed] = 0.0
-            self._v.assign(wp.array(v.ravel(), dtype=wp.float64, device=self.device))
+        if not np.any(changed):
+            return
+        v = self._v.numpy().reshape(self.shape).copy()
+        v[changed] = 0.0
+        self._v.assign(wp.array(v.ravel(), dtype=wp.float64, device=self.device))
         self._active_host = m.copy()
         self._active.assign(wp.array(m.ravel().astype(np.int8), dtype=wp.int8, device=self.device))
 
@@ -417,18 +486,19 @@ class HeightFieldWaves:
             return
         n = self.substeps(dt)
         tau = dt / n
-        lap_coef = self.wave_speed**2 * tau / (self.cell * self.cell)
-        relax = math.exp(-tau / self.relax_time)
+        c2 = self.wave_speed**2 / (self.cell * self.cell)
         size = self.nx * self.nz
+        if self.last_substep not in (0.0, tau):
+            launch(_resync_velocity, size,
+                   [self.nz, self._h, self._v, self._active, self._gamma,
+                    wp.vec2d(c2, 0.5 * (self.last_substep - tau)), self._v2],
+                   self.device, gather=True)
+            self._v, self._v2 = self._v2, self._v
+        coefs = wp.vec3d(c2 * tau, tau, math.exp(-tau / self.relax_time))
         for _ in range(n):
-            launch(
-                _wave_substep,
-                size,
-                [self.nx, self.nz, self._h, self._v, self._active, self._gamma, wp.float64(lap_coef),
-                 wp.float64(tau), wp.float64(relax), self._h2, self._v2],
-                self.device,
-                gather=True,
-            )
+            launch(_wave_substep, size,
+                   [self.nz, self._h, self._v, self._active, self._gamma, coefs, self._h2, self._v2],
+                   self.device, gather=True)
             self._h, self._h2 = self._h2, self._h
             self._v, self._v2 = self._v2, self._v
         self.time += dt
