@@ -66,6 +66,7 @@ import warp as wp
 from embrun.backend import resolve_device
 from embrun.errors import SceneError
 from embrun.launch import launch
+from embrun.param_groups import ParamGroup, flatten_groups
 
 #: standard gravity (m/s^2), and water's surface tension (N/m), density (kg/m^3) and
 #: kinematic viscosity (m^2/s) near 20 C
@@ -162,6 +163,16 @@ def _positive(name: str, value: float, allow_zero: bool = False, allow_inf: bool
 # ---------------------------------------------------------------- kernels
 
 
+class WaveGrid(ParamGroup):
+    """What the stencil reads: the grid's second dimension, the heights, the active flags and
+    the damping per cell."""
+
+    nz: int
+    h: wp.array(dtype=wp.float64)
+    active: wp.array(dtype=wp.int8)
+    gamma: wp.array(dtype=wp.float64)
+
+
 @wp.func
 def _pull(h: wp.array(dtype=wp.float64), active: wp.array(dtype=wp.int8), j: int, hi: wp.float64) -> wp.float64:
     """h[j] - hi for an active neighbour j; 0 for an inactive one (no flux: reflection)."""
@@ -171,33 +182,32 @@ def _pull(h: wp.array(dtype=wp.float64), active: wp.array(dtype=wp.int8), j: int
 
 
 @wp.func
-def _neighbour_sum(h: wp.array(dtype=wp.float64), active: wp.array(dtype=wp.int8), nz: int, i: int) -> wp.float64:
+@flatten_groups
+def _neighbour_sum(g: WaveGrid, i: int) -> wp.float64:
     """sum over the active neighbours j of cell i of h[j] - h[i]: cell^2 times the 5-point
     Laplacian with no flux to inactive cells or across the grid's border."""
-    nx = h.shape[0] // nz
-    hi = h[i]
-    ix = i // nz
-    iz = i - ix * nz
+    nx = g.h.shape[0] // g.nz
+    hi = g.h[i]
+    ix = i // g.nz
+    iz = i - ix * g.nz
     s = wp.float64(0.0)
     if ix > 0:
-        s += _pull(h, active, i - nz, hi)
+        s += _pull(g.h, g.active, i - g.nz, hi)
     if ix < nx - 1:
-        s += _pull(h, active, i + nz, hi)
+        s += _pull(g.h, g.active, i + g.nz, hi)
     if iz > 0:
-        s += _pull(h, active, i - 1, hi)
-    if iz < nz - 1:
-        s += _pull(h, active, i + 1, hi)
+        s += _pull(g.h, g.active, i - 1, hi)
+    if iz < g.nz - 1:
+        s += _pull(g.h, g.active, i + 1, hi)
     return s
 
 
 @wp.kernel
+@flatten_groups
 def _wave_substep(
     start: int,
-    nz: int,
-    h: wp.array(dtype=wp.float64),
+    g: WaveGrid,
     v: wp.array(dtype=wp.float64),
-    active: wp.array(dtype=wp.int8),
-    gamma: wp.array(dtype=wp.float64),
     coefs: wp.vec3d,
     h_out: wp.array(dtype=wp.float64),
     v_out: wp.array(dtype=wp.float64),
@@ -206,35 +216,28 @@ def _wave_substep(
     # v+ (1 + gamma tau/2) = v- (1 - gamma tau/2) + tau c^2 lap h ;  h+ = h + tau v+
     # coefs: (c^2 tau / cell^2, tau, the inactive cells' relaxation factor per sub-step)
     i = wp.tid() + start
-    hi = h[i]
-    if active[i] == wp.int8(0):
+    hi = g.h[i]
+    if g.active[i] == wp.int8(0):
         # calm no longer: no waves, the height relaxes to 0
         v_out[i] = wp.float64(0.0)
         h_out[i] = hi * coefs[2]
         return
-    a = gamma[i] * coefs[1] * wp.float64(0.5)
-    vn = ((wp.float64(1.0) - a) * v[i] + coefs[0] * _neighbour_sum(h, active, nz, i)) / (wp.float64(1.0) + a)
+    a = g.gamma[i] * coefs[1] * wp.float64(0.5)
+    vn = ((wp.float64(1.0) - a) * v[i] + coefs[0] * _neighbour_sum(g, i)) / (wp.float64(1.0) + a)
     v_out[i] = vn
     h_out[i] = hi + coefs[1] * vn
 
 
 @wp.kernel
-def _resync_velocity(
-    start: int,
-    nz: int,
-    h: wp.array(dtype=wp.float64),
-    v: wp.array(dtype=wp.float64),
-    active: wp.array(dtype=wp.int8),
-    gamma: wp.array(dtype=wp.float64),
-    coefs: wp.vec2d,
-    v_out: wp.array(dtype=wp.float64),
-):
+@flatten_groups
+def _resync_velocity(start: int, g: WaveGrid, v: wp.array(dtype=wp.float64), coefs: wp.vec2d,
+                     v_out: wp.array(dtype=wp.float64)):
     # A new sub-step: the half-step velocity v(t - tau1/2) becomes v(t - tau2/2),
     # v += (tau1 - tau2)/2 (c^2 lap h - gamma v); coefs: (c^2 / cell^2, (tau1 - tau2) / 2)
     i = wp.tid() + start
     vi = v[i]
-    if active[i] != wp.int8(0):
-        vi += coefs[1] * (coefs[0] * _neighbour_sum(h, active, nz, i) - gamma[i] * vi)
+    if g.active[i] != wp.int8(0):
+        vi += coefs[1] * (coefs[0] * _neighbour_sum(g, i) - g.gamma[i] * vi)
     v_out[i] = vi
 
 
@@ -490,19 +493,19 @@ class HeightFieldWaves:
         size = self.nx * self.nz
         if self.last_substep not in (0.0, tau):
             launch(_resync_velocity, size,
-                   [self.nz, self._h, self._v, self._active, self._gamma,
-                    wp.vec2d(c2, 0.5 * (self.last_substep - tau)), self._v2],
+                   [*self._grid(), self._v, wp.vec2d(c2, 0.5 * (self.last_substep - tau)), self._v2],
                    self.device, gather=True)
             self._v, self._v2 = self._v2, self._v
         coefs = wp.vec3d(c2 * tau, tau, math.exp(-tau / self.relax_time))
         for _ in range(n):
-            launch(_wave_substep, size,
-                   [self.nz, self._h, self._v, self._active, self._gamma, coefs, self._h2, self._v2],
-                   self.device, gather=True)
+            launch(_wave_substep, size, [*self._grid(), self._v, coefs, self._h2, self._v2], self.device, gather=True)
             self._h, self._h2 = self._h2, self._h
             self._v, self._v2 = self._v2, self._v
         self.time += dt
         self.last_substep = tau
+
+    def _grid(self) -> list:
+        return WaveGrid.pack(nz=self.nz, h=self._h, active=self._active, gamma=self._gamma)
 
     # ------------------------------------------------------------ reading it
 
