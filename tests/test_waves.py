@@ -203,8 +203,9 @@ def test_source_integral_is_the_impulse_over_the_depth():
     total = w.velocity.sum() * w.cell**2
     assert total == pytest.approx(-3e-6 / w.source_depth, rel=1e-12)
     assert not np.any(w.velocity[~mask])
-    w.add_sources(np.array([[0.0, -0.2]]), np.array([-5e-7]))
-    assert w.dropped_impulse == pytest.approx(5e-7)
+    w.add_sources(np.array([[0.0, -0.2], [1e300, 0.0]]), np.array([-5e-7, 1e-7]))
+    assert w.dropped_impulse == pytest.approx(6e-7)
+    assert w.velocity.sum() * w.cell**2 == pytest.approx(-3e-6 / w.source_depth, rel=1e-12)
 
 
 def test_inactive_cells_carry_no_waves_and_relax():
@@ -301,6 +302,8 @@ def test_physical_defaults():
         ({"border": "open"}, "border"),
         ({"up_axis": 3}, "up_axis"),
         ({"source_radius": 0.0}, "source_radius"),
+        ({"source_radius": 1.0}, "source_radius"),
+        ({"cell": 1e-5}, "cell"),
     ],
 )
 def test_bad_parameters_are_refused_by_name(kwargs, param):

@@ -77,6 +77,10 @@ WATER_VISCOSITY = 1.0e-6
 
 #: the largest stable Courant number c tau / cell of the 2-D 5-point leapfrog
 MAX_COURANT = 1.0 / math.sqrt(2.0)
+#: the most cells a height field may have (five float64 arrays of them live on the device)
+MAX_CELLS = 2**26
+#: footprint cells spread per batch of sources (bounds add_sources' scratch)
+_SPREAD_BATCH = 2**22
 
 
 # ---------------------------------------------------------------- physical defaults
@@ -300,8 +304,12 @@ class HeightFieldWaves:
         counts = np.ceil((hi_ - self.lo) / self.cell - 1e-9)
         self.shape = (int(max(1, counts[0])), int(max(1, counts[1])))
         self.nx, self.nz = self.shape
+        if self.nx * self.nz > MAX_CELLS:
+            raise SceneError(f"gives {self.nx} x {self.nz} cells, more than {MAX_CELLS}: use larger ones", param="cell")
         self.hi = self.lo + self.cell * np.array(self.shape, dtype=np.float64)
         self.source_radius = _positive("source_radius", 3.0 * self.cell if source_radius is None else source_radius)
+        if self.source_radius > 64 * self.cell:
+            raise SceneError(f"must be at most 64 cells ({64 * self.cell}), got {source_radius}", param="source_radius")
         self.source_depth = _positive("source_depth", self.source_radius if source_depth is None else source_depth)
         self.relax_time = _positive(
             "relax_time", 8.0 * self.cell / self.wave_speed if relax_time is None else relax_time
@@ -442,17 +450,24 @@ class HeightFieldWaves:
             raise SceneError("must be finite", param="xz")
         if not np.all(np.isfinite(p)):
             raise SceneError("must be finite", param="impulse")
-        keep = p != 0.0
+        near = np.all((pts > self.lo - self.source_radius) & (pts < self.hi + self.source_radius), axis=1)
+        self.dropped_impulse += float(np.sum(np.abs(p[~near])))
+        keep = near & (p != 0.0)
         if not np.any(keep):
             return
-        dv, dropped = self._spread(pts[keep], p[keep])
-        self.dropped_impulse += dropped
+        pts, p = pts[keep], p[keep]
+        per_source = (2 * math.ceil(self.source_radius / self.cell) + 1) ** 2
+        batch = max(1, _SPREAD_BATCH // per_source)
+        dv = np.zeros(self.shape, dtype=np.float64)
+        for b in range(0, len(p), batch):
+            self.dropped_impulse += self._spread(pts[b : b + batch], p[b : b + batch], dv)
         launch(_add_velocity, dv.size, [wp.array(dv.ravel(), dtype=wp.float64, device=self.device), self._v],
                self.device, gather=True)
 
-    def _spread(self, pts: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, float]:
-        """The velocity change per cell of impulses ``p`` at ``pts`` (kernel (1 - r^2/R^2)^3,
-        normalised over each source's active cells), and the impulse that found none."""
+    def _spread(self, pts: np.ndarray, p: np.ndarray, dv: np.ndarray) -> float:
+        """Add to ``dv`` the velocity change per cell of impulses ``p`` at ``pts`` (kernel
+        (1 - r^2/R^2)^3, normalised over each source's active cells); the impulse that found
+        none."""
         R, dx = self.source_radius, self.cell
         reach = int(math.ceil(R / dx))
         offsets = np.arange(-reach, reach + 1)
@@ -472,9 +487,8 @@ class HeightFieldWaves:
         dropped = float(np.sum(np.abs(p[~hit])))
         scale = np.zeros_like(p)
         scale[hit] = p[hit] / (self.source_depth * total[hit] * dx * dx)
-        dv = np.zeros(self.shape, dtype=np.float64)
         np.add.at(dv, (ixc.ravel(), izc.ravel()), (w * scale[:, None]).ravel())
-        return dv, dropped
+        return dropped
 
     # ------------------------------------------------------------ time
 
