@@ -130,9 +130,22 @@ def test_large_steps_are_sub_stepped_stably(damping, border):
         assert e[-1] < 0.5 * e[0]
 
 
+def test_steps_of_varying_length_keep_the_energy():
+    """Steps of random lengths (sub-steps changing every step): the velocity is moved to each new
+    half step, so without damping the energy stays within 5 % of the start over 200 steps
+    (about 19 % without that resynchronisation)."""
+    w = _pool()
+    _drop(w)
+    e0 = w.energy()
+    rng = np.random.default_rng(1)
+    for dt in rng.uniform(0.001, 0.05, 200):
+        w.step(float(dt))
+        assert w.energy() == pytest.approx(e0, rel=0.05)
+
+
 def test_deterministic_and_the_same_on_any_thread_count():
-    """The same sources and steps give bitwise the same field, whether the launches run on one
-    CPU thread or are split over two."""
+    """The same sources and steps give bitwise the same field, run twice, and on one CPU thread
+    or with the launches free to split over two (gather kernels)."""
     def run():
         w = _pool(damping=0.3)
         w.set_active(_radii(w) < 0.25)
@@ -154,6 +167,30 @@ def test_deterministic_and_the_same_on_any_thread_count():
         assert np.array_equal(x, y) and np.array_equal(y, z)
 
 
+def test_state_and_restore_go_on_bitwise():
+    """A field restored from state() mid-run (onto a new object) ends bitwise where the
+    uninterrupted run does; a state of another grid is refused."""
+    def start():
+        return HeightFieldWaves.for_droplets((-0.2, -0.2), (0.2, 0.2), 0.008)
+
+    a = start()
+    a.set_active(_radii(a) < 0.15)
+    _drop(a)
+    for _ in range(4):
+        a.step(1.0 / 30.0)
+    saved = a.state()
+    for _ in range(4):
+        a.step(1.0 / 30.0)
+    b = start()
+    b.restore(saved)
+    for _ in range(4):
+        b.step(1.0 / 30.0)
+    assert np.array_equal(a.height, b.height) and np.array_equal(a.velocity, b.velocity)
+    assert a.energy() == b.energy() and a.time == b.time
+    with pytest.raises(SceneError, match="^state"):
+        _pool().restore(saved)
+
+
 def test_source_integral_is_the_impulse_over_the_depth():
     """Each source changes sum(dh/dt) dA by impulse / source_depth exactly, also next to the wall
     and the border of the active region; one that reaches no active cell is dropped and
@@ -166,8 +203,9 @@ def test_source_integral_is_the_impulse_over_the_depth():
     total = w.velocity.sum() * w.cell**2
     assert total == pytest.approx(-3e-6 / w.source_depth, rel=1e-12)
     assert not np.any(w.velocity[~mask])
-    w.add_sources(np.array([[0.0, -0.2]]), np.array([-5e-7]))
-    assert w.dropped_impulse == pytest.approx(5e-7)
+    w.add_sources(np.array([[0.0, -0.2], [1e300, 0.0]]), np.array([-5e-7, 1e-7]))
+    assert w.dropped_impulse == pytest.approx(6e-7)
+    assert w.velocity.sum() * w.cell**2 == pytest.approx(-3e-6 / w.source_depth, rel=1e-12)
 
 
 def test_inactive_cells_carry_no_waves_and_relax():
@@ -264,6 +302,8 @@ def test_physical_defaults():
         ({"border": "open"}, "border"),
         ({"up_axis": 3}, "up_axis"),
         ({"source_radius": 0.0}, "source_radius"),
+        ({"source_radius": 1.0}, "source_radius"),
+        ({"cell": 1e-5}, "cell"),
     ],
 )
 def test_bad_parameters_are_refused_by_name(kwargs, param):
