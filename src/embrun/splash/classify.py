@@ -169,5 +169,14 @@ class Classifier:
         self.streak, self.splash = streak, splash
         return splash, splash & ~was
 
+    def classify(self, ids: np.ndarray, x: np.ndarray, radius: float, lo, hi,
+                 device: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One frame (ids, positions, particle radius, domain): (splash, newly splash, bulk)
+        per particle, the history advanced to it."""
+        ballistic, j = self.ballistic(ids, x)
+        outside, bulk, _ = outside_bulk(x, radius, self.params.min_neighbours, lo, hi, device)
+        splash, new = self.update(ids, x, outside & ballistic, j)
+        return splash, new, bulk
+
     def state(self) -> dict[str, np.ndarray]:
         return {"ids": self.ids, "x1": self.x1, "x2": self.x2, "streak": self.streak, "splash": self.splash}

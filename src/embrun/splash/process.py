@@ -34,7 +34,7 @@ from embrun.io.sequence_writer import SequenceMeta
 from embrun.particles import ParticleKind
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.splash.ballistic import AirDrag, Solids, fly
-from embrun.splash.classify import BulkField, Classifier, ClassifyParams, outside_bulk
+from embrun.splash.classify import BulkField, Classifier, ClassifyParams
 from embrun.splash.upsample import fine_radius, neighbour_motion, particle_volume, spawn
 from embrun.splash.wave_coupling import WaveCoupling, WaveParams
 
@@ -145,17 +145,18 @@ class SplashUpsampling(SequencePostProcess):
         p, r = self.params, self.radius
         ids, x, v = self._inputs(frame, seq)
         # 1. classify
-        ballistic, j = self.classifier.ballistic(ids, x)
-        outside, bulk, _ = outside_bulk(x, r, p.classify.min_neighbours, self.lo, self.hi, self.device)
-        splash, new = self.classifier.update(ids, x, outside & ballistic, j)
+        splash, new, bulk = self.classifier.classify(ids, x, r, self.lo, self.hi, self.device)
         # 2. flight since the previous frame
         dt = 0.0 if self.time is None else frame.time - self.time
         self.time = frame.time
         fine = self.fine
         fine.x, fine.v = fly(fine.x, fine.v, fine.radius, p.drag, self.gravity, dt, p.substeps, self.solids)
         # 3. re-entry into the bulk's level set
+        # (the level set of every particle that is not splash: a fine particle landing in a
+        # thin film of liquid, too thin to count as bulk, has re-entered it too)
         stays = bulk & ~splash
-        _, phi = BulkField(x[stays], np.ones(int(stays.sum()), np.int32), r, self.lo, self.hi,
+        liquid = ~splash
+        _, phi = BulkField(x[liquid], np.ones(int(liquid.sum()), np.int32), r, self.lo, self.hi,
                            self.device).query(fine.x)
         back = phi < 0.0
         volume = particle_volume(fine.radius[back])
