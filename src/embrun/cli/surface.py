@@ -14,6 +14,7 @@ from embrun.io.exporters import parse_frames
 from embrun.io.sequence import read_sequence
 from embrun.io.surface_mesh import surface_dir
 from embrun.post.surface import SurfaceParams, mesh_sequence
+from embrun.splash.surface_waves import up_index, wave_displacement
 
 
 @app.command()
@@ -33,13 +34,19 @@ def surface(
     frames: Annotated[str | None, typer.Option(help="Frames a:b (b excluded).")] = None,
     resume: Annotated[bool, typer.Option(
         help="Skip frames that already have meshes.")] = False,
+    waves: Annotated[bool, typer.Option(
+        help="Displace the meshes by the wave heights of an `embrun splash` output.")] = True,
 ) -> None:
-    """Mesh every frame into OUT/surface/mesh_NNNNN.obj and .ply (normals, velocity)."""
+    """Mesh every frame into OUT/surface/mesh_NNNNN.obj and .ply (normals, velocity).
+
+    The fine splash particles of an `embrun splash` output are not meshed (the renderer
+    draws them as spheres); its bulk's meshes move along their normals by its wave heights."""
     seq = read_sequence(out)
     params = SurfaceParams(smoothing_length, iso, cube_size, mesh_smoothing, normal_smoothing)
     selected = parse_frames(frames, len(seq))
+    displace = wave_displacement(up_index(seq.meta)) if waves else None
     with frame_progress("surface") as update:
-        done = mesh_sequence(seq, params, selected, resume=resume, progress=update)
+        done = mesh_sequence(seq, params, selected, resume=resume, progress=update, displace=displace)
     skipped = len(selected) - len(done)
     console.print(f"meshed {len(done)} frame(s) into {surface_dir(seq.path)}"
                   + (f" ({skipped} already done)" if skipped else ""))

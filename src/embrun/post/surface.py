@@ -9,11 +9,15 @@ particle velocity SPH-interpolated to the vertices. Written atomically as
     OUT/surface/surface.json      the parameters used (checked when resuming)
 
 Lengths (smoothing length, cube size) are in multiples of the particle radius, as in
-splashsurf.
+splashsurf. Particles of kind SPLASH (the fine particles of `embrun splash`, smaller than the
+Sequence's radius) are not meshed: the renderer draws them as spheres. A ``displace`` hook
+(mesh, frame) -> mesh moves the vertices of each frame's mesh before it is written (the wave
+heights of a splash output, applied from :mod:`embrun.splash.surface_waves`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +27,11 @@ from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
 from embrun.io.sequence import Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
+from embrun.particles import ParticleKind
 from embrun.post.base import FilePostProcess, Progress
+
+#: moves a frame's mesh (its vertices) before it is written
+Displace = Callable[[SurfaceMesh, Frame], SurfaceMesh]
 
 
 @dataclass
@@ -44,15 +52,16 @@ class SurfaceParams:
 
 
 def reconstruct_frame(frame: Frame, particle_radius: float, params: SurfaceParams) -> SurfaceMesh:
-    """The surface of one frame's particles."""
+    """The surface of one frame's particles (all but those of kind SPLASH)."""
     import pysplashsurf
 
-    pos = np.ascontiguousarray(frame.position, dtype=np.float32)
+    keep = (np.asarray(frame["kind"]) != int(ParticleKind.SPLASH)) if "kind" in frame else slice(None)
+    pos = np.ascontiguousarray(frame.position[keep], dtype=np.float32)
     if len(pos) == 0:
         return SurfaceMesh.empty()
     interp = {}
     if "velocity" in frame:
-        interp["velocity"] = np.ascontiguousarray(frame.velocity, dtype=np.float32)
+        interp["velocity"] = np.ascontiguousarray(frame.velocity[keep], dtype=np.float32)
     mesh, _ = pysplashsurf.reconstruction_pipeline(
         pos, attributes_to_interpolate=interp, particle_radius=particle_radius,
         smoothing_length=params.smoothing_length, cube_size=params.cube_size,
@@ -77,8 +86,13 @@ class SurfaceMeshes(FilePostProcess):
     name = SURFACE_DIR  # its folder, and its parameters file surface.json
     params_type = SurfaceParams
 
+    def __init__(self, params: SurfaceParams | None = None, displace: Displace | None = None) -> None:
+        super().__init__(params)
+        self.displace = displace
+
     def process_frame(self, frame: Frame, seq: Sequence) -> SurfaceMesh:
-        return reconstruct_frame(frame, seq.particle_radius, self.params)
+        mesh = reconstruct_frame(frame, seq.particle_radius, self.params)
+        return mesh if self.displace is None else self.displace(mesh, frame)
 
     def frame_files(self, folder: Path, index: int) -> list[Path]:
         return [mesh_file(folder, index, ".obj"), mesh_file(folder, index, ".ply")]
@@ -100,9 +114,10 @@ class SurfaceMeshes(FilePostProcess):
 
 def mesh_sequence(seq: Sequence, params: SurfaceParams | None = None,
                   frames: list[int] | None = None, resume: bool = False,
-                  progress: Progress | None = None) -> list[int]:
+                  progress: Progress | None = None, displace: Displace | None = None) -> list[int]:
     """Mesh ``frames`` (default all) of ``seq`` into ``seq.path/surface``; return the frames
     meshed now. ``resume`` skips frames whose meshes are already on disk (and requires the
-    same parameters). ``progress(done, total, frame_index)`` is called after each frame.
+    same parameters). ``progress(done, total, frame_index)`` is called after each frame;
+    ``displace`` (mesh, frame) -> mesh, when given, moves each mesh before it is written.
     A missing or corrupt frame raises :class:`SequenceError`; meshes already written stay."""
-    return SurfaceMeshes(params).run(seq, frames=frames, resume=resume, progress=progress)
+    return SurfaceMeshes(params, displace).run(seq, frames=frames, resume=resume, progress=progress)

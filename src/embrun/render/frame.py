@@ -109,7 +109,8 @@ def visible_particles(frame: Frame) -> np.ndarray:
 
 def render_frame(view: View, frame: Frame | None = None, mesh: SurfaceMesh | None = None,
                  label: str | None = None) -> np.ndarray:
-    """An (H, W, 3) uint8 image of ``frame``'s particles, or of ``mesh`` when given."""
+    """An (H, W, 3) uint8 image of ``frame``'s particles, or of ``mesh`` when given (and the
+    frame's splash particles, which meshes leave out)."""
     cam = view.camera
     canvas = Canvas(background(cam.width, cam.height))
     light_world, light_view = view.lights()
@@ -121,6 +122,11 @@ def render_frame(view: View, frame: Frame | None = None, mesh: SurfaceMesh | Non
         canvas.triangles(cam, ob.vertices_at(t), ob.triangles, OBSTACLE, light_world)
     if mesh is not None:
         canvas.triangles(cam, mesh.vertices, mesh.triangles, WATER, light_world)
+        if frame is not None and "kind" in frame:
+            # the fine splash particles of `embrun splash` are not in the mesh: spheres
+            fine = np.flatnonzero(frame["kind"] == int(ParticleKind.SPLASH))
+            radius = frame["radius"][fine] if "radius" in frame else view.particle_radius
+            canvas.spheres(cam, frame.position[fine], radius, np.tile(WATER, (len(fine), 1)), light_view)
     elif frame is not None:
         idx = visible_particles(frame)
         speed = (np.linalg.norm(frame.velocity[idx], axis=1) if "velocity" in frame

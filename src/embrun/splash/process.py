@@ -17,7 +17,8 @@ Per frame, in order (the process carries its state from frame to frame):
 The frame's step diagnostics gain ``splash_particles``, ``splash_fine``,
 ``splash_reentries``, ``splash_wave_energy`` (the wave field's energy, m^4/s^2; one value each),
 ``splash_reentry_position`` / ``splash_reentry_momentum`` ((k, 3) each), and with the waves
-``splash_wave_height`` (the height field, (nx, nz) float32) and ``splash_wave_grid``
+``splash_wave_height`` (the height field, (nx, nz) float32), ``splash_wave_active`` (its calm
+cells, (nx, nz) uint8) and ``splash_wave_grid``
 ([lo_a, lo_b, cell] over the two horizontal axes in increasing order), from which the surface
 meshes can be displaced.
 """
@@ -35,6 +36,7 @@ from embrun.particles import ParticleKind
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.splash.ballistic import AirDrag, Solids, fly
 from embrun.splash.classify import BulkField, Classifier, ClassifyParams
+from embrun.splash.surface_waves import up_index
 from embrun.splash.upsample import fine_radius, neighbour_motion, particle_volume, spawn
 from embrun.splash.wave_coupling import WaveCoupling, WaveParams
 
@@ -123,7 +125,7 @@ class SplashUpsampling(SequencePostProcess):
         self.fine = FineParticles()
         self.next_fine = FINE_ID_BASE
         self.time: float | None = None
-        up = {"x": 0, "y": 1, "z": 2}.get(str(seq.meta.get("up_axis", "y")), 1)
+        up = up_index(seq.meta)
         self.waves = (WaveCoupling(p.waves, seq.meta["domain"], up, fine_radius(self.radius, p.factor), self.device)
                       if p.waves.enabled else None)
 
@@ -168,6 +170,7 @@ class SplashUpsampling(SequencePostProcess):
             energy = self.waves.advance(dt, x[stays], v[stays], reentry_x, volume, reentry_v)
             wave_steps = {"splash_wave_energy": np.array([energy]),
                           "splash_wave_height": self.waves.waves.height.astype(np.float32),
+                          "splash_wave_active": self.waves.waves.active.astype(np.uint8),
                           "splash_wave_grid": self.waves.grid()}
         # 4. upsample the new splash particles
         if new.any():
