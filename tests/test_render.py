@@ -101,13 +101,37 @@ def test_surface_render_needs_meshes_then_draws_them(tmp_path):
 
 def test_side_by_side_two_labelled_panels(seq, tmp_path):
     other = falling_sphere(tmp_path / "b", frames=2)
-    pngs, mp4 = render_side_by_side(seq, other, tmp_path / "r", ("A", "B"), W, H)
+    pngs, mp4 = render_side_by_side([seq, other], tmp_path / "r", ("A", "B"), W, H)
     img = iio.imread(pngs[0])
     assert img.shape == (H, 2 * W, 3)
     assert len(pngs) == len(seq)
     reader = iio.get_reader(mp4)
     assert sum(1 for _ in reader) == len(seq)
     reader.close()
+
+
+def test_cli_side_by_side_three_panels_each_its_sequence(seq, tmp_path):
+    """`--side-by-side B --side-by-side C` (input | upsampled | fine run): one video of three
+    labelled panels W wide, none blank, the right one showing C (larger particles) and not the
+    input, one video frame per input frame; a label count that does not match exits 2."""
+    b = falling_sphere(tmp_path / "b", frames=2)
+    c = falling_sphere(tmp_path / "c", frames=3, particle_radius=0.02)
+    r = runner.invoke(app, ["render", str(seq.path), "--side-by-side", str(b.path), "--side-by-side",
+                            str(c.path), "--labels", "input,upsampled,fine", "--output", str(tmp_path / "r"),
+                            "--width", str(W), "--height", str(H), "--no-diagnostics"])
+    assert r.exit_code == 0, r.output
+    img = iio.imread(tmp_path / "r" / "compare_00000.png")
+    assert img.shape == (H, 3 * W, 3)
+    panels = [img[:, k * W:(k + 1) * W] for k in range(3)]
+    assert all(p.std() > 5 for p in panels)
+    assert not np.array_equal(panels[0][:, 1:-1], panels[2][:, 1:-1])   # C's particles are larger
+    reader = iio.get_reader(tmp_path / "r" / "compare.mp4")
+    assert sum(1 for _ in reader) == len(seq)
+    reader.close()
+    r = runner.invoke(app, ["render", str(seq.path), "--side-by-side", str(b.path), "--side-by-side",
+                            str(c.path), "--labels", "A,B", "--output", str(tmp_path / "r2"),
+                            "--width", str(W), "--height", str(H)])
+    assert r.exit_code == 2 and "3 comma-separated labels" in r.output
 
 
 def test_cli_render_with_diagnostics(seq, tmp_path):

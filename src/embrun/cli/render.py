@@ -28,10 +28,10 @@ def render(
     height: Annotated[int, typer.Option(help="Image height in pixels (even).")] = 540,
     surface: Annotated[bool, typer.Option(
         help="Draw the surface meshes of `embrun surface` instead of particles.")] = False,
-    side_by_side: Annotated[Path | None, typer.Option(
-        help="A second Sequence to show to the right of OUT.")] = None,
+    side_by_side: Annotated[list[Path] | None, typer.Option(
+        help="Another Sequence to show to the right of OUT (repeat for a third panel).")] = None,
     labels: Annotated[str | None, typer.Option(
-        help='Panel labels for --side-by-side, "A,B".')] = None,
+        help='Panel labels for --side-by-side, "A,B" (or "A,B,C").')] = None,
     diagnostics: Annotated[bool, typer.Option(
         help="Also plot dt, iterations, density error, energy to diagnostics.png.")] = True,
     frames: Annotated[str | None, typer.Option(help="Frames a:b (b excluded).")] = None,
@@ -41,13 +41,13 @@ def render(
     selected = parse_frames(frames, len(seq))
     out_dir = output if output is not None else seq.path / "render"
     with frame_progress("render") as update:
-        if side_by_side is not None:
-            other = read_sequence(side_by_side)
-            names = (labels or f"{seq.path.name},{other.path.name}").split(",")
-            if len(names) != 2:
-                raise UsageError(f'--labels "{labels}": expected two labels, "A,B"')
-            pngs, mp4 = render_side_by_side(seq, other, out_dir, (names[0].strip(),
-                                            names[1].strip()), width, height, surface, update, selected)
+        if side_by_side:
+            seqs = [seq, *(read_sequence(p) for p in side_by_side)]
+            names = [n.strip() for n in (labels or ",".join(s.path.name for s in seqs)).split(",")]
+            if len(names) != len(seqs):
+                raise UsageError(f'--labels "{labels}": expected {len(seqs)} comma-separated labels')
+            pngs, mp4 = render_side_by_side(seqs, out_dir, tuple(names), width, height, surface,
+                                            update, selected)
         else:
             if labels is not None:
                 raise UsageError("--labels needs --side-by-side")

@@ -1,7 +1,8 @@
 """Preview renders of Sequences: PNG frames and an MP4, headless on the CPU.
 
 ``render_sequence`` draws every frame of one Sequence (particles coloured by speed, or
-its surface meshes); ``render_side_by_side`` puts two Sequences next to each other,
+its surface meshes); ``render_side_by_side`` puts two or more Sequences next to each other
+(e.g. input | upsampled | fine run),
 each panel ``width`` x ``height`` and labelled, matched by frame time. Default output
 folder: ``OUT/render/``. Files: ``frame_00000.png`` + ``preview.mp4`` (particles),
 ``surface_00000.png`` + ``surface.mp4`` (--surface), ``compare_00000.png`` +
@@ -113,31 +114,37 @@ def render_sequence(seq: Sequence, out_dir: str | Path | None, width: int = 960,
     return _write(out, prefix, video, indices, seq.fps, lambda i: _image(view, seq, i, surface), progress)
 
 
-def render_side_by_side(a: Sequence, b: Sequence, out_dir: str | Path | None,
-                        labels: tuple[str, str], width: int = 960, height: int = 540,
+def render_side_by_side(seqs: list[Sequence], out_dir: str | Path | None,
+                        labels: tuple[str, ...], width: int = 960, height: int = 540,
                         surface: bool = False,
                         progress: Progress | None = None,
                         frames: list[int] | None = None) -> tuple[list[Path], Path]:
-    """Two Sequences next to each other (a left, b right), same camera and colour scale,
-    at ``a``'s frame times (``b``'s nearest frame in time); images are 2 x width wide."""
+    """Two or more Sequences next to each other (left to right, one label each), same camera
+    and colour scale, at the first one's frame times (each other's nearest frame in time);
+    images are len(seqs) x width wide. Default folder: the first one's ``render/``."""
     check_size(width, height)
-    if len(a) == 0 or len(b) == 0:
-        raise SequenceError(f"'{a.path if len(a) == 0 else b.path}' has no frames to render")
-    lo = np.minimum(a.bounds[0], b.bounds[0])
-    hi = np.maximum(a.bounds[1], b.bounds[1])
-    speed = speed_scale([a, b])
-    va = make_view(a, width, height, speed, (lo, hi))
-    vb = make_view(b, width, height, speed, (lo, hi))
-    tb = b.times()
-    ta = a.times()
-    out = Path(out_dir) if out_dir is not None else a.path / "render"
+    if len(seqs) < 2 or len(labels) != len(seqs):
+        raise SceneError(f"needs two or more Sequences and one label each, got {len(seqs)} and "
+                         f"{len(labels)}", param="labels")
+    for s in seqs:
+        if len(s) == 0:
+            raise SequenceError(f"'{s.path}' has no frames to render")
+    lo = np.min([s.bounds[0] for s in seqs], axis=0)
+    hi = np.max([s.bounds[1] for s in seqs], axis=0)
+    speed = speed_scale(seqs)
+    views = [make_view(s, width, height, speed, (lo, hi)) for s in seqs]
+    times = [s.times() for s in seqs]
+    first = seqs[0]
+    out = Path(out_dir) if out_dir is not None else first.path / "render"
 
     def image(i: int) -> np.ndarray:
-        j = int(np.argmin(np.abs(tb - ta[i])))
-        left = _image(va, a, i, surface, labels[0])
-        right = _image(vb, b, j, surface, labels[1])
-        left[:, -1] = right[:, 0] = 0  # a thin dark divider
-        return np.concatenate([left, right], axis=1)
+        panels = []
+        for view, s, t, label in zip(views, seqs, times, labels, strict=True):
+            j = i if s is first else int(np.argmin(np.abs(t - times[0][i])))
+            panels.append(_image(view, s, j, surface, label))
+        for left, right in zip(panels, panels[1:], strict=False):
+            left[:, -1] = right[:, 0] = 0  # a thin dark divider
+        return np.concatenate(panels, axis=1)
 
-    indices = list(range(len(a))) if frames is None else list(frames)
-    return _write(out, "compare", "compare.mp4", indices, a.fps, image, progress)
+    indices = list(range(len(first))) if frames is None else list(frames)
+    return _write(out, "compare", "compare.mp4", indices, first.fps, image, progress)
