@@ -20,20 +20,20 @@ from embrun.splash.classify import Classifier, ClassifyParams
 from embrun.splash.process import scene_gravity
 from embrun.splash.upsample import particle_volume
 
-#: points of the first set compared with the whole second set at once (memory ~ chunk x M)
-CHUNK = 1024
+#: point pairs compared at once (memory ~ 24 bytes each)
+CHUNK = 1 << 21
 
 
 def nearest_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """For each point of ``a`` (N, 3) its distance to the nearest point of ``b`` (M, 3, M > 0)."""
+    """For each point of ``a`` (N, 3) its distance to the nearest point of ``b`` (M, 3, M > 0),
+    by direct search over blocks of ``a`` (exact differences, no |a|^2 - 2ab + |b|^2 cancellation)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-    b2 = np.einsum("ij,ij->i", b, b)
+    rows = max(1, CHUNK // max(len(b), 1))
     out = np.empty(len(a))
-    for s in range(0, len(a), CHUNK):
-        p = a[s:s + CHUNK]
-        d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * p @ b.T + b2[None, :]
-        out[s:s + CHUNK] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+    for s in range(0, len(a), rows):
+        d = a[s:s + rows, None, :] - b[None, :, :]
+        out[s:s + rows] = np.sqrt(np.einsum("ijk,ijk->ij", d, d).min(axis=1))
     return out
 
 
