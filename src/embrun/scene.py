@@ -32,7 +32,7 @@ from embrun.geometry.shapes import (
     ObstacleSphere,
     SphereShape,
 )
-from embrun.scene_fields import Density, Duration, Gravity, Viscosity
+from embrun.scene_fields import Density, Duration, Gravity, SurfaceCoefficient, Viscosity
 from embrun.scene_limits import SceneLimitError, check_depth, check_file_size, unique_keys
 from embrun.schema import PositiveFloat, SchemaModel, SolverSettings, Vec3
 
@@ -77,6 +77,11 @@ class Material(SchemaModel):
     viscosity: Viscosity = 0.001
     #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
     boundary_viscosity: Viscosity = 0.0
+    #: surface tension coefficient gamma of Akinci et al. 2013 (SPH solvers): cohesion and
+    #: curvature accelerations a_i = -gamma sum_j K_ij (m_j C(r_ij) x_ij / r_ij + n_i - n_j),
+    #: in the model's own units (not N/m; 0.1-1 pulls a water-like cube round within a second);
+    #: 0 turns it off
+    surface_tension: SurfaceCoefficient = 0.0
 
 
 #: the ``solver`` section: one of the registered solvers' config models, by ``type``
@@ -145,6 +150,15 @@ class Scene(SchemaModel):
                     f"{' or '.join(repr(n) for n in movers)} (the {self.solver.type} boundary is static); "
                     f"set velocity and angular_velocity to [0, 0, 0] or use {' or '.join(movers)}"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _surface_tension_supported(self) -> Scene:
+        if self.material.surface_tension > 0 and not self.solver.has_surface_tension:
+            raise ValueError(
+                f"material.surface_tension: the {self.solver.type} solver has no surface tension; "
+                f"set it to 0 or use solver.type = 'dfsph' or 'wcsph'"
+            )
         return self
 
     # Paths in mesh shapes are relative to the scene file; load_scene rewrites them.

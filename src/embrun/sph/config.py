@@ -6,7 +6,7 @@ Registered in :mod:`embrun.solvers`; the solvers are :mod:`embrun.sph.wcsph` and
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -14,6 +14,7 @@ from embrun.schema import PositiveFloat, SolverSettings
 
 
 class SPHSettings(SolverSettings):
+    has_surface_tension: ClassVar[bool] = True
     particle_radius: PositiveFloat = 0.01
     kernel: Literal["cubic", "wendland", "poly6", "spiky"] = "cubic"
     #: kernel support = support_factor x particle radius (SPlisHSPlasH uses 4)

@@ -1,8 +1,9 @@
 """Divergence-free SPH (Bender & Koschier 2015, 2017).
 
 Per step: neighbour search; density and the alpha factors; the divergence-free
-solve (Drho/Dt = 0) on the current velocities; non-pressure forces and the
-predicted velocity; the constant-density solve (rho* = rho0); positions.
+solve (Drho/Dt = 0) on the current velocities; non-pressure forces (surface tension
+among them, :mod:`embrun.sph.surface_tension`) and the predicted velocity; the
+constant-density solve (rho* = rho0); positions.
 
 Both solves are Jacobi iterations on a stiffness kappa_i (= p_i / rho_i^2) with
 
@@ -312,6 +313,7 @@ class DFSPH(SPHSolverBase):
         with self.timer.phase("non-pressure forces"):
             if not cfg.divergence_solve:  # else the divergence solve's last check computed it
                 self.compute_non_pressure()
+            self.add_surface_tension()
             self.kick(dt)
         with self.timer.phase("pressure solve"):
             result = dfsph_solve(*solve, self.kappa, dt, self.density_settings(), self.device)

@@ -95,3 +95,12 @@ class SolveState(ParamGroup):
     rho0: float
     with_density: int
     min_nb: int
+
+
+class SurfaceTension(ParamGroup):
+    """The constants of the surface tension (:mod:`embrun.sph.surface_tension`): support H,
+    rest density rho0 (of the correction K_ij) and Akinci's coefficient gamma."""
+
+    H: float
+    rho0: float
+    gamma: float

@@ -8,6 +8,9 @@ and set-up. All are normalised: the integral of W over R^3 is 1.
 - cubic spline (Monaghan 1992; Koschier et al. 2019 tutorial Eq. 1.11 with support H = 2h)
 - poly6 and spiky (Mueller et al. 2003)
 - Wendland C2 (Wendland 1995; Dehnen & Aly 2012 normalisation)
+
+and the cohesion spline C(r) of the surface tension (Akinci, Akinci & Teschner 2013), which
+is not a smoothing kernel: it changes sign (attractive beyond about 0.27 H, repulsive closer).
 """
 
 from __future__ import annotations
@@ -114,7 +117,32 @@ def kernel_grad(xij: wp.vec3, H: float, kind: int) -> wp.vec3:
     return xij * (kernel_dw(r, H, kind) / r)
 
 
+@wp.func
+def cohesion_kernel(r: float, H: float) -> float:
+    """Akinci et al. 2013 cohesion spline, support H:
+    C(r) = 32 / (pi H^9) * (H - r)^3 r^3                  for H/2 < r < H,
+                           2 (H - r)^3 r^3 - H^6 / 64       for 0 <= r <= H/2,
+    and 0 beyond H."""
+    if r >= H:
+        return 0.0
+    t = (H - r) * r
+    c = t * t * t
+    if 2.0 * r <= H:
+        H3 = H * H * H
+        c = 2.0 * c - H3 * H3 / 64.0
+    H3 = H * H * H
+    return 32.0 / (wp.pi * H3 * H3 * H3) * c
+
+
 # ----------------------------------------------------------------------------- NumPy twin
+
+
+def cohesion_numpy(r: np.ndarray, H: float) -> np.ndarray:
+    """NumPy version of :func:`cohesion_kernel` (float64)."""
+    r = np.asarray(r, dtype=np.float64)
+    c = ((H - r) * r) ** 3
+    c = np.where(2.0 * r <= H, 2.0 * c - H**6 / 64.0, c)
+    return np.where(r < H, 32.0 / (_PI * H**9) * c, 0.0)
 
 
 def w_numpy(r: np.ndarray, H: float, kernel: str) -> np.ndarray:

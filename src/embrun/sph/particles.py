@@ -29,6 +29,7 @@ from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
 from embrun.sph.memory_estimate import check_sph_scene
+from embrun.sph.surface_tension import add_surface_tension
 from embrun.sph.steps import (
     Span,
     SPHFields,
@@ -72,6 +73,8 @@ class SPHSolverBase(Solver):
         self.rho0 = float(scene.material.rest_density)
         self.nu = float(scene.material.viscosity)
         self.nu_boundary = float(scene.material.boundary_viscosity)
+        #: Akinci's surface tension coefficient gamma (0: off, and no pass of its own)
+        self.surface_tension = float(scene.material.surface_tension)
         self.gravity = wp.vec3(*scene.gravity)
         self.time = 0.0
 
@@ -108,6 +111,8 @@ class SPHSolverBase(Solver):
         self.nbrs = FluidNeighbours(n, neighbour_capacity(self.H, self.spacing), device)
         #: what the steps of embrun.sph.steps read: the arrays above and the constants
         self.fields = SPHFields(self.rho, self.gb, self.accel, self.scratch, self.sum_out)
+        #: the surface normals of the surface tension (allocated only where it is on)
+        self.normals = wp.zeros(n, dtype=wp.vec3, device=device) if self.surface_tension > 0 else None
         self.params = SPHParams(H=self.H, kind=self.kind, rho0=self.rho0, nu=self.nu, nu_b=self.nu_boundary,
                                 gravity=self.gravity)
 
@@ -144,6 +149,12 @@ class SPHSolverBase(Solver):
         """accel = gravity + viscosity."""
         compute_non_pressure(self.particles, self.span, self.nbrs, self.boundary, self.params, self.fields,
                              self.device)
+
+    def add_surface_tension(self) -> None:
+        """accel += the surface tension (Akinci 2013), where the scene turns it on."""
+        if self.surface_tension > 0:
+            add_surface_tension(self.particles, self.span, self.nbrs, self.params, self.fields, self.surface_tension,
+                                self.normals, self.device)
 
     def kick(self, dt: float) -> None:
         kick_step(self.particles, self.span, self.fields, dt, self.device)
