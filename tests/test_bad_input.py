@@ -61,6 +61,9 @@ CASES = {
     "moving obstacle with sph": (
         json.dumps(with_(obstacles=[dict(PADDLE, velocity=[1, 0, 0])])), ".json", (),
         "obstacles.0.velocity: moving obstacles need solver.type = 'flip'"),
+    "surface tension with flip": (
+        json.dumps(with_(solver={"type": "flip", "resolution": 16}, material={"surface_tension": 0.5})), ".json", (),
+        "material.surface_tension: the flip solver has no surface tension"),
     "negative stop time": (json.dumps(with_(obstacles=[dict(PADDLE, stop_time=-1)])), ".json", (),
                            "obstacles.0.box.stop_time"),
 }

@@ -78,6 +78,8 @@ NON_FINITE = {
     "NaN sphere radius": (json.dumps(changed("fluids.0", {"shape": "sphere", "center": [0.5] * 3, "radius": "x"}))
                           .replace('"x"', "NaN"), "fluids.0.sphere.radius", "finite"),
     "Infinity viscosity": (json.dumps(changed("material.viscosity", float("inf"))), "material.viscosity", "finite"),
+    "NaN surface tension": (json.dumps(changed("material.surface_tension", float("nan"))),
+                            "material.surface_tension", "finite"),
 }
 
 COERCED = {
@@ -98,6 +100,10 @@ OUT_OF_RANGE = {
     "density of a neutron star": (changed("material.rest_density", 4e17), "material.rest_density", "100000"),
     "negative density": (changed("material.rest_density", -1000), "material.rest_density", "greater than or equal"),
     "viscosity beyond pitch": (changed("material.viscosity", 1e9), "material.viscosity", "less than or equal"),
+    "negative surface tension": (changed("material.surface_tension", -0.1), "material.surface_tension",
+                                 "greater than or equal"),
+    "surface tension beyond the model's range": (changed("material.surface_tension", 1e4), "material.surface_tension",
+                                                 "less than or equal to 100"),
     "domain 1000 km wide": (changed("domain.max", [1e6, 1, 1]), "domain.max.0", "less than or equal to 10000"),
     "sphere as big as the earth": (changed("fluids.0", {"shape": "sphere", "center": [0.5] * 3, "radius": 6.4e6}),
                                    "fluids.0.sphere.radius", "less than or equal"),
