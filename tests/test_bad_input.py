@@ -63,7 +63,7 @@ CASES = {
         "obstacles.0.velocity: moving obstacles need solver.type = 'flip'"),
     "surface tension with flip": (
         json.dumps(with_(solver={"type": "flip", "resolution": 16}, material={"surface_tension": 0.5})), ".json", (),
-        "material.surface_tension: the flip solver has no surface tension"),
+        "material.surface_tension: the flip solver has no surface tension or adhesion"),
     "negative stop time": (json.dumps(with_(obstacles=[dict(PADDLE, stop_time=-1)])), ".json", (),
                            "obstacles.0.box.stop_time"),
 }

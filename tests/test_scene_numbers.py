@@ -102,6 +102,7 @@ OUT_OF_RANGE = {
     "viscosity beyond pitch": (changed("material.viscosity", 1e9), "material.viscosity", "less than or equal"),
     "negative surface tension": (changed("material.surface_tension", -0.1), "material.surface_tension",
                                  "greater than or equal"),
+    "negative adhesion": (changed("material.adhesion", -1), "material.adhesion", "greater than or equal"),
     "surface tension beyond the model's range": (changed("material.surface_tension", 1e4), "material.surface_tension",
                                                  "less than or equal to 100"),
     "domain 1000 km wide": (changed("domain.max", [1e6, 1, 1]), "domain.max.0", "less than or equal to 10000"),

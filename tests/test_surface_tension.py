@@ -1,7 +1,8 @@
-"""Surface tension (Akinci, Akinci & Teschner 2013; embrun.sph.surface_tension): the cohesion
-spline against a NumPy reference, the accelerations' contracts on a cube at rest (no net force,
-corners pulled in), and the physics: a liquid cube in zero gravity pulls itself into a sphere and
-keeps its volume, while without surface tension it stays a cube."""
+"""Surface tension and adhesion (Akinci, Akinci & Teschner 2013; embrun.sph.surface_tension):
+the cohesion and adhesion kernels against NumPy references, the accelerations' contracts on a
+cube at rest (no net force, corners pulled in), and the physics: a liquid cube in zero gravity
+pulls itself into a sphere and keeps its volume, while without surface tension it stays a cube;
+a drop thrown off a floor stays on it with adhesion and leaves without."""
 
 import math
 
@@ -14,7 +15,7 @@ from embrun.io.sequence import Frame
 from embrun.post.surface import SurfaceParams, reconstruct_frame
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
-from embrun.sph.kernels import cohesion_kernel, cohesion_numpy
+from embrun.sph.kernels import adhesion_kernel, adhesion_numpy, cohesion_kernel, cohesion_numpy
 from embrun.sph.surface_tension import add_surface_tension
 
 RADIUS = 0.01
@@ -35,9 +36,19 @@ def _reference_cohesion(r: np.ndarray, h: float) -> np.ndarray:
 
 
 @wp.kernel
-def _eval_cohesion(r: wp.array(dtype=float), H: float, out: wp.array(dtype=float)):
+def _eval_kernels(r: wp.array(dtype=float), H: float, cohesion: wp.array(dtype=float),
+                  adhesion: wp.array(dtype=float)):
     i = wp.tid()
-    out[i] = cohesion_kernel(r[i], H)
+    cohesion[i] = cohesion_kernel(r[i], H)
+    adhesion[i] = adhesion_kernel(r[i], H)
+
+
+def _warp_kernels(r: np.ndarray, H: float) -> tuple[np.ndarray, np.ndarray]:
+    """(C(r), A(r)) of the Warp functions."""
+    out = [wp.zeros(len(r), dtype=float, device="cpu") for _ in range(2)]
+    wp.launch(_eval_kernels, len(r), [wp.array(r.astype(np.float32), dtype=float, device="cpu"), H, *out],
+              device="cpu")
+    return out[0].numpy(), out[1].numpy()
 
 
 def test_cohesion_kernel_matches_the_reference():
@@ -48,11 +59,8 @@ def test_cohesion_kernel_matches_the_reference():
     H = 4.0 * RADIUS
     r = np.linspace(0.0, 1.25 * H, 1001)
     ref = _reference_cohesion(r, H)
-    out = wp.zeros(len(r), dtype=float, device="cpu")
-    wp.launch(_eval_cohesion, len(r), [wp.array(r.astype(np.float32), dtype=float, device="cpu"), H, out],
-              device="cpu")
     scale = np.abs(ref).max()
-    np.testing.assert_allclose(out.numpy(), ref, rtol=0, atol=1e-5 * scale)
+    np.testing.assert_allclose(_warp_kernels(r, H)[0], ref, rtol=0, atol=1e-5 * scale)
     np.testing.assert_allclose(cohesion_numpy(r, H), ref, rtol=1e-12, atol=1e-12 * scale)
     assert np.all(cohesion_numpy(r[r >= H], H) == 0.0)
     assert cohesion_numpy(0.0, H) == pytest.approx(-1.0 / (2.0 * math.pi * H**3), rel=1e-12)
@@ -60,6 +68,22 @@ def test_cohesion_kernel_matches_the_reference():
     assert half[0] == pytest.approx(half[1], rel=1e-6)
     q0 = (1.0 - math.sqrt(1.0 - 4.0 * 2.0 ** (-7.0 / 3.0))) / 2.0  # (1 - q) q = 2^(-7/3)
     assert cohesion_numpy(0.99 * q0 * H, H) < 0.0 < cohesion_numpy(1.01 * q0 * H, H)
+
+
+def test_adhesion_kernel_matches_the_reference():
+    """A(r) of the Warp kernel and its NumPy twin against the paper's form
+    0.007 / H^3.25 (-4 r^2 / H + 6 r - 2 H)^(1/4) on (H/2, H), zero elsewhere (to float32
+    rounding), largest at 3 H / 4 with 0.007 / H^3.25 (H / 4)^(1/4)."""
+    H = 4.0 * RADIUS
+    r = np.linspace(0.0, 1.25 * H, 1001)
+    inside = (r > 0.5 * H) & (r < H)
+    ref = np.zeros_like(r)
+    ref[inside] = 0.007 / H**3.25 * (-4.0 * r[inside] ** 2 / H + 6.0 * r[inside] - 2.0 * H) ** 0.25
+    peak = 0.007 / H**3.25 * (0.25 * H) ** 0.25
+    np.testing.assert_allclose(_warp_kernels(r, H)[1], ref, rtol=0, atol=1e-5 * peak)
+    np.testing.assert_allclose(adhesion_numpy(r, H), ref, rtol=1e-12, atol=1e-12 * peak)
+    assert np.all(adhesion_numpy(r[~inside], H) == 0.0)
+    assert adhesion_numpy(0.75 * H, H) == pytest.approx(peak, rel=1e-12) == ref.max()
 
 
 def _cube(gamma: float, kind: str = "dfsph", **solver):
@@ -178,3 +202,36 @@ def test_without_surface_tension_the_cube_stays_a_cube():
     sphere above is the surface tension's doing."""
     s, _ = _relax(0.0, 1.5)
     assert sphericity(s.state()["position"], RADIUS) < 0.9
+
+
+def _thrown_off_the_floor(beta: float):
+    """An 8^3 drop (surface tension on) resting on the floor of a closed box, no gravity, thrown
+    upwards at 0.1 m/s; after 0.5 s: the set-up's particles' heights and the support."""
+    scene = scene_from_dict(
+        {
+            "domain": {"min": [0, 0, 0], "max": [0.4, 0.4, 0.4]},
+            "gravity": [0, 0, 0],
+            "fluids": [{"shape": "box", "min": [0.12, 0.0, 0.12], "max": [0.28, 0.16, 0.28], "velocity": [0, 0.1, 0]}],
+            "material": {"viscosity": 0.01, "surface_tension": GAMMA, "adhesion": beta},
+            "solver": {"type": "dfsph", "particle_radius": RADIUS},
+        },
+        check_geometry=False,
+    )
+    s = make_solver(scene, "cpu")
+    y0 = s.x.numpy()[: s.n, 1].astype(np.float64)
+    while s.time < 0.5 - 1e-9:
+        s.step(min(s.max_stable_dt(), 0.5 - s.time))
+    return y0, s.x.numpy()[: s.n, 1].astype(np.float64), s.H
+
+
+def test_adhesion_holds_a_drop_on_the_floor():
+    """Without adhesion the thrown drop leaves the floor (no particle within one support of it,
+    its centre up by more than 2 particle diameters); with adhesion 5 it stays on it (a fifth of
+    its particles within one support of the floor, its centre no higher than at the start) and no
+    particle is pulled into the wall (none below one particle radius from it)."""
+    y0, free, H = _thrown_off_the_floor(0.0)
+    assert free.min() > H and free.mean() > y0.mean() + 4 * RADIUS
+    _, held, _ = _thrown_off_the_floor(5.0)
+    assert (held < H).sum() > 0.2 * len(held)
+    assert held.mean() <= y0.mean()
+    assert held.min() > 0.5 * RADIUS

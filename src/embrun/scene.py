@@ -82,6 +82,10 @@ class Material(SchemaModel):
     #: in the model's own units (not N/m; 0.1-1 pulls a water-like cube round within a second);
     #: 0 turns it off
     surface_tension: SurfaceCoefficient = 0.0
+    #: adhesion coefficient beta of Akinci et al. 2013 (SPH solvers): the liquid's pull
+    #: towards the solids' boundary particles b, a_i = -beta sum_b psi_b A(r_ib) x_ib / r_ib
+    #: (psi_b: the boundary particle's rest mass), in the model's own units; 0 turns it off
+    adhesion: SurfaceCoefficient = 0.0
 
 
 #: the ``solver`` section: one of the registered solvers' config models, by ``type``
@@ -154,11 +158,12 @@ class Scene(SchemaModel):
 
     @model_validator(mode="after")
     def _surface_tension_supported(self) -> Scene:
-        if self.material.surface_tension > 0 and not self.solver.has_surface_tension:
-            raise ValueError(
-                f"material.surface_tension: the {self.solver.type} solver has no surface tension; "
-                f"set it to 0 or use solver.type = 'dfsph' or 'wcsph'"
-            )
+        for name in ("surface_tension", "adhesion"):
+            if getattr(self.material, name) > 0 and not self.solver.has_surface_tension:
+                raise ValueError(
+                    f"material.{name}: the {self.solver.type} solver has no surface tension or adhesion; "
+                    f"set it to 0 or use solver.type = 'dfsph' or 'wcsph'"
+                )
         return self
 
     # Paths in mesh shapes are relative to the scene file; load_scene rewrites them.

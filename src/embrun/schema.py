@@ -31,8 +31,8 @@ class SolverSettings(SchemaModel):
     #: whether the solver moves its solids with the obstacles (else the scene refuses
     #: moving obstacles at load time)
     moving_obstacles: ClassVar[bool] = False
-    #: whether the solver applies material.surface_tension (else the scene refuses a
-    #: non-zero one at load time)
+    #: whether the solver applies material.surface_tension and material.adhesion (else the
+    #: scene refuses a non-zero one at load time)
     has_surface_tension: ClassVar[bool] = False
 
     @classmethod

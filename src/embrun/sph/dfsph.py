@@ -313,7 +313,7 @@ class DFSPH(SPHSolverBase):
         with self.timer.phase("non-pressure forces"):
             if not cfg.divergence_solve:  # else the divergence solve's last check computed it
                 self.compute_non_pressure()
-            self.add_surface_tension()
+            self.add_surface_forces()
             self.kick(dt)
         with self.timer.phase("pressure solve"):
             result = dfsph_solve(*solve, self.kappa, dt, self.density_settings(), self.device)

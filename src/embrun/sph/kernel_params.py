@@ -104,3 +104,15 @@ class SurfaceTension(ParamGroup):
     H: float
     rho0: float
     gamma: float
+
+
+class Adhesion(ParamGroup):
+    """The inputs of the adhesion to solids (:mod:`embrun.sph.surface_tension`): the boundary
+    particles' grid, positions, psi (rest mass) and count, support H and Akinci's beta."""
+
+    bgrid: GridInfo
+    xb: wp.array(dtype=wp.vec3)
+    psi: wp.array(dtype=float)
+    nb: int
+    H: float
+    beta: float

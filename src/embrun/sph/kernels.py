@@ -9,8 +9,9 @@ and set-up. All are normalised: the integral of W over R^3 is 1.
 - poly6 and spiky (Mueller et al. 2003)
 - Wendland C2 (Wendland 1995; Dehnen & Aly 2012 normalisation)
 
-and the cohesion spline C(r) of the surface tension (Akinci, Akinci & Teschner 2013), which
-is not a smoothing kernel: it changes sign (attractive beyond about 0.27 H, repulsive closer).
+and the two kernels of the surface tension and adhesion (Akinci, Akinci & Teschner 2013),
+which are not smoothing kernels: the cohesion spline C(r) changes sign (attractive beyond
+about 0.27 H, repulsive closer), the adhesion kernel A(r) is zero inside H / 2.
 """
 
 from __future__ import annotations
@@ -134,6 +135,15 @@ def cohesion_kernel(r: float, H: float) -> float:
     return 32.0 / (wp.pi * H3 * H3 * H3) * c
 
 
+@wp.func
+def adhesion_kernel(r: float, H: float) -> float:
+    """Akinci et al. 2013 adhesion kernel, support H:
+    A(r) = 0.007 / H^3.25 (-4 r^2 / H + 6 r - 2 H)^(1/4)   for H/2 < r < H, else 0."""
+    if r >= H or 2.0 * r <= H:
+        return 0.0
+    return 0.007 / wp.pow(H, 3.25) * wp.pow(wp.max(-4.0 * r * r / H + 6.0 * r - 2.0 * H, 0.0), 0.25)
+
+
 # ----------------------------------------------------------------------------- NumPy twin
 
 
@@ -143,6 +153,14 @@ def cohesion_numpy(r: np.ndarray, H: float) -> np.ndarray:
     c = ((H - r) * r) ** 3
     c = np.where(2.0 * r <= H, 2.0 * c - H**6 / 64.0, c)
     return np.where(r < H, 32.0 / (_PI * H**9) * c, 0.0)
+
+
+def adhesion_numpy(r: np.ndarray, H: float) -> np.ndarray:
+    """NumPy version of :func:`adhesion_kernel` (float64)."""
+    r = np.asarray(r, dtype=np.float64)
+    inside = (2.0 * r > H) & (r < H)
+    base = np.where(inside, -4.0 * r * r / H + 6.0 * r - 2.0 * H, 0.0)
+    return np.where(inside, 0.007 / H**3.25 * np.clip(base, 0.0, None) ** 0.25, 0.0)
 
 
 def w_numpy(r: np.ndarray, H: float, kernel: str) -> np.ndarray:

@@ -29,7 +29,6 @@ from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours
 from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
 from embrun.sph.memory_estimate import check_sph_scene
-from embrun.sph.surface_tension import add_surface_tension
 from embrun.sph.steps import (
     Span,
     SPHFields,
@@ -42,6 +41,7 @@ from embrun.sph.steps import (
     span_max,
     span_mean,
 )
+from embrun.sph.surface_tension import add_adhesion, add_surface_tension
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
@@ -75,6 +75,8 @@ class SPHSolverBase(Solver):
         self.nu_boundary = float(scene.material.boundary_viscosity)
         #: Akinci's surface tension coefficient gamma (0: off, and no pass of its own)
         self.surface_tension = float(scene.material.surface_tension)
+        #: Akinci's adhesion coefficient beta (0: off)
+        self.adhesion = float(scene.material.adhesion)
         self.gravity = wp.vec3(*scene.gravity)
         self.time = 0.0
 
@@ -150,11 +152,14 @@ class SPHSolverBase(Solver):
         compute_non_pressure(self.particles, self.span, self.nbrs, self.boundary, self.params, self.fields,
                              self.device)
 
-    def add_surface_tension(self) -> None:
-        """accel += the surface tension (Akinci 2013), where the scene turns it on."""
+    def add_surface_forces(self) -> None:
+        """accel += the surface tension and the adhesion (Akinci 2013), where the scene turns them on."""
         if self.surface_tension > 0:
             add_surface_tension(self.particles, self.span, self.nbrs, self.params, self.fields, self.surface_tension,
                                 self.normals, self.device)
+        if self.adhesion > 0:
+            add_adhesion(self.particles, self.span, self.boundary, self.params, self.fields, self.adhesion,
+                         self.device)
 
     def kick(self, dt: float) -> None:
         kick_step(self.particles, self.span, self.fields, dt, self.device)

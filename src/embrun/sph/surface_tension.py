@@ -1,5 +1,6 @@
-"""Surface tension of the SPH solvers (Akinci, Akinci & Teschner 2013, "Versatile surface
-tension and adhesion for SPH fluids"), as a step over given state (see :mod:`embrun.sph.steps`).
+"""Surface tension and adhesion of the SPH solvers (Akinci, Akinci & Teschner 2013,
+"Versatile surface tension and adhesion for SPH fluids"), as steps over given state (see
+:mod:`embrun.sph.steps`).
 
 Two passes over the fluid neighbour lists:
 
@@ -16,6 +17,11 @@ The lists hold m_j grad W_ij already, so the normals read them as they are; the 
 needs the distance, read from the positions. Over a :class:`~embrun.sph.steps.Span` the normals
 are still of all particles (the span's sums read their neighbours'); only the span's
 accelerations change.
+
+Adhesion, a separate pass over the boundary particles b within the support:
+a_i = -beta sum_b psi_b A(|x_ib|) x_ib / |x_ib| (A: :func:`~embrun.sph.kernels.adhesion_kernel`,
+psi_b the boundary particle's rest mass, Akinci 2012), which pulls liquid within H of a
+solid, but not closer than H / 2, towards it.
 """
 
 from __future__ import annotations
@@ -23,11 +29,12 @@ from __future__ import annotations
 import warp as wp
 
 from embrun.launch.flags import REASSOCIATE
-from embrun.neighbors import nonneg
+from embrun.neighbors import cell_coord, nonneg, support_row_range
 from embrun.param_groups import flatten_groups
+from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours, vec3_at
-from embrun.sph.kernel_params import NeighbourLists, SPHParams, SurfaceTension
-from embrun.sph.kernels import cohesion_kernel
+from embrun.sph.kernel_params import Adhesion, NeighbourLists, SPHParams, SurfaceTension
+from embrun.sph.kernels import adhesion_kernel, cohesion_kernel
 from embrun.sph.steps import Span, SPHFields, launch_span
 
 wp.set_module_options({"cpu_compiler_flags": REASSOCIATE})
@@ -104,6 +111,26 @@ def _surface_tension_accel(
     accel[i] = accel[i] - st.gamma * a
 
 
+@wp.kernel
+@flatten_groups
+def _adhesion_accel(start: int, x: wp.array(dtype=wp.vec3), ad: Adhesion, accel: wp.array(dtype=wp.vec3)):
+    # Akinci 2013 adhesion: a_i += -beta sum_b psi_b A(|x_ib|) x_ib / |x_ib|
+    i = wp.tid() + start
+    xi = x[i]
+    c = cell_coord(xi, ad.bgrid)
+    a = wp.vec3(0.0)
+    for row in range(9):
+        slots = support_row_range(xi, c, row, ad.bgrid, ad.H)
+        b = slots[0]
+        while b < slots[1]:
+            xib = xi - ad.xb[b]
+            r = wp.length(xib)
+            if r > 1.0e-9 * ad.H:
+                a += xib * (ad.psi[b] * adhesion_kernel(r, ad.H) / r)
+            b += 1
+    accel[i] = accel[i] - ad.beta * a
+
+
 def surface_normals(particles, nbrs: FluidNeighbours, params: SPHParams, fields: SPHFields, normals: wp.array,
                     device: str) -> None:
     """Akinci's surface normals of all particles into ``normals`` (needs this step's lists and density)."""
@@ -118,3 +145,13 @@ def add_surface_tension(particles, span: Span, nbrs: FluidNeighbours, params: SP
     st = SurfaceTension.pack(H=params.H, rho0=params.rho0, gamma=float(gamma))
     launch_span(_surface_tension_accel, span,
                 [particles.xf, particles.mass, fields.rho, normals, *nbrs.args, *st, fields.accel], device)
+
+
+def add_adhesion(particles, span: Span, boundary: Boundary, params: SPHParams, fields: SPHFields, beta: float,
+                 device: str) -> None:
+    """fields.accel += the adhesion (coefficient ``beta``) of the span's particles to the boundary."""
+    if boundary.n == 0:
+        return
+    ad = Adhesion.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n, H=params.H,
+                       beta=float(beta))
+    launch_span(_adhesion_accel, span, [particles.x, *ad, fields.accel], device)
