@@ -106,13 +106,20 @@ class SurfaceTension(ParamGroup):
     gamma: float
 
 
-class Adhesion(ParamGroup):
-    """The inputs of the adhesion to solids (:mod:`embrun.sph.surface_tension`): the boundary
-    particles' grid, positions, psi (rest mass) and count, support H and Akinci's beta."""
+class BoundaryParticles(ParamGroup):
+    """The boundary particles as a kernel loops over them: their grid, positions, psi (rest
+    mass) and count."""
 
     bgrid: GridInfo
     xb: wp.array(dtype=wp.vec3)
     psi: wp.array(dtype=float)
     nb: int
+
+
+class Adhesion(ParamGroup):
+    """The inputs of the adhesion to solids (:mod:`embrun.sph.surface_tension`): the boundary
+    particles, support H and Akinci's beta."""
+
+    b: BoundaryParticles
     H: float
     beta: float

@@ -33,7 +33,7 @@ from embrun.neighbors import cell_coord, nonneg, support_row_range
 from embrun.param_groups import flatten_groups
 from embrun.sph.boundary import Boundary
 from embrun.sph.fluid_neighbours import FluidNeighbours, vec3_at
-from embrun.sph.kernel_params import Adhesion, NeighbourLists, SPHParams, SurfaceTension
+from embrun.sph.kernel_params import Adhesion, BoundaryParticles, NeighbourLists, SPHParams, SurfaceTension
 from embrun.sph.kernels import adhesion_kernel, cohesion_kernel
 from embrun.sph.steps import Span, SPHFields, launch_span
 
@@ -117,17 +117,17 @@ def _adhesion_accel(start: int, x: wp.array(dtype=wp.vec3), ad: Adhesion, accel:
     # Akinci 2013 adhesion: a_i += -beta sum_b psi_b A(|x_ib|) x_ib / |x_ib|
     i = wp.tid() + start
     xi = x[i]
-    c = cell_coord(xi, ad.bgrid)
+    c = cell_coord(xi, ad.b.bgrid)
     a = wp.vec3(0.0)
     for row in range(9):
-        slots = support_row_range(xi, c, row, ad.bgrid, ad.H)
-        b = slots[0]
-        while b < slots[1]:
-            xib = xi - ad.xb[b]
-            r = wp.length(xib)
+        slots = support_row_range(xi, c, row, ad.b.bgrid, ad.H)
+        k = slots[0]
+        while k < slots[1]:
+            xik = xi - ad.b.xb[k]
+            r = wp.length(xik)
             if r > 1.0e-9 * ad.H:
-                a += xib * (ad.psi[b] * adhesion_kernel(r, ad.H) / r)
-            b += 1
+                a += xik * (ad.b.psi[k] * adhesion_kernel(r, ad.H) / r)
+            k += 1
     accel[i] = accel[i] - ad.beta * a
 
 
@@ -152,6 +152,6 @@ def add_adhesion(particles, span: Span, boundary: Boundary, params: SPHParams, f
     """fields.accel += the adhesion (coefficient ``beta``) of the span's particles to the boundary."""
     if boundary.n == 0:
         return
-    ad = Adhesion.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n, H=params.H,
-                       beta=float(beta))
+    particles_b = BoundaryParticles.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n)
+    ad = Adhesion.pack(b=particles_b, H=params.H, beta=float(beta))
     launch_span(_adhesion_accel, span, [particles.x, *ad, fields.accel], device)
