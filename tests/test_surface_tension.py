@@ -16,6 +16,7 @@ from embrun.post.surface import SurfaceParams, reconstruct_frame
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
 from embrun.sph.kernels import adhesion_kernel, adhesion_numpy, cohesion_kernel, cohesion_numpy
+from embrun.sph.steps import Span
 from embrun.sph.surface_tension import add_surface_tension
 
 RADIUS = 0.01
@@ -124,6 +125,26 @@ def test_accelerations_pull_the_corners_in_and_sum_to_zero():
     bulk = np.all(np.abs(d) < (SIDE - 2 * 4) * RADIUS + 1e-9, axis=1)  # farther than H from every face
     assert bulk.sum() > 0
     assert np.linalg.norm(a[bulk], axis=1).max() < 0.01 * np.linalg.norm(a[corner], axis=1).min()
+
+
+def test_on_a_span_only_the_span_changes():
+    """Over a span (the middle third, as a hybrid solver's band would run it) the step changes
+    the span's accelerations only, and to the same values, bitwise, as over all particles (the
+    normals are of all particles either way)."""
+    s = _cube(GAMMA)
+    s.find_neighbours()
+    s.add_boundary()
+    span = Span(s.n // 3, s.n // 3)
+    results = []
+    for sp in (s.span, span):
+        s.fields.accel.fill_(wp.vec3(1.0, 2.0, 3.0))
+        add_surface_tension(s.particles, sp, s.nbrs, s.params, s.fields, GAMMA, s.normals, "cpu")
+        results.append(s.accel.numpy()[: s.n].copy())
+    full, part = results
+    inside = np.zeros(s.n, dtype=bool)
+    inside[span.start:span.stop] = True
+    np.testing.assert_array_equal(part[inside], full[inside])
+    assert np.all(part[~inside] == np.float32([1.0, 2.0, 3.0]))
 
 
 def test_wcsph_applies_it():
