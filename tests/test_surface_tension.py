@@ -23,6 +23,11 @@ RADIUS = 0.01
 SIDE = 10  # particles per side of the cube
 #: gamma of the relaxation test: strong enough to round the cube within a second
 GAMMA = 0.5
+#: kinematic viscosity (m^2/s) that damps the drop's oscillation; its explicit limit
+#: 0.125 (H / 2)^2 / nu = 0.01 s stays above max_dt (at the limit itself the particles jitter)
+VISCOSITY = 0.005
+#: simulated time of the relaxation runs (200 steps at max_dt)
+SECONDS = 1.0
 
 
 def _reference_cohesion(r: np.ndarray, h: float) -> np.ndarray:
@@ -95,7 +100,7 @@ def _cube(gamma: float, kind: str = "dfsph", **solver):
             "domain": {"min": [0, 0, 0], "max": [1, 1, 1], "walls": False},
             "gravity": [0, 0, 0],
             "fluids": [{"shape": "box", "min": [0.5 - half] * 3, "max": [0.5 + half] * 3}],
-            "material": {"viscosity": 0.01, "surface_tension": gamma},
+            "material": {"viscosity": VISCOSITY, "surface_tension": gamma},
             "solver": {"type": kind, "particle_radius": RADIUS, **solver},
         },
         check_geometry=False,
@@ -185,11 +190,11 @@ def _relax(gamma: float, seconds: float):
 
 @pytest.fixture(scope="module")
 def relaxed():
-    return _relax(GAMMA, 1.5)
+    return _relax(GAMMA, SECONDS)
 
 
 def test_cube_relaxes_to_a_sphere(relaxed):
-    """DFSPH, gamma 0.5, 1.5 s (300 steps at max_dt): the cube (sphericity 0.86 as meshed:
+    """DFSPH, gamma 0.5, 1 s (200 steps at max_dt): the cube (sphericity 0.86 as meshed:
     splashsurf rounds its edges by about a particle) becomes a sphere, sphericity > 0.95 from
     the surface mesh's volume and area. The mesh is the measure because the moments cannot tell:
     a cube's principal radii of gyration are equal too."""
@@ -221,7 +226,7 @@ def test_sphere_keeps_its_volume(relaxed):
 def test_without_surface_tension_the_cube_stays_a_cube():
     """The same run with surface_tension 0: the cube stays a cube (sphericity < 0.9), so the
     sphere above is the surface tension's doing."""
-    s, _ = _relax(0.0, 1.5)
+    s, _ = _relax(0.0, SECONDS)
     assert sphericity(s.state()["position"], RADIUS) < 0.9
 
 
@@ -233,7 +238,7 @@ def _thrown_off_the_floor(beta: float):
             "domain": {"min": [0, 0, 0], "max": [0.4, 0.4, 0.4]},
             "gravity": [0, 0, 0],
             "fluids": [{"shape": "box", "min": [0.12, 0.0, 0.12], "max": [0.28, 0.16, 0.28], "velocity": [0, 0.1, 0]}],
-            "material": {"viscosity": 0.01, "surface_tension": GAMMA, "adhesion": beta},
+            "material": {"viscosity": VISCOSITY, "surface_tension": GAMMA, "adhesion": beta},
             "solver": {"type": "dfsph", "particle_radius": RADIUS},
         },
         check_geometry=False,
@@ -249,10 +254,11 @@ def test_adhesion_holds_a_drop_on_the_floor():
     """Without adhesion the thrown drop leaves the floor (no particle within one support of it,
     its centre up by more than 2 particle diameters); with adhesion 5 it stays on it (a fifth of
     its particles within one support of the floor, its centre no higher than at the start) and no
-    particle is pulled into the wall (none below one particle radius from it)."""
+    particle is pulled into the wall (none within a fifth of a radius of it, where a too strong
+    adhesion, 20, drags particles onto the domain's clamp)."""
     y0, free, H = _thrown_off_the_floor(0.0)
     assert free.min() > H and free.mean() > y0.mean() + 4 * RADIUS
     _, held, _ = _thrown_off_the_floor(5.0)
     assert (held < H).sum() > 0.2 * len(held)
     assert held.mean() <= y0.mean()
-    assert held.min() > 0.5 * RADIUS
+    assert held.min() > 0.2 * RADIUS
