@@ -32,7 +32,7 @@ from embrun.geometry.shapes import (
     ObstacleSphere,
     SphereShape,
 )
-from embrun.scene_fields import Density, Duration, Gravity, SurfaceCoefficient, Viscosity
+from embrun.scene_fields import AdhesionCoefficient, Density, Duration, Gravity, SurfaceTensionCoefficient, Viscosity
 from embrun.scene_limits import SceneLimitError, check_depth, check_file_size, unique_keys
 from embrun.schema import PositiveFloat, SchemaModel, SolverSettings, Vec3
 
@@ -77,15 +77,11 @@ class Material(SchemaModel):
     viscosity: Viscosity = 0.001
     #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
     boundary_viscosity: Viscosity = 0.0
-    #: surface tension coefficient gamma of Akinci et al. 2013 (SPH solvers): cohesion and
-    #: curvature accelerations a_i = -gamma sum_j K_ij (m_j C(r_ij) x_ij / r_ij + n_i - n_j),
-    #: in the model's own units (not N/m; 0.1-1 pulls a water-like cube round within a second);
-    #: 0 turns it off
-    surface_tension: SurfaceCoefficient = 0.0
-    #: adhesion coefficient beta of Akinci et al. 2013 (SPH solvers): the liquid's pull
-    #: towards the solids' boundary particles b, a_i = -beta sum_b psi_b A(r_ib) x_ib / r_ib
-    #: (psi_b: the boundary particle's rest mass), in the model's own units; 0 turns it off
-    adhesion: SurfaceCoefficient = 0.0
+    #: SPH solvers: a_i = -gamma sum_j K_ij (m_j C(r_ij) x_ij / r_ij + n_i - n_j)
+    #: (embrun.sph.surface_tension); 0.2-0.5 pulls a cube round within a few tenths of a second
+    surface_tension: SurfaceTensionCoefficient = 0.0
+    #: SPH solvers: a_i = -beta sum_b psi_b A(r_ib) x_ib / r_ib over the boundary particles b
+    adhesion: AdhesionCoefficient = 0.0
 
 
 #: the ``solver`` section: one of the registered solvers' config models, by ``type``

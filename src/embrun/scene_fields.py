@@ -36,9 +36,9 @@ MAX_GRAVITY = 1e3
 MIN_DENSITY, MAX_DENSITY = 1.0, 1e5
 #: largest kinematic viscosity in m^2/s (pitch is about 1e5)
 MAX_VISCOSITY = 1e6
-#: largest surface tension (and adhesion) coefficient of Akinci et al. 2013: its cohesion
-#: acceleration is about gamma x rho0 / 25 m/s^2 per unbalanced neighbour (cubic spline,
-#: support 4 r), so 100 is some hundred thousand g at a water surface
+#: largest surface tension (and adhesion) coefficient of Akinci et al. 2013. The pull at a
+#: liquid cube's corner is about 80 gamma m/s^2 at rest density 1000 (at any particle size):
+#: 100 is some 800 g there
 MAX_SURFACE_TENSION = 100.0
 #: longest time in s (end time, stop times: about 28 hours)
 MAX_TIME = 1e5
@@ -81,6 +81,12 @@ Density = Annotated[float, Field(ge=MIN_DENSITY, le=MAX_DENSITY,
 Viscosity = Annotated[float, Field(ge=0, le=MAX_VISCOSITY,
                                    description=f"a kinematic viscosity in m^2/s, 0 to {MAX_VISCOSITY:g}")]
 Duration = Annotated[float, Field(gt=0, le=MAX_TIME, description=f"a time in s, at most {MAX_TIME:g}")]
-SurfaceCoefficient = Annotated[float, Field(
+SurfaceTensionCoefficient = Annotated[float, Field(
     ge=0, le=MAX_SURFACE_TENSION,
-    description=f"a coefficient of Akinci et al. 2013 (a model parameter, not N/m), 0 to {MAX_SURFACE_TENSION:g}")]
+    description="surface tension coefficient gamma of Akinci et al. 2013 (cohesion and curvature forces; a model "
+                "coefficient, not N/m: the pull at a liquid cube's corner is about 80 gamma m/s^2 at rest density "
+                f"1000), 0 (off) to {MAX_SURFACE_TENSION:g}")]
+AdhesionCoefficient = Annotated[float, Field(
+    ge=0, le=MAX_SURFACE_TENSION,
+    description="adhesion coefficient beta of Akinci et al. 2013 (the liquid's pull towards solids within one "
+                f"kernel support; a model coefficient), 0 (off) to {MAX_SURFACE_TENSION:g}")]
