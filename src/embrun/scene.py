@@ -32,7 +32,7 @@ from embrun.geometry.shapes import (
     ObstacleSphere,
     SphereShape,
 )
-from embrun.scene_fields import Density, Duration, Gravity, Viscosity
+from embrun.scene_fields import AdhesionCoefficient, Density, Duration, Gravity, SurfaceTensionCoefficient, Viscosity
 from embrun.scene_limits import SceneLimitError, check_depth, check_file_size, unique_keys
 from embrun.schema import PositiveFloat, SchemaModel, SolverSettings, Vec3
 
@@ -77,6 +77,11 @@ class Material(SchemaModel):
     viscosity: Viscosity = 0.001
     #: kinematic viscosity against solids (0: free-slip walls, as SPlisHSPlasH's default)
     boundary_viscosity: Viscosity = 0.0
+    #: SPH solvers: a_i = -gamma sum_j K_ij (m_j C(r_ij) x_ij / r_ij + n_i - n_j)
+    #: (embrun.sph.surface_tension); 0.2-0.5 pulls a cube round within a few tenths of a second
+    surface_tension: SurfaceTensionCoefficient = 0.0
+    #: SPH solvers: a_i = -beta sum_b psi_b A(r_ib) x_ib / r_ib over the boundary particles b
+    adhesion: AdhesionCoefficient = 0.0
 
 
 #: the ``solver`` section: one of the registered solvers' config models, by ``type``
@@ -144,6 +149,16 @@ class Scene(SchemaModel):
                     f"obstacles.{k}.{field}: moving obstacles need solver.type = "
                     f"{' or '.join(repr(n) for n in movers)} (the {self.solver.type} boundary is static); "
                     f"set velocity and angular_velocity to [0, 0, 0] or use {' or '.join(movers)}"
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _surface_tension_supported(self) -> Scene:
+        for name in ("surface_tension", "adhesion"):
+            if getattr(self.material, name) > 0 and not self.solver.has_surface_tension:
+                raise ValueError(
+                    f"material.{name}: the {self.solver.type} solver has no surface tension or adhesion; "
+                    f"set it to 0 or use solver.type = 'dfsph' or 'wcsph'"
                 )
         return self
 
