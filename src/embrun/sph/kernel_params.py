@@ -95,3 +95,31 @@ class SolveState(ParamGroup):
     rho0: float
     with_density: int
     min_nb: int
+
+
+class SurfaceTension(ParamGroup):
+    """The constants of the surface tension (:mod:`embrun.sph.surface_tension`): support H,
+    rest density rho0 (of the correction K_ij) and Akinci's coefficient gamma."""
+
+    H: float
+    rho0: float
+    gamma: float
+
+
+class BoundaryParticles(ParamGroup):
+    """The boundary particles as a kernel loops over them: their grid, positions, psi (rest
+    mass) and count."""
+
+    bgrid: GridInfo
+    xb: wp.array(dtype=wp.vec3)
+    psi: wp.array(dtype=float)
+    nb: int
+
+
+class Adhesion(ParamGroup):
+    """The inputs of the adhesion to solids (:mod:`embrun.sph.surface_tension`): the boundary
+    particles, support H and Akinci's beta."""
+
+    b: BoundaryParticles
+    H: float
+    beta: float
