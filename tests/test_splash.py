@@ -142,6 +142,18 @@ def test_fine_particles_fall_back_into_the_pool(run):
     assert total == 8 * DROPS and int(out[len(out) - 1].steps["splash_fine"][0]) == 0
 
 
+def test_output_never_holds_a_volume_twice(run):
+    """Every frame's output volume (bulk (2r)^3 each, fine particles (2 r_f)^3 each) is at most
+    the input's: a parent written again once it is bulk has no fine particles left in flight;
+    at the end (every droplet back in the pool) it is the input's."""
+    seq, out, _, _ = run
+    for f, g in zip(out, seq, strict=True):
+        total = particle_volume(f["radius"].astype(np.float64)).sum()
+        assert total <= particle_volume(R) * len(g) * (1 + 1e-6)
+    assert total == pytest.approx(particle_volume(R) * len(g), rel=1e-6)
+    assert not np.any(f["kind"] == ParticleKind.SPLASH)
+
+
 def test_same_input_and_seed_give_bitwise_the_same_output(run, tmp_path):
     """A second run with the same seed writes bitwise the same frames; another seed differs."""
     seq, out, _, _ = run

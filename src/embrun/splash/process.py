@@ -5,7 +5,9 @@ Per frame, in order (the process carries its state from frame to frame):
 1. classify the input particles (:mod:`embrun.splash.classify`): splash or bulk;
 2. fly the fine particles from the previous frame's time to this one
    (:mod:`embrun.splash.ballistic`);
-3. re-entry: a fine particle inside the bulk's level set of this frame is removed; its
+3. re-entry: a fine particle inside the level set of this frame's liquid (every particle
+   that is not splash), or whose parent is no longer splash (the parent is written again),
+   is removed; its
    position and momentum (liquid density x its volume x its velocity) are recorded, and
    its impulse becomes a source of the surface waves (:mod:`embrun.splash.wave_coupling`),
    which step over the frame on the calm parts of the bulk;
@@ -84,14 +86,17 @@ class FineParticles:
     v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
     id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    parent: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # the input id
 
     def keep(self, mask: np.ndarray) -> None:
-        self.x, self.v, self.radius, self.id = self.x[mask], self.v[mask], self.radius[mask], self.id[mask]
+        self.x, self.v, self.radius = self.x[mask], self.v[mask], self.radius[mask]
+        self.id, self.parent = self.id[mask], self.parent[mask]
 
-    def add(self, x: np.ndarray, v: np.ndarray, radius: float, ids: np.ndarray) -> None:
+    def add(self, x: np.ndarray, v: np.ndarray, radius: float, ids: np.ndarray, parents: np.ndarray) -> None:
         self.x, self.v = np.concatenate([self.x, x]), np.concatenate([self.v, v])
         self.radius = np.concatenate([self.radius, np.full(len(x), radius)])
         self.id = np.concatenate([self.id, ids])
+        self.parent = np.concatenate([self.parent, parents])
 
 
 def scene_gravity(scene: dict) -> np.ndarray:
@@ -156,11 +161,13 @@ class SplashUpsampling(SequencePostProcess):
         # 3. re-entry into the bulk's level set
         # (the level set of every particle that is not splash: a fine particle landing in a
         # thin film of liquid, too thin to count as bulk, has re-entered it too)
+        # and every fine particle of a parent that is no longer splash (back in the input's bulk,
+        # or gone): the parent is written again, so its volume must not be there twice
         stays = bulk & ~splash
         liquid = ~splash
         _, phi = BulkField(x[liquid], np.ones(int(liquid.sum()), np.int32), r, self.lo, self.hi,
                            self.device).query(fine.x)
-        back = phi < 0.0
+        back = (phi < 0.0) | ~np.isin(fine.parent, ids[splash])
         volume = particle_volume(fine.radius[back])
         reentry_x, reentry_v = fine.x[back], fine.v[back]
         reentry_p = p.drag.rho_liquid * volume[:, None] * reentry_v
@@ -180,7 +187,8 @@ class SplashUpsampling(SequencePostProcess):
                                frame.index)
             fx, fv = fly(fx, fv, np.full(len(fx), rf), p.drag, self.gravity, 0.0, 1, self.solids)
             count = len(fx)
-            fine.add(fx, fv, rf, np.arange(self.next_fine, self.next_fine + count, dtype=np.int64))
+            fine.add(fx, fv, rf, np.arange(self.next_fine, self.next_fine + count, dtype=np.int64),
+                     np.repeat(ids[new], p.factor))
             self.next_fine += count
         # 5. the output frame
         keep = ~splash
