@@ -73,5 +73,9 @@ class SolverError(EmbrunError, RuntimeError):
     """A solver cannot go on (e.g. a setup that produces no particles)."""
 
 
+class MissingExtraError(EmbrunError, RuntimeError):
+    """A feature needs an optional extra (``pip install 'embrun[batch]'``) that is not installed."""
+
+
 class BlowUpError(EmbrunError, RuntimeError):
     """The simulation produced NaN or particles faster than the time step allows."""

@@ -177,7 +177,7 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
-def _parse_value(text: str) -> Any:
+def parse_value(text: str) -> Any:
     """Parse an override value: JSON when it parses (numbers, lists, true), else a string."""
     try:
         return json.loads(text)
@@ -213,9 +213,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if isinstance(node, list):
             if not last.isdigit() or int(last) >= len(node):
                 raise SceneError(f"'{item}': {last} is not an index of a {len(node)}-item list", param="overrides")
-            node[int(last)] = _parse_value(raw)
+            node[int(last)] = parse_value(raw)
         else:
-            node[last] = _parse_value(raw)
+            node[last] = parse_value(raw)
     return data
 
 
@@ -250,7 +250,7 @@ def read_scene_dict(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
+def resolve_mesh_paths(data: dict[str, Any], base: Path) -> None:
     for section in ("fluids", "obstacles"):
         items = data.get(section)
         for item in items if isinstance(items, list) else []:  # anything else: the schema refuses it
@@ -282,7 +282,7 @@ def load_scene(path: str | Path, overrides: list[str] | None = None, check_geome
     data = read_scene_dict(p)
     if overrides:
         data = apply_overrides(data, overrides)
-    _resolve_mesh_paths(data, p.parent)
+    resolve_mesh_paths(data, p.parent)
     return scene_from_dict(data, source=str(p), check_geometry=check_geometry)
 
 

@@ -10,7 +10,15 @@ from typing import Any, TypeVar
 import typer
 from rich.console import Console
 
-from embrun.errors import DeviceError, EmbrunError, OutputExistsError, SceneError, SequenceError, SolverError
+from embrun.errors import (
+    DeviceError,
+    EmbrunError,
+    MissingExtraError,
+    OutputExistsError,
+    SceneError,
+    SequenceError,
+    SolverError,
+)
 
 app = typer.Typer(
     name="embrun",
@@ -32,11 +40,11 @@ class UsageError(ValueError):
     """Bad command-line input that is not a scene or a sequence problem."""
 
 
-BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, SolverError)
+BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, SolverError, MissingExtraError)
 
 
 #: library parameters whose option is not ``--`` and the parameter with dashes
-_OPTION_OF = {"overrides": "--set", "fmt": "--format", "out_dir": "--output"}
+_OPTION_OF = {"overrides": "--set", "fmt": "--format", "out_dir": "--output", "zip_values": "--zip"}
 
 
 def option_name(param: str, switch: bool) -> str:

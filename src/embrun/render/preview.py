@@ -71,7 +71,7 @@ def _image(view: View, seq: Sequence, i: int, surface: bool, label: str | None =
     return render_frame(view, fr, mesh, label)
 
 
-def _save_png(path: Path, img: np.ndarray) -> None:
+def save_png(path: Path, img: np.ndarray) -> None:
     import imageio.v2 as iio
 
     with atomic_path(path) as tmp:
@@ -88,7 +88,7 @@ def _write(out: Path, prefix: str, video: str, indices: list[int], fps: float,
     def frames() -> Iterator[np.ndarray]:
         for k, (i, path) in enumerate(zip(indices, pngs, strict=True)):
             img = images(i)
-            _save_png(path, img)
+            save_png(path, img)
             if progress is not None:
                 progress(k + 1, n)
             yield img
