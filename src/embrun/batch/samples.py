@@ -92,7 +92,7 @@ def combinations(vary: Mapping[str, Sequence[Any]], zip_values: bool) -> list[di
     return [dict(zip(keys, row, strict=True)) for row in rows]
 
 
-def _labels(keys: Sequence[str]) -> dict[str, str]:
+def short_labels(keys: Sequence[str]) -> dict[str, str]:
     """Each key's shortest dotted tail that no other varied key ends in (``viscosity`` for
     ``material.viscosity``, ``max.1`` for ``fluids.0.max.1`` beside ``fluids.0.max.0``)."""
     labels = {}
@@ -113,9 +113,9 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._+-]+", "-", text).strip("-") or "x"
 
 
-def _value_text(value: Any) -> str:
+def value_text(value: Any) -> str:
     if isinstance(value, list | tuple):
-        return "-".join(_value_text(v) for v in value)
+        return "-".join(value_text(v) for v in value)
     if isinstance(value, float):
         return repr(value)
     return json.dumps(value) if not isinstance(value, str) else value
@@ -124,10 +124,10 @@ def _value_text(value: Any) -> str:
 def sample_names(base: str, rows: Sequence[Mapping[str, Any]]) -> list[str]:
     """Folder names ``<base>_<key>=<value>...``: file-system safe, at most MAX_NAME
     characters, unique (a clash gets the sample's number appended)."""
-    labels = _labels(list(rows[0])) if rows else {}
+    labels = short_labels(list(rows[0])) if rows else {}
     names = []
     for row in rows:
-        name = "_".join([_safe(base), *(f"{_safe(labels[k])}={_safe(_value_text(v))}" for k, v in row.items())])
+        name = "_".join([_safe(base), *(f"{_safe(labels[k])}={_safe(value_text(v))}" for k, v in row.items())])
         if len(name) > MAX_NAME:
             digest = hashlib.sha1(name.encode()).hexdigest()[:8]
             name = name[: MAX_NAME - 9] + "_" + digest
@@ -156,8 +156,10 @@ def build_samples(scene_path: str | Path, vary: Mapping[str, Sequence[Any]], zip
         what = f"{p} with " + " ".join(sets)
         try:
             d = apply_overrides(data, sets)
+            resolve_mesh_paths(d, p.parent)
+            sc = scene_from_dict(d, source=what)
         except SceneError as e:
-            raise SceneError(f"{what}: {e.problem}", param="vary") from None
-        resolve_mesh_paths(d, p.parent)
-        samples.append(Sample(i, name, dict(row), scene_from_dict(d, source=what)))
+            problem = e.problem if e.problem.startswith(what) else f"{what}: {e.problem}"
+            raise SceneError(problem, param="vary") from None
+        samples.append(Sample(i, name, dict(row), sc))
     return samples

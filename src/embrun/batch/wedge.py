@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from embrun.batch.index import CONTACT_SHEET, check_same_plan, new_record, read_index, write_index
-from embrun.batch.samples import Sample, build_samples, parse_vary
+from embrun.batch.samples import Sample, build_samples, parse_vary, short_labels, value_text
 from embrun.batch.task import is_complete, run_sample
 from embrun.errors import DeviceError, MissingExtraError, OutputExistsError
 from embrun.io.lock import LOCK_FILE, run_lock
@@ -68,8 +68,9 @@ def _contact_sheet(out: Path, samples: list[Sample], records: list[dict[str, Any
     from embrun.render.contact_sheet import contact_sheet
 
     tiles = []
+    labels = short_labels(list(samples[0].parameters))
     for s, r in zip(samples, records, strict=True):
-        label = " ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in s.parameters.items())
+        label = " ".join(f"{labels[k]}={value_text(v)}" for k, v in s.parameters.items())
         ok = r["status"] == "ok"
         tiles.append((label if ok else f"{label} ({r['status']})", RunSequence(out / s.name) if ok else None))
     return contact_sheet(tiles, out / CONTACT_SHEET)
