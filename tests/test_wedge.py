@@ -93,8 +93,9 @@ class _Stop(Exception):
 
 
 def test_interrupted_wedge_resumes_only_the_missing_samples(ray_session, scene_file, tmp_path):
-    """A wedge of 4 stopped once 2 samples finished (the running ones killed), then run again
-    with resume: only the others run, the finished ones are left untouched, and every
+    """A wedge of 4 stopped once 2 samples finished (the running ones killed; one of the
+    others made a part run to frame 2), then run again with resume: only the others run, the
+    part run continues from its checkpoint, the finished ones are left untouched, and every
     sample's frames are bitwise those of the same run made on its own."""
     out = tmp_path / "w"
 
@@ -108,6 +109,10 @@ def test_interrupted_wedge_resumes_only_the_missing_samples(ray_session, scene_f
     done = [r["sample"] for r in first["samples"] if r["status"] == "ok"]
     assert len(done) >= 2
     stamps = {n: sorted((p.name, p.stat().st_mtime_ns) for p in (out / n / "frames").iterdir()) for n in done}
+    # one of the others as a task killed after frame 2 leaves it (whatever the stop left there)
+    samples = build_samples(scene_file, parse_vary(VARY))
+    part = next(s for s in samples if s.name not in done)
+    simulate(part.scene, out / part.name, device="cpu", end_time=2 / 30, force=True)
 
     r = runner.invoke(app, ["wedge", str(scene_file), *sum((["--vary", v] for v in VARY), []), "-o", str(out),
                             "--workers", "2", "--resume", "--no-progress"])
@@ -120,8 +125,9 @@ def test_interrupted_wedge_resumes_only_the_missing_samples(ray_session, scene_f
     csv = (out / "wedge.csv").read_text().splitlines()
     assert csv[0] == "sample,solver.particle_radius,fluids.0.max.1,status,wall_time,error" and len(csv) == 5
     assert (out / "contact_sheet.png").stat().st_size > 0
+    assert index["samples"][part.index]["resumed_from_frame"] == 2
 
-    for s in build_samples(scene_file, parse_vary(VARY)):
+    for s in samples:
         alone = tmp_path / "alone" / s.name
         simulate(s.scene, alone, device="cpu")
         _frames_equal(out / s.name, alone)

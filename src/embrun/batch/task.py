@@ -16,18 +16,17 @@ from embrun import launch
 from embrun.errors import EmbrunError, SequenceError
 from embrun.io.lock import RunLockedError
 from embrun.io.sequence import Sequence, sequence_problem
-from embrun.scene import scene_from_dict
+from embrun.scene import Scene, scene_from_dict
 from embrun.simulation import simulate
 
 
-def is_complete(path: Path) -> bool:
-    """Whether ``path`` holds a finished run: a Sequence with its summary and every frame
-    its scene's end time asks for."""
+def is_complete(path: Path, scene: Scene) -> bool:
+    """Whether ``path`` holds a finished run of ``scene``: a Sequence with its summary and
+    every frame the scene's end time asks for (a run made to an earlier end time is not)."""
     if sequence_problem(path) is not None or not (path / "summary.json").is_file():
         return False
-    seq = Sequence(path)
-    out = seq.meta["scene"]["output"]
-    return len(seq) == int(math.floor(out["end_time"] * out["fps"] + 1e-9)) + 1
+    out = scene.output
+    return len(Sequence(path)) == int(math.floor(out.end_time * out.fps + 1e-9)) + 1
 
 
 def _error_text(e: BaseException) -> str:

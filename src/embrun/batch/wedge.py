@@ -122,7 +122,7 @@ def wedge(
         result = WedgeResult(out, records)
         todo = []
         for s, r in zip(samples, records, strict=True):
-            if is_complete(out / s.name):
+            if is_complete(out / s.name, s.scene):
                 r.update(status="ok", error=None)
                 result.skipped.append(s.name)
             else:

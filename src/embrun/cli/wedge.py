@@ -31,7 +31,8 @@ class _Bar:
             if r["status"] in ("ok", "failed") and r["sample"] not in self.shown:
                 self.shown.add(r["sample"])
                 why = f": {r['error']}" if r["error"] else ""
-                self.bar.console.print(f"{_MARK[r['status']]} {r['sample']} ({r['wall_time']:.1f} s){why}",
+                wall = f" ({r['wall_time']:.1f} s)" if r["wall_time"] is not None else ""
+                self.bar.console.print(f"{_MARK[r['status']]} {r['sample']}{wall}{why}",
                                        highlight=False, soft_wrap=True)
         self.bar.update(self.task, completed=counts["ok"] + counts["failed"],
                         description=f"wedge: {counts['ok']} ok, {counts['failed']} failed, "
