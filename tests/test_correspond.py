@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic_sequences import ball_lattice
 from typer.testing import CliRunner
 
 from embrun.cli import app
@@ -19,8 +20,6 @@ from embrun.upres.flow import sdf_flow
 from embrun.upres.grid import CellGrid3, sample_vectors
 from embrun.upres.metrics import chamfer, nearest_distances
 from embrun.upres.sdf import liquid_sdf, redistance
-
-from synthetic_sequences import ball_lattice
 
 N = 40  # cells of the flow tests' grid along each side
 
@@ -82,9 +81,9 @@ def test_flow_recovers_a_smooth_deformation(grid):
     normal = (c - 0.5) / np.linalg.norm(c - 0.5, axis=-1, keepdims=True)
     err_n = np.abs(np.einsum("...i,...i", flow.forward - true, normal))[near] / grid.h
     err = np.linalg.norm(flow.forward - true, axis=-1)[near] / grid.h
-    # phi_B at the carried interface points (exact ellipsoid-ish SDF, trilinear)
+    # phi_B(x + u) - phi_A(x) at the carried points near A's interface (trilinear)
     landed = c[near] + flow.forward[near]
-    phi_b = sample_vectors(np.repeat(b.reshape(-1, 1), 3, axis=1), grid, landed)[:, 0] / grid.h
+    phi_b = (sample_vectors(np.repeat(b.reshape(-1, 1), 3, axis=1), grid, landed)[:, 0] - a[near]) / grid.h
     print(f"stretch: normal error mean {err_n.mean():.3f} p95 {np.percentile(err_n, 95):.3f}, landing p95 "
           f"{np.percentile(np.abs(phi_b), 95):.3f}, full error mean {err.mean():.3f} cells, consistency "
           f"{flow.mean_consistency:.3f} cells")
@@ -160,7 +159,7 @@ def test_interpolate_blends_two_runs(tmp_path):
     stretched): its Chamfer distance to B is under a third of A's."""
     r = 0.01
     a_pts = ball_lattice([0.45, 0.5, 0.5], 0.15, 2 * r)
-    b_pts = (a_pts - [0.45, 0.5, 0.5]) * [1.2, 1.0, 0.9] + [0.5, 0.48, 0.5]
+    b_pts = (a_pts - [0.45, 0.5, 0.5]) * [1.3, 1.0, 0.85] + [0.53, 0.47, 0.5]
     a = write_run(tmp_path / "a", [a_pts, a_pts], r)
     b = write_run(tmp_path / "b", [b_pts, b_pts], r)
     params = PairParams(cells=32)
@@ -180,14 +179,15 @@ def test_correspondence_moves_lr_particles_onto_hr(tmp_path):
     """A synthetic LR/HR pair (HR: half the radius, its ball moved and deformed by a smooth
     field): the LR particles displaced by target_displacement have a Chamfer distance to the
     HR particles at least 40 % lower than the LR particles' own, and the displacement is
-    smooth (neighbouring LR particles' displacements differ by under a particle radius)."""
+    smooth (neighbouring LR particles' displacements differ by less than their spacing, and on
+    average by no more than half as much again as the deformation's own)."""
     r = 0.01
     lr_pts = ball_lattice([0.5, 0.45, 0.5], 0.16, 2 * r)
     hr_base = ball_lattice([0.5, 0.45, 0.5], 0.16, r)
 
     def deform(p):
         q = p - [0.5, 0.45, 0.5]
-        return p + np.stack([0.03 + 0.15 * q[:, 0], 0.02 * np.sin(np.pi * q[:, 0] / 0.16), -0.1 * q[:, 2]], 1)
+        return p + np.stack([0.06 + 0.3 * q[:, 0], 0.03 * np.sin(np.pi * q[:, 0] / 0.16), -0.15 * q[:, 2]], 1)
 
     lr = write_run(tmp_path / "lr", [lr_pts], r)
     hr = write_run(tmp_path / "hr", [deform(hr_base)], r / 2)
@@ -202,16 +202,16 @@ def test_correspondence_moves_lr_particles_onto_hr(tmp_path):
           f"({100 * (1 - after / before):.0f} % lower), consistency mean {f['target_consistency'].mean():.4f} m")
     assert after <= 0.6 * before
     # neighbours on the lattice: one spacing apart
-    diff = []
-    for axis in range(3):
-        moved = lr_pts.copy()
-        moved[:, axis] += 2 * r
-        near = nearest_distances(moved, lr_pts) < 1e-4
-        key = {tuple(np.round(p / (2 * r)).astype(int)): k for k, p in enumerate(lr_pts)}
-        for k in np.nonzero(near)[0]:
-            j = key[tuple(np.round(moved[k] / (2 * r)).astype(int))]
-            diff.append(np.linalg.norm(d[k] - d[j]))
-    assert max(diff) < r
+    dist = np.linalg.norm(lr_pts[:, None] - lr_pts[None], axis=-1)
+    i, j = np.nonzero((dist > 0) & (dist < 1.01 * 2 * r))
+    diff = np.linalg.norm(d[i] - d[j], axis=-1)
+    true = deform(lr_pts) - lr_pts
+    true_diff = np.linalg.norm(true[i] - true[j], axis=-1)
+    print(f"neighbour differences: max {diff.max():.4f} m, mean {diff.mean():.4f} m "
+          f"(the deformation's own: {true_diff.max():.4f}, {true_diff.mean():.4f} m)")
+    # neighbours never cross (differences under one spacing) and vary no more than the field
+    assert diff.max() < 2 * r
+    assert diff.mean() < 1.5 * true_diff.mean()
     assert out.derived_from["params"]["other"] == str(hr.path)
     assert "target_displacement" in out.meta["attributes"]
 

@@ -90,7 +90,7 @@ def trilinear(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3) -> float:
     fx = c[0] - float(i)
     fy = c[1] - float(j)
     fz = c[2] - float(k)
-    s = float(0.0)
+    s = wp.float32(0.0)
     for dk in range(2):
         wz = wp.where(dk == 0, 1.0 - fz, fz)
         for dj in range(2):

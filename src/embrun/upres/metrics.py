@@ -22,8 +22,8 @@ def _nearest(start: int, queries: wp.array(dtype=wp.vec3), cells: GridInfo, poin
     x = queries[i]
     c = cell_coord(x, cells)
     cell = 1.0 / cells.inv_cell_size
-    best = float(1.0e30)
-    ring = int(0)
+    best = wp.float32(1.0e30)
+    ring = wp.int32(0)
     while ring <= max_ring:
         # every point outside the shells searched so far is at least (ring - 1) cells away
         reach = float(ring - 1) * cell

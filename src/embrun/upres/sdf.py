@@ -23,7 +23,7 @@ from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
 from embrun.upres.grid import CellGrid3, cell_of, flat_index
 
-#: |phi| of cells no particle's kernel reaches before redistancing, in cells
+#: |phi| of the cells to redistance before their first update, in cells
 FAR = 1.0e6
 #: how far from the interface phi is a distance (beyond: clamped), in cells
 REACH = 16.0
@@ -38,7 +38,7 @@ def _zhu_bridson_cells(start: int, cells: GridInfo, pos: wp.array(dtype=wp.vec3)
     x = origin + h * (wp.vec3(float(c3[0]), float(c3[1]), float(c3[2])) + wp.vec3(0.5))
     c = cell_coord(x, cells)
     inv_r2 = 1.0 / (radius * radius)
-    wsum = float(0.0)
+    wsum = wp.float32(0.0)
     wx = wp.vec3(0.0)
     for row in range(9):
         slots = support_row_range(x, c, row, cells, radius)
@@ -50,7 +50,8 @@ def _zhu_bridson_cells(start: int, cells: GridInfo, pos: wp.array(dtype=wp.vec3)
             wsum += w
             wx += w * p
             k += 1
-    phi[t] = zhu_bridson_phi(x, wx, wsum, offset, FAR * h)
+    # clamped to one cell (as the FLIP level set): a cell the kernel misses is just outside
+    phi[t] = zhu_bridson_phi(x, wx, wsum, offset, h)
 
 
 @wp.func
