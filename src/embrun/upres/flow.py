@@ -31,7 +31,7 @@ import warp as wp
 
 from embrun.errors import SceneError
 from embrun.launch import launch
-from embrun.upres.grid import CellGrid3, cell_of, flat_index, trilinear, trilinear_vec
+from embrun.upres.grid import CellGrid3, cell_of, flat_index, trilinear
 
 
 @dataclass
@@ -70,14 +70,16 @@ class Flow:
 
 
 @wp.func
+def _difference(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3, e: wp.vec3) -> float:
+    zero = wp.float32(0.0)
+    return trilinear(f, dims, q + e, zero) - trilinear(f, dims, q - e, zero)
+
+
+@wp.func
 def _gradient(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3) -> wp.vec3:
     """Central differences of the trilinear f at q, one cell apart."""
-    ex = wp.vec3(0.5, 0.0, 0.0)
-    ey = wp.vec3(0.0, 0.5, 0.0)
-    ez = wp.vec3(0.0, 0.0, 0.5)
-    return wp.vec3(trilinear(f, dims, q + ex) - trilinear(f, dims, q - ex),
-                   trilinear(f, dims, q + ey) - trilinear(f, dims, q - ey),
-                   trilinear(f, dims, q + ez) - trilinear(f, dims, q - ez))
+    return wp.vec3(_difference(f, dims, q, wp.vec3(0.5, 0.0, 0.0)), _difference(f, dims, q, wp.vec3(0.0, 0.5, 0.0)),
+                   _difference(f, dims, q, wp.vec3(0.0, 0.0, 0.5)))
 
 
 @wp.kernel
@@ -89,7 +91,7 @@ def _linearise(start: int, phi_a: wp.array(dtype=float), phi_b: wp.array(dtype=f
     c = cell_of(t, dims)
     q = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + u[t]
     grad[t] = _gradient(phi_b, dims, q)
-    residual[t] = trilinear(phi_b, dims, q) - phi_a[t]
+    residual[t] = trilinear(phi_b, dims, q, wp.float32(0.0)) - phi_a[t]
 
 
 @wp.kernel
@@ -118,7 +120,7 @@ def _upsample(start: int, coarse: wp.array(dtype=wp.vec3), cdims: wp.vec3i, dims
     t = wp.tid() + start
     c = cell_of(t, dims)
     q = (wp.vec3(float(c[0]), float(c[1]), float(c[2])) + wp.vec3(0.5)) * 0.5 - wp.vec3(0.5)
-    out[t] = 2.0 * trilinear_vec(coarse, cdims, q)
+    out[t] = 2.0 * trilinear(coarse, cdims, q, wp.vec3(0.0))
 
 
 @wp.kernel
@@ -129,7 +131,7 @@ def _consistency(start: int, fwd: wp.array(dtype=wp.vec3), bwd: wp.array(dtype=w
     c = cell_of(t, dims)
     u = fwd[t]
     q = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + u
-    out[t] = wp.length(u + trilinear_vec(bwd, dims, q))
+    out[t] = wp.length(u + trilinear(bwd, dims, q, wp.vec3(0.0)))
 
 
 def _halve(phi: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -81,44 +82,30 @@ def _corner(q: wp.vec3, dims: wp.vec3i) -> wp.vec3:
 
 
 @wp.func
-def trilinear(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3) -> float:
-    """f at index coordinates q (trilinear, clamped to the grid)."""
-    c = _corner(q, dims)
-    i = int(wp.floor(c[0]))
-    j = int(wp.floor(c[1]))
-    k = int(wp.floor(c[2]))
-    fx = c[0] - float(i)
-    fy = c[1] - float(j)
-    fz = c[2] - float(k)
-    s = wp.float32(0.0)
-    for dk in range(2):
-        wz = wp.where(dk == 0, 1.0 - fz, fz)
-        for dj in range(2):
-            wy = wp.where(dj == 0, 1.0 - fy, fy)
-            for di in range(2):
-                wx = wp.where(di == 0, 1.0 - fx, fx)
-                s += wx * wy * wz * f[flat_index(i + di, j + dj, k + dk, dims)]
-    return s
+def corner_index(c: wp.vec3, n: int, dims: wp.vec3i) -> int:
+    """The flat index of the n-th (0..7) of the 8 cells around the clamped point c."""
+    return flat_index(int(wp.floor(c[0])) + (n & 1), int(wp.floor(c[1])) + ((n >> 1) & 1),
+                      int(wp.floor(c[2])) + (n >> 2), dims)
 
 
 @wp.func
-def trilinear_vec(f: wp.array(dtype=wp.vec3), dims: wp.vec3i, q: wp.vec3) -> wp.vec3:
-    """The vector field f at index coordinates q (trilinear, clamped to the grid)."""
+def corner_weight(c: wp.vec3, n: int) -> float:
+    """The trilinear weight of the n-th of the 8 cells around the clamped point c."""
+    f = c - wp.vec3(wp.floor(c[0]), wp.floor(c[1]), wp.floor(c[2]))
+    wx = wp.where((n & 1) == 0, 1.0 - f[0], f[0])
+    wy = wp.where(((n >> 1) & 1) == 0, 1.0 - f[1], f[1])
+    wz = wp.where((n >> 2) == 0, 1.0 - f[2], f[2])
+    return wx * wy * wz
+
+
+@wp.func
+def trilinear(f: wp.array(dtype=Any), dims: wp.vec3i, q: wp.vec3, zero: Any):
+    """The field f (of the type of ``zero``) at index coordinates q (trilinear, clamped to
+    the grid)."""
     c = _corner(q, dims)
-    i = int(wp.floor(c[0]))
-    j = int(wp.floor(c[1]))
-    k = int(wp.floor(c[2]))
-    fx = c[0] - float(i)
-    fy = c[1] - float(j)
-    fz = c[2] - float(k)
-    s = wp.vec3(0.0)
-    for dk in range(2):
-        wz = wp.where(dk == 0, 1.0 - fz, fz)
-        for dj in range(2):
-            wy = wp.where(dj == 0, 1.0 - fy, fy)
-            for di in range(2):
-                wx = wp.where(di == 0, 1.0 - fx, fx)
-                s += (wx * wy * wz) * f[flat_index(i + di, j + dj, k + dk, dims)]
+    s = zero
+    for n in range(8):
+        s += corner_weight(c, n) * f[corner_index(c, n, dims)]
     return s
 
 
@@ -126,7 +113,7 @@ def trilinear_vec(f: wp.array(dtype=wp.vec3), dims: wp.vec3i, q: wp.vec3) -> wp.
 def _sample_points(start: int, f: wp.array(dtype=wp.vec3), dims: wp.vec3i, origin: wp.vec3, inv_h: float,
                    points: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
     i = wp.tid() + start
-    out[i] = trilinear_vec(f, dims, (points[i] - origin) * inv_h - wp.vec3(0.5))
+    out[i] = trilinear(f, dims, (points[i] - origin) * inv_h - wp.vec3(0.5), wp.vec3(0.0))
 
 
 def sample_vectors(field: np.ndarray, grid: CellGrid3, points: np.ndarray, device: str = "cpu") -> np.ndarray:
