@@ -43,7 +43,7 @@ class FlowParams:
     #: Jacobi iterations of the Horn-Schunck update per warp
     iterations: int = 30
     #: smoothness weight alpha (phi in cells: |g| is about 1)
-    smoothness: float = 0.3
+    smoothness: float = 1.0
     #: half-width of the data term's weight around A's interface, in cells of each level
     band: float = 2.0
 
