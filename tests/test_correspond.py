@@ -17,7 +17,7 @@ from embrun.upres import correspond, interpolate
 from embrun.upres.align import align
 from embrun.upres.correspondence import PairParams
 from embrun.upres.flow import sdf_flow
-from embrun.upres.grid import CellGrid3, sample_vectors
+from embrun.upres.grid import CellGrid3, sample_field
 from embrun.upres.metrics import chamfer, nearest_distances
 from embrun.upres.sdf import liquid_sdf, redistance
 
@@ -84,7 +84,7 @@ def test_flow_recovers_a_smooth_deformation(grid):
     err = np.linalg.norm(flow.forward - true, axis=-1)[near] / grid.h
     # phi_B(x + u) - phi_A(x) at the carried points near A's interface (trilinear)
     landed = c[near] + flow.forward[near]
-    phi_b = (sample_vectors(np.repeat(b.reshape(-1, 1), 3, axis=1), grid, landed)[:, 0] - a[near]) / grid.h
+    phi_b = (sample_field(b, grid, landed) - a[near]) / grid.h
     print(f"stretch: normal error mean {err_n.mean():.3f} p95 {np.percentile(err_n, 95):.3f}, landing p95 "
           f"{np.percentile(np.abs(phi_b), 95):.3f}, full error mean {err.mean():.3f} cells, consistency "
           f"{flow.mean_consistency:.3f} cells")

@@ -31,7 +31,7 @@ from embrun.io.sequence_writer import SequenceMeta, meta_identity
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.upres.align import align
 from embrun.upres.flow import Flow, FlowParams, sdf_flow
-from embrun.upres.grid import common_grid, sample_vectors
+from embrun.upres.grid import common_grid, sample_field
 from embrun.upres.sdf import REACH, liquid_sdf
 
 
@@ -75,7 +75,8 @@ class _Paired(SequencePostProcess):
             self.pairs = [min(i, len(self.other) - 1) for i in range(len(seq))]
 
     def pair_params(self) -> PairParams:
-        return self.params.pair if hasattr(self.params, "pair") else self.params
+        """How the two runs are paired (the parameters, or a part of them)."""
+        return self.params
 
     def params_json(self) -> dict[str, Any]:
         return {**asdict(self.params), "other": str(self.other.path), "other_identity": meta_identity(self.other.meta),
@@ -108,9 +109,8 @@ class Correspondence(_Paired):
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         flow = self.flow_of(frame, seq)
         pos = frame.position
-        d = sample_vectors(flow.forward.reshape(-1, 3), self.grid, pos)
-        err = np.repeat(flow.consistency.reshape(-1, 1), 3, axis=1)
-        c = sample_vectors(err, self.grid, pos)[:, 0]
+        d = sample_field(flow.forward, self.grid, pos)
+        c = sample_field(flow.consistency, self.grid, pos)
         return replace(frame, attributes={**frame.attributes, "target_displacement": d.astype(np.float32),
                                           "target_consistency": c.astype(np.float32)})
 
@@ -134,12 +134,15 @@ class Interpolation(_Paired):
     name = "interpolate"
     params_type = InterpolateParams
 
+    def pair_params(self) -> PairParams:
+        return self.params.pair
+
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         if self.params.alpha == 0:
             return frame
         flow = self.flow_of(frame, seq)
         pos = frame.position
-        d = sample_vectors(flow.forward.reshape(-1, 3), self.grid, pos)
+        d = sample_field(flow.forward, self.grid, pos)
         moved = (pos.astype(np.float64) + self.params.alpha * d.astype(np.float64)).astype(pos.dtype)
         return replace(frame, attributes={**frame.attributes, "position": moved})
 

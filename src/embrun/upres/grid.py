@@ -110,20 +110,31 @@ def trilinear(f: wp.array(dtype=Any), dims: wp.vec3i, q: wp.vec3, zero: Any):
 
 
 @wp.kernel
-def _sample_points(start: int, f: wp.array(dtype=wp.vec3), dims: wp.vec3i, origin: wp.vec3, inv_h: float,
-                   points: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
+def _sample_points(start: int, f: wp.array(dtype=Any), dims: wp.vec3i, origin: wp.vec3, inv_h: float,
+                   points: wp.array(dtype=wp.vec3), zero: Any, out: wp.array(dtype=Any)):
     i = wp.tid() + start
-    out[i] = trilinear(f, dims, (points[i] - origin) * inv_h - wp.vec3(0.5), wp.vec3(0.0))
+    out[i] = trilinear(f, dims, (points[i] - origin) * inv_h - wp.vec3(0.5), zero)
 
 
-def sample_vectors(field: np.ndarray, grid: CellGrid3, points: np.ndarray, device: str = "cpu") -> np.ndarray:
-    """The cell-centred vector field ``field`` (num_cells, 3) at ``points`` (N, 3), trilinear."""
+_SAMPLERS = {
+    dtype: wp.overload(_sample_points, {"start": int, "f": wp.array(dtype=dtype), "dims": wp.vec3i,
+                                        "origin": wp.vec3, "inv_h": float, "points": wp.array(dtype=wp.vec3),
+                                        "zero": dtype, "out": wp.array(dtype=dtype)})
+    for dtype in (wp.float32, wp.vec3)
+}
+
+
+def sample_field(field: np.ndarray, grid: CellGrid3, points: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """The cell-centred field ``field`` (a scalar per cell, or (..., 3) vectors) at
+    ``points`` (N, 3), trilinear: (N,) or (N, 3) float32."""
+    vector = field.shape[-1] == 3 and field.size == 3 * grid.num_cells
+    dtype, zero = (wp.vec3, wp.vec3(0.0)) if vector else (wp.float32, wp.float32(0.0))
+    values = np.ascontiguousarray(field, dtype=np.float32).reshape((-1, 3) if vector else -1)
     n = len(points)
-    if n == 0:
-        return np.zeros((0, 3), dtype=np.float32)
-    f = wp.array(np.ascontiguousarray(field, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
-    p = wp.array(np.ascontiguousarray(points, dtype=np.float32), dtype=wp.vec3, device=device)
-    out = wp.empty(n, dtype=wp.vec3, device=device)
-    launch(_sample_points, n, [f, wp.vec3i(*grid.dims), wp.vec3(*grid.origin), 1.0 / grid.h, p, out], device,
-           gather=True)
+    out = wp.empty(n, dtype=dtype, device=device)
+    if n > 0:
+        f = wp.array(values, dtype=dtype, device=device)
+        p = wp.array(np.ascontiguousarray(points, dtype=np.float32), dtype=wp.vec3, device=device)
+        launch(_SAMPLERS[dtype], n, [f, wp.vec3i(*grid.dims), wp.vec3(*grid.origin), 1.0 / grid.h, p, zero, out],
+               device, gather=True)
     return out.numpy()
