@@ -17,9 +17,10 @@ number of pieces dropping for good). Peaks are local maxima standing at least a 
 the feature's range above the lower of their two neighbouring minima; their time is that of
 the parabola through the three samples.
 
-:func:`time_warp` pairs the i-th event of a kind in run A with the i-th of that kind in B,
-keeps the pairs whose order agrees, and interpolates linearly through (0, 0) and them; past
-the last one the offset is kept. The warp is monotone and clamped to B's time span.
+:func:`time_warp` pairs events of one kind in the two runs, the nearest in time first and
+none further apart than a quarter of the run (:func:`match_events`), keeps the pairs whose
+order agrees, and interpolates linearly through (0, 0) and them; past the last one the
+offset is kept. The warp is monotone and clamped to B's time span.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ EVENT_KINDS = ("impact", "wall", "crown", "merge")
 MIN_PIECE = 3
 #: a peak stands at least this fraction of the feature's range above its neighbouring minima
 PROMINENCE = 0.1
+#: events of two runs further apart than this fraction of run A's duration are not paired
+MAX_SHIFT = 0.25
 
 
 @dataclass
@@ -196,27 +199,36 @@ class TimeWarp:
         return np.clip(out, 0.0, self.end_b)
 
 
-def time_warp(ev_a: list[Event], ev_b: list[Event], end_b: float) -> TimeWarp:
+def match_events(ev_a: list[Event], ev_b: list[Event], max_shift: float) -> list[tuple[str, float, float]]:
+    """Pairs (kind, t_A, t_B) of events of one kind, nearest in time first, each event in one
+    pair at most and none further apart than ``max_shift``; those whose order disagrees with
+    an earlier (nearer) pair's are left out. Sorted by time."""
+    candidates = sorted((abs(a.time - b.time), i, j) for i, a in enumerate(ev_a) for j, b in enumerate(ev_b)
+                        if a.kind == b.kind and a.time > 0 and b.time > 0 and abs(a.time - b.time) <= max_shift)
+    used_a, used_b, kept = set(), set(), []
+    for _, i, j in candidates:
+        ta, tb = ev_a[i].time, ev_b[j].time
+        if i in used_a or j in used_b or any((ta - pa) * (tb - pb) <= 0 for _, pa, pb in kept):
+            continue
+        used_a.add(i)
+        used_b.add(j)
+        kept.append((ev_a[i].kind, ta, tb))
+    return sorted(kept, key=lambda p: p[1])
+
+
+def time_warp(ev_a: list[Event], ev_b: list[Event], end_b: float, max_shift: float) -> TimeWarp:
     """The monotone warp from A's times to B's through their matched events."""
-    pairs = []
-    for kind in EVENT_KINDS:
-        ta = [e.time for e in ev_a if e.kind == kind]
-        tb = [e.time for e in ev_b if e.kind == kind]
-        pairs += [(kind, a, b) for a, b in zip(ta, tb, strict=False) if a > 0 and b > 0]
-    pairs.sort(key=lambda p: (p[1], p[2]))
-    kept: list[tuple[str, float, float]] = []
-    for p in pairs:  # keep the pairs in the order of both runs (strictly increasing)
-        if not kept or (p[1] > kept[-1][1] and p[2] > kept[-1][2]):
-            kept.append(p)
+    kept = match_events(ev_a, ev_b, max_shift)
     return TimeWarp([0.0] + [p[1] for p in kept], [0.0] + [p[2] for p in kept], float(end_b), kept)
 
 
-def align(a: Sequence, b: Sequence) -> tuple[TimeWarp, list[int]]:
+def align(a: Sequence, b: Sequence, max_shift: float = MAX_SHIFT) -> tuple[TimeWarp, list[int]]:
     """The time warp from run A to run B and, for each frame of A, the frame of B nearest to
-    its warped time."""
+    its warped time; events further apart than ``max_shift`` of A's duration are not paired."""
     fa = features(a)
     fb = features(b, fa.axis, fa.direction, fa.level)
-    warp = time_warp(events(fa), events(fb), float(fb.times[-1]))
+    span = float(fa.times[-1] - fa.times[0]) if len(fa.times) > 1 else 0.0
+    warp = time_warp(events(fa), events(fb), float(fb.times[-1]), max_shift * span)
     tb = warp(fa.times)
     frames = [int(np.argmin(np.abs(fb.times - t))) for t in tb]
     return warp, frames

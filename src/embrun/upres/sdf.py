@@ -3,7 +3,9 @@
 1. Zhu & Bridson (2005), as the FLIP level set (:mod:`embrun.grid.levelset`, its kernel and
    constants): phi(x) = |x - xbar| - r, xbar the kernel-weighted mean of the particles
    within R = 2 spacings, r = 0.6 spacings, the spacing being the particle diameter. Gathered
-   per cell over the particles sorted by cell (:class:`embrun.neighbors.CellGrid`).
+   per cell over the particles sorted by cell (:class:`embrun.neighbors.CellGrid`); a
+   cell holding a particle is liquid whatever the kernel says (next to walls the kernel is
+   cut off and xbar moves inwards), and phi is clamped to one cell outside.
 2. Redistancing: that phi is a distance only next to its zero crossing (deep inside it
    stays about -r). The cells with a 6-neighbour of the other sign keep their value; every
    other cell gets the distance to them by Jacobi iterations of the Godunov upwind
@@ -18,7 +20,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from embrun.grid.levelset import KERNEL_RADIUS, SURFACE_OFFSET, zhu_bridson_phi, zhu_bridson_weight
+from embrun.grid.levelset import (
+    KERNEL_RADIUS,
+    OCCUPIED_DEPTH,
+    SURFACE_OFFSET,
+    zhu_bridson_phi,
+    zhu_bridson_weight,
+)
 from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
 from embrun.upres.grid import CellGrid3, cell_of, flat_index
@@ -40,6 +48,7 @@ def _zhu_bridson_cells(start: int, cells: GridInfo, pos: wp.array(dtype=wp.vec3)
     inv_r2 = 1.0 / (radius * radius)
     wsum = wp.float32(0.0)
     wx = wp.vec3(0.0)
+    occupied = wp.int32(0)
     for row in range(9):
         slots = support_row_range(x, c, row, cells, radius)
         k = slots[0]
@@ -49,9 +58,14 @@ def _zhu_bridson_cells(start: int, cells: GridInfo, pos: wp.array(dtype=wp.vec3)
             w = zhu_bridson_weight(wp.dot(d, d) * inv_r2)
             wsum += w
             wx += w * p
+            if wp.max(wp.abs(d[0]), wp.max(wp.abs(d[1]), wp.abs(d[2]))) <= 0.5 * h:
+                occupied = 1
             k += 1
     # clamped to one cell (as the FLIP level set): a cell the kernel misses is just outside
-    phi[t] = zhu_bridson_phi(x, wx, wsum, offset, h)
+    val = zhu_bridson_phi(x, wx, wsum, offset, h)
+    if occupied != 0:  # a cell holding a particle is liquid, as in the FLIP level set
+        val = wp.min(val, -OCCUPIED_DEPTH * h)
+    phi[t] = val
 
 
 @wp.func
