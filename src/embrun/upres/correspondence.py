@@ -86,8 +86,8 @@ class _Paired(SequencePostProcess):
         """The flow from this frame of A to its paired frame of B."""
         p = self.pair_params()
         other = self.other[self.pairs[frame.index]]
-        phi_a = liquid_sdf(frame.position, seq.particle_radius, self.grid, p.reach)
-        phi_b = liquid_sdf(other.position, self.other.particle_radius, self.grid, p.reach)
+        phi_a = liquid_sdf(frame.position, seq.particle_radius, self.grid, p.reach, seq.bounds)
+        phi_b = liquid_sdf(other.position, self.other.particle_radius, self.grid, p.reach, self.other.bounds)
         return sdf_flow(phi_a, phi_b, self.grid, p.flow)
 
     def run(self, seq: Sequence, output: str | Path | None = None, frames: list[int] | None = None,

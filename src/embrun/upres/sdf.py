@@ -162,17 +162,38 @@ def redistance(phi: np.ndarray, grid: CellGrid3, reach: float = REACH, device: s
     return np.clip(a.numpy(), -cap, cap).reshape(shape)
 
 
+def mirrored(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float) -> np.ndarray:
+    """``points`` with their mirror images across each wall of the box lo..hi that they are
+    within ``reach`` of (across two or three walls at edges and corners)."""
+    out = np.asarray(points, dtype=np.float64)
+    for axis in range(3):
+        images = [out]
+        for wall in (lo[axis], hi[axis]):
+            near = out[np.abs(out[:, axis] - wall) < reach]
+            image = near.copy()
+            image[:, axis] = 2.0 * wall - near[:, axis]
+            images.append(image)
+        out = np.concatenate(images)
+    return out
+
+
 def liquid_sdf(positions: np.ndarray, particle_radius: float, grid: CellGrid3, reach: float = REACH,
-               device: str = "cpu") -> np.ndarray:
+               walls: tuple[np.ndarray, np.ndarray] | None = None, device: str = "cpu") -> np.ndarray:
     """The liquid's signed distance (m) on ``grid``'s cell centres, (nz, ny, nx) float32,
     clamped to ``reach`` cells, from particles of radius ``particle_radius`` (module notes).
+    ``walls`` (lo, hi): the run's domain; the particles near its walls are mirrored across
+    them, so that liquid against a wall has no surface there (the kernel is not cut off).
     No particles: +reach everywhere."""
     spacing = 2.0 * float(particle_radius)
     radius = KERNEL_RADIUS * spacing
     n = len(positions)
     if n == 0:
         return np.full(grid.shape, reach * grid.h, dtype=np.float32)
-    pts = np.ascontiguousarray(positions, dtype=np.float32)
+    pts = np.asarray(positions)
+    if walls is not None:
+        pts = mirrored(pts, np.asarray(walls[0], dtype=np.float64), np.asarray(walls[1], dtype=np.float64), radius)
+    pts = np.ascontiguousarray(pts, dtype=np.float32)
+    n = len(pts)
     lo, hi = pts.min(0) - radius, pts.max(0) + radius
     cells = CellGrid(lo, hi, radius, n, device)
     src = wp.array(pts, dtype=wp.vec3, device=device)
