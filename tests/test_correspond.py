@@ -261,3 +261,34 @@ def test_interpolate_command_writes_a_run(two_runs):
     assert len(half) == len(a)
     shift = (half[0].position - a[0].position).mean(0)
     assert np.allclose(shift, 0.01, atol=0.004)
+
+
+def test_correspondence_resume_refuses_another_hr_run(two_runs):
+    """The correspondence records the HR run it was made with: resuming it with another HR
+    run is refused naming the difference."""
+    from embrun.errors import SequenceError
+
+    a, b, tmp = two_runs
+    params = PairParams(cells=16)
+    correspond(a, b, params=params)
+    c = write_run(tmp / "c", [b[0].position + 0.01], b.particle_radius)
+    with pytest.raises(SequenceError, match="other"):
+        correspond(a, c, params=params, resume=True)
+
+
+def test_sdf_sees_no_surface_where_liquid_meets_a_wall():
+    """A slab of sparse particles (spacing 1.6 cells) filling the bottom of its domain, wall
+    to wall: with the walls mirrored every cell below the slab's top is liquid and phi there
+    is the distance to the top within a quarter of a cell (the walls are no surface; without
+    the mirroring the kernel cut off at the walls makes it half a cell off)."""
+    g = CellGrid3((0.0, 0.0, 0.0), 0.025, (16, 16, 16))
+    r = 0.02
+    k = np.arange(r, 0.4, 2 * r)
+    x, y, z = np.meshgrid(k, k[k < 0.2], k, indexing="ij")
+    slab = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    phi = liquid_sdf(slab, r, g, walls=(np.zeros(3), np.full(3, 0.4)))
+    top = slab[:, 1].max() + r
+    below = g.centres()[..., 1] < top - g.h
+    assert (phi[below] < 0).all()
+    exact = g.centres()[..., 1] - top
+    assert np.abs(phi - exact)[below].max() < 0.25 * g.h
