@@ -22,8 +22,8 @@ from embrun.upres.flow import FlowParams
 def interpolate(
     a: Annotated[Path, typer.Argument(help="Sequence folder of run A.")],
     b: Annotated[Path, typer.Argument(help="Sequence folder of run B (same domain).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Sequence folder to write.")],
     alpha: Annotated[float, typer.Option(help="Fraction of the way from A (0) to B (1).")] = 0.5,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Sequence folder to write.")] = Path("interpolated"),
     cells: Annotated[int, typer.Option(help="Cells of the common grid along the domain's longest side.")] = 64,
     align: Annotated[bool, typer.Option(help="Pair frames through key events (else frame i with frame i).")] = True,
     levels: Annotated[int, typer.Option(help="Pyramid levels of the optical flow.")] = FlowParams.levels,
