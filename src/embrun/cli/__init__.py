@@ -1,6 +1,16 @@
 """The `embrun` command. Each sub-module registers its commands on the shared app."""
 
-from embrun.cli import export, importer, info, render, run, splash, surface, wedge  # noqa: F401  (register commands)
+from embrun.cli import (  # noqa: F401  (each registers its commands)
+    export,
+    importer,
+    info,
+    interpolate,
+    render,
+    run,
+    splash,
+    surface,
+    wedge,
+)
 from embrun.cli.common import app
 
 __all__ = ["app"]
