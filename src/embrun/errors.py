@@ -13,7 +13,10 @@ can render the same message with :meth:`EmbrunError.render`.
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Callable, Mapping
+from typing import Any
 
 
 def python_name(param: str, switch: bool) -> str:
@@ -65,6 +68,17 @@ class OutputExistsError(EmbrunError, ValueError):
     """The output folder holds a run already and neither force nor resume was given."""
 
 
+class OutputError(EmbrunError, OSError):
+    """An output cannot be written: no space left, a read-only or forbidden folder, a file
+    where a folder belongs, a name too long for the file system. ``errno`` is the failed
+    write's (``errno.ENOSPC``, ...)."""
+
+    def __init__(self, problem: str, *, errno: int | None = None, param: str | None = None,
+                 switches: Mapping[str, str] | None = None) -> None:
+        super().__init__(problem, param=param, switches=switches)
+        self.errno = errno
+
+
 class DeviceError(EmbrunError, ValueError):
     """The requested compute device (or CPU thread setting) does not exist on this machine."""
 
@@ -75,3 +89,40 @@ class SolverError(EmbrunError, RuntimeError):
 
 class BlowUpError(EmbrunError, RuntimeError):
     """The simulation produced NaN or particles faster than the time step allows."""
+
+
+# -- arguments of the Python API: the documented error types, not a TypeError from deep inside
+
+
+def _given(value: Any) -> str:
+    return f"got {type(value).__name__} {value!r}"[:120]
+
+
+def path_argument(value: Any, param: str, error: type[EmbrunError]) -> str | os.PathLike:
+    """``value`` when it is a path (str or os.PathLike, not empty); else ``error`` naming ``param``."""
+    if isinstance(value, os.PathLike) or (isinstance(value, str) and value):
+        return value
+    raise error(f"expected a path (str or pathlib.Path), {_given(value)}", param=param)
+
+
+def switch_argument(value: Any, param: str, error: type[EmbrunError]) -> bool:
+    """``value`` when it is True or False; else ``error`` naming ``param``."""
+    if isinstance(value, bool):
+        return value
+    raise error(f"expected True or False, {_given(value)}", param=param)
+
+
+def positive_argument(value: Any, param: str, error: type[EmbrunError]) -> float:
+    """``value`` as a float when it is a finite number > 0; else ``error`` naming ``param``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise error(f"expected a number, {_given(value)}", param=param)
+    if not (math.isfinite(value) and value > 0):
+        raise error(f"must be finite and > 0, got {value}", param=param)
+    return float(value)
+
+
+def instance_argument(value: Any, kind: type, param: str, error: type[EmbrunError], how: str) -> Any:
+    """``value`` when it is a ``kind``; else ``error`` naming ``param`` and ``how`` to get one."""
+    if isinstance(value, kind):
+        return value
+    raise error(f"expected a {kind.__name__} ({how}), {_given(value)}", param=param)

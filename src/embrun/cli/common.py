@@ -10,7 +10,15 @@ from typing import Any, TypeVar
 import typer
 from rich.console import Console
 
-from embrun.errors import DeviceError, EmbrunError, OutputExistsError, SceneError, SequenceError, SolverError
+from embrun.errors import (
+    DeviceError,
+    EmbrunError,
+    OutputError,
+    OutputExistsError,
+    SceneError,
+    SequenceError,
+    SolverError,
+)
 
 app = typer.Typer(
     name="embrun",
@@ -32,7 +40,7 @@ class UsageError(ValueError):
     """Bad command-line input that is not a scene or a sequence problem."""
 
 
-BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, SolverError)
+BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, OutputError, SolverError)
 
 
 #: library parameters whose option is not ``--`` and the parameter with dashes

@@ -10,7 +10,22 @@ import typer
 from rich.table import Table
 
 from embrun.cli.common import app, console, handles_bad_input
+from embrun.errors import SequenceError
 from embrun.io.sequence import read_sequence
+
+
+def read_summary(path: Path) -> dict | None:
+    """The last run's summary.json (None when there is none); SequenceError when unreadable."""
+    if not path.exists():
+        return None
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:  # ValueError: malformed JSON or not UTF-8
+        raise SequenceError(f"'{path}' is corrupt: {e}; remove it (only the timing of the last run "
+                            "is lost) or run again") from None
+    if not isinstance(summary, dict):
+        raise SequenceError(f"'{path}' is corrupt: it holds a {type(summary).__name__}, not an object")
+    return summary
 
 
 @app.command()
@@ -25,7 +40,7 @@ def info(
     first = seq[0] if n else None
     last = seq[n - 1] if n else None
     summary_path = seq.path / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
+    summary = read_summary(summary_path)
     facts = {
         "path": str(seq.path),
         "solver": seq.solver,

@@ -59,6 +59,8 @@ from embrun.scene import Scene
 from embrun.solver import Solver
 
 #: fewest cells along the longest domain axis
+#: most cells along one axis (far more than any memory holds: refused before the memory estimate)
+MAX_CELLS = 2**20
 MIN_CELLS = 8
 #: refuse runs whose estimated memory exceeds this share of the device's memory
 MEMORY_SHARE = 0.75
@@ -84,6 +86,11 @@ def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
     h = cfg.cell_size_in(scene.domain)
     if not h > 0.0:
         raise SceneError(f"{field}: the cell size must be positive (got {h})")
+    if float(np.max(extent / h)) > MAX_CELLS:
+        raise SceneError(
+            f"{field}: a cell size of {h:.3g} m gives {float(np.max(extent / h)):.3g} cells along the longest "
+            f"domain axis; at most {MAX_CELLS} are possible (use a larger cell_size or a smaller resolution)"
+        )
     dims = tuple(int(max(1, math.ceil(e / h - 1e-6))) for e in extent)
     if max(dims) < MIN_CELLS:
         raise SceneError(

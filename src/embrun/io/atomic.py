@@ -1,13 +1,65 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename."""
+"""Atomic file writes: write to a temporary name in the same folder, then rename.
+
+Every write goes through :func:`atomic_path`, which also turns the errors of writing
+(:class:`OSError`: no space left, a read-only or forbidden folder, a file where a folder
+belongs, a name too long) into one :class:`~embrun.errors.OutputError` that names the
+file and the reason; the file is then left as it was, and no temporary remains.
+"""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from embrun.errors import OutputError
+
+#: the reasons a user can fix, said plainly (anything else: the system's own words)
+_REASONS = {
+    errno.ENOSPC: "no space left on the device (free some space)",
+    errno.EDQUOT: "the disk quota is used up (free some space)",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "permission denied (the folder is not writable)",
+    errno.EPERM: "not permitted (the folder is not writable)",
+    errno.ENAMETOOLONG: "the name is too long for the file system",
+}
+
+#: characters of a target's name kept in its temporary's name (the temporary stays short)
+_TMP_STEM = 64
+
+
+def _not_a_folder(path: Path) -> str | None:
+    """Why ``path``'s folder cannot be made: a file or a dangling link on its way (None: neither)."""
+    for p in reversed([path.parent, *path.parent.parents]):
+        if p.is_symlink() and not p.exists():
+            return f"'{p}' is a link to '{os.readlink(p)}', which does not exist"
+        if p.exists() and not p.is_dir():
+            return f"'{p}' is a file, not a folder"
+    return None
+
+
+def write_failure(path: str | Path, e: OSError) -> OutputError:
+    """The OutputError for ``e``, raised while writing ``path``."""
+    path = Path(path)
+    reason = _REASONS.get(e.errno) if e.errno is not None else None
+    if reason is None and e.errno in (errno.EEXIST, errno.ENOTDIR):
+        reason = _not_a_folder(path)
+    return OutputError(f"cannot write '{path}': {reason or e.strerror or e}", errno=e.errno)
+
+
+@contextmanager
+def writing(path: str | Path) -> Iterator[None]:
+    """Inside the block, an OSError becomes :func:`write_failure` of ``path``."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as e:
+        raise write_failure(path, e) from e
 
 
 @contextmanager
@@ -16,19 +68,22 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
     A crash or exception leaves ``path`` as it was (never half written). The
     temporary keeps the final suffix so that writers which pick the format from
-    the file name (numpy, imageio, trimesh) behave.
+    the file name (numpy, imageio, trimesh) behave. Failing writes raise OutputError.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".tmp-{os.getpid()}-{target.stem}{target.suffix}")
+    tmp = target.with_name(f".tmp-{os.getpid()}-{target.stem[:_TMP_STEM]}{target.suffix}")
     try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
+        with writing(target):
+            target.parent.mkdir(parents=True, exist_ok=True)
+            yield tmp
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
     finally:
-        if tmp.exists():
+        try:
             tmp.unlink()
+        except OSError:  # renamed, never made, or its folder is gone
+            pass
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:

@@ -45,7 +45,8 @@ def parse_frames(spec: str | None, n: int) -> list[int]:
 
 def _stem(seq: Sequence) -> str:
     name = str(seq.scene.get("name", "scene")) if isinstance(seq.scene, dict) else "scene"
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "scene"
+    # at most 100 characters: a file name holds 255 bytes, with its suffix and temporary prefix
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)[:100] or "scene"
 
 
 def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,

@@ -96,6 +96,18 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
         raise SequenceError(f"{what} '{path}' is corrupt: {e}") from None
 
 
+def attribute_damage(attrs: dict[str, np.ndarray]) -> str | None:
+    """What is wrong with a frame's per-particle attributes (None: nothing): each holds
+    numbers (booleans, integers, floats), one row per particle of ``position``."""
+    n = len(attrs["position"])
+    for name, a in attrs.items():
+        if a.dtype.kind not in "biuf":
+            return f"attribute '{name}' holds {a.dtype} values, not numbers"
+        if a.ndim == 0 or len(a) != n:
+            return f"attribute '{name}' has shape {a.shape}, not one row for each of the {n} particles"
+    return None
+
+
 def read_frame_file(path: Path, index: int) -> Frame:
     data = load_npz(path, f"frame {index}")
     if "time" not in data or "position" not in data:
@@ -106,6 +118,9 @@ def read_frame_file(path: Path, index: int) -> Frame:
     steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
     scalars = ("time", "step", "kinetic_energy")
     attrs = {k: v for k, v in data.items() if k not in scalars and not k.startswith(STEP_PREFIX)}
+    damage = attribute_damage(attrs)
+    if damage:
+        raise SequenceError(f"frame {index} '{path}' is corrupt: {damage}")
     ke = float(data["kinetic_energy"]) if "kinetic_energy" in data else None
     return Frame(index=index, time=float(data["time"]), attributes=attrs, steps=steps,
                  step=int(data.get("step", 0)), kinetic_energy=ke)

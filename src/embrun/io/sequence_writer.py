@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from embrun.errors import SequenceError
-from embrun.io.atomic import atomic_path, write_json_atomic
+from embrun.errors import OutputError, SequenceError
+from embrun.io.atomic import atomic_path, write_json_atomic, writing
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
     FORMAT,
@@ -166,6 +166,14 @@ def frame_arrays(frame: Frame) -> dict[str, Any]:
     return arrays
 
 
+def _frames_kept(e: OutputError, first_lost: int) -> OutputError:
+    """``e`` saying that the complete frames before ``first_lost`` stay, and how to go on."""
+    if first_lost == 0:
+        return OutputError(f"{e.problem}; no frame was written", errno=e.errno)
+    return OutputError(f"{e.problem}; every complete frame up to frame {first_lost - 1} is kept",
+                       errno=e.errno, switches={"resume": "continue from the last checkpoint once fixed"})
+
+
 class SequenceWriter:
     """Writes the Sequence folder ``path``: metadata once, then frames and checkpoints."""
 
@@ -177,7 +185,8 @@ class SequenceWriter:
     def create(cls, path: str | Path, meta: SequenceMeta) -> SequenceWriter:
         """Start a new Sequence (the folder may hold an earlier one: its metadata is replaced)."""
         root = Path(path)
-        (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
+        with writing(root / FRAMES_DIR):
+            (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         data = meta.to_json()
         write_json_atomic(root / META_FILE, data)
         return cls(root, data)
@@ -202,10 +211,16 @@ class SequenceWriter:
         return self.path / CHECKPOINTS_DIR / checkpoint_name(index)
 
     def write_frame(self, frame: Frame) -> Path:
-        return save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame))
+        try:
+            return save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame))
+        except OutputError as e:
+            raise _frames_kept(e, frame.index) from e
 
     def write_checkpoint(self, index: int, arrays: dict[str, Any]) -> Path:
-        return save_npz_atomic(self.checkpoint_path(index), arrays)
+        try:
+            return save_npz_atomic(self.checkpoint_path(index), arrays)
+        except OutputError as e:
+            raise _frames_kept(e, index + 1) from e
 
     def frame_complete(self, index: int) -> bool:
         """Whether frame ``index`` is on disk whole: an archive holding a time and positions

@@ -14,6 +14,7 @@ splashsurf.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
-from embrun.io.sequence import Frame, Sequence
+from embrun.io.sequence import META_FILE, Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.post.base import FilePostProcess, Progress
 
@@ -78,7 +79,22 @@ class SurfaceMeshes(FilePostProcess):
     params_type = SurfaceParams
 
     def process_frame(self, frame: Frame, seq: Sequence) -> SurfaceMesh:
-        return reconstruct_frame(frame, seq.particle_radius, self.params)
+        where = f"frame {frame.index} '{seq.frame_path(frame.index)}'"
+        bad = ~np.isfinite(frame.position).all(axis=1)
+        if bad.any():
+            raise SequenceError(f"{where} cannot be meshed: {int(bad.sum())} of its {len(bad)} particles "
+                                f"have non-finite positions (the first is particle {int(np.argmax(bad))})")
+        radius = seq.particle_radius
+        if not (math.isfinite(radius) and radius > 0):
+            raise SequenceError(f"'{seq.path / META_FILE}': particle_radius must be finite and > 0, "
+                                f"got {radius}; it cannot be meshed")
+        try:
+            return reconstruct_frame(frame, radius, self.params)
+        except BaseException as e:  # splashsurf's panics derive from BaseException
+            if not isinstance(e, RuntimeError) and type(e).__name__ != "PanicException":
+                raise
+            why = " ".join(line.strip() for line in str(e).split("Stack backtrace")[0].splitlines() if line.strip())
+            raise SequenceError(f"{where} cannot be meshed: splashsurf failed: {why}") from None
 
     def frame_files(self, folder: Path, index: int) -> list[Path]:
         return [mesh_file(folder, index, ".obj"), mesh_file(folder, index, ".ply")]
