@@ -59,9 +59,9 @@ from embrun.scene import Scene
 from embrun.solver import Solver
 
 #: fewest cells along the longest domain axis
+MIN_CELLS = 8
 #: most cells along one axis (far more than any memory holds: refused before the memory estimate)
 MAX_CELLS = 2**20
-MIN_CELLS = 8
 #: refuse runs whose estimated memory exceeds this share of the device's memory
 MEMORY_SHARE = 0.75
 #: particle slots per seeded particle (room for reseeding)
