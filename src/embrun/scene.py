@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from embrun import solvers
-from embrun.errors import SceneError
+from embrun.errors import SceneError, path_argument
 from embrun.geometry.shapes import (
     BoxShape,
     Domain,
@@ -278,7 +278,10 @@ def scene_from_dict(data: dict[str, Any], source: str = "scene", check_geometry:
 
 def load_scene(path: str | Path, overrides: list[str] | None = None, check_geometry: bool = True) -> Scene:
     """Load, override and validate a scene file. Raises SceneError on bad input."""
-    p = Path(path)
+    p = Path(path_argument(path, "path", SceneError))
+    if overrides is not None and (isinstance(overrides, str) or not isinstance(overrides, list | tuple)
+                                  or not all(isinstance(o, str) for o in overrides)):
+        raise SceneError(f"expected a list of 'key=value' strings, got {overrides!r}"[:160], param="overrides")
     data = read_scene_dict(p)
     if overrides:
         data = apply_overrides(data, overrides)

@@ -17,7 +17,17 @@ from typing import Any
 import numpy as np
 
 from embrun.backend import resolve_device
-from embrun.errors import BlowUpError, OutputExistsError, SceneError, SequenceError
+from embrun.errors import (
+    BlowUpError,
+    DeviceError,
+    OutputExistsError,
+    SceneError,
+    SequenceError,
+    instance_argument,
+    path_argument,
+    positive_argument,
+    switch_argument,
+)
 from embrun.io.atomic import write_json_atomic
 from embrun.io.lock import LOCK_FILE, run_lock
 from embrun.io.owned_outputs import owned_folders
@@ -120,6 +130,18 @@ def clear_previous_run(out: Path) -> None:
         (out / f).unlink(missing_ok=True)
 
 
+def check_run_arguments(scene: Any, out_dir: Any, device: Any, end_time: Any, **switches: Any) -> None:
+    """Refuse arguments of the wrong type with the error type of their kind, naming them."""
+    if scene is not None:
+        instance_argument(scene, Scene, "scene", SceneError, "embrun.load_scene(path) gives one")
+    path_argument(out_dir, "out_dir", SequenceError)
+    instance_argument(device, str, "device", DeviceError, "'auto', 'cpu', 'cuda' or 'cuda:N'")
+    if end_time is not None:
+        positive_argument(end_time, "end_time", SceneError)
+    for name, value in switches.items():
+        switch_argument(value, name, SceneError)
+
+
 class Simulation:
     """A run of one scene into one Sequence folder."""
 
@@ -132,6 +154,7 @@ class Simulation:
         resume: bool = False,
         force: bool = False,
     ) -> None:
+        check_run_arguments(scene, out_dir, device, end_time, resume=resume, force=force)
         self.out = Path(out_dir)
         self.device = resolve_device(device)
         self.resume_from: int | None = None
@@ -155,8 +178,6 @@ class Simulation:
         if scene is None:
             raise SceneError("no scene given")
         if end_time is not None:
-            if not end_time > 0:
-                raise SceneError(f"must be > 0, got {end_time}", param="end_time")
             scene = scene.model_copy(update={"output": scene.output.model_copy(update={"end_time": end_time})})
         self.scene = scene
         self.force = force and exists and not resume
@@ -376,6 +397,7 @@ def simulate(
     (``scene`` may be None: the stored scene is used). It holds the folder's run lock
     (:mod:`embrun.io.lock`): another writer of ``out_dir`` raises RunLockedError.
     """
+    check_run_arguments(scene, out_dir, device, end_time, resume=resume, force=force, progress=progress)
     with run_lock(out_dir, "embrun.simulate"):
         return Simulation(scene, out_dir, device=device, end_time=end_time, resume=resume,
                           force=force).run(progress=progress)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from embrun.errors import SequenceError
+from embrun.errors import SequenceError, path_argument
 
 FORMAT = "embrun-sequence"
 FORMAT_VERSION = 1
@@ -130,7 +130,7 @@ class Sequence:
     """A Sequence folder. ``len()`` counts its frames; ``seq[i]`` loads frame ``i``."""
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        self.path = Path(path_argument(path, "path", SequenceError))
         meta_path = self.path / META_FILE
         if not meta_path.is_file():
             raise SequenceError(f"'{self.path}' is not an embrun Sequence (no {META_FILE})")
