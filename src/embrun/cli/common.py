@@ -74,6 +74,15 @@ def handles_bad_input(fn: F) -> F:
 
             err_console.print(f"[bold red]error:[/] {escape(message_of(e))}", soft_wrap=True)
             raise typer.Exit(EXIT_BAD_INPUT) from None
+        except OSError as e:  # the file system refused a path the user gave (read or written)
+            from rich.markup import escape
+
+            from embrun.io.atomic import os_error_reason
+
+            where = f"'{e.filename}': " if e.filename else ""
+            err_console.print(f"[bold red]error:[/] {escape(where + os_error_reason(e, e.filename))}",
+                              soft_wrap=True)
+            raise typer.Exit(EXIT_BAD_INPUT) from None
         except KeyboardInterrupt:
             err_console.print("interrupted; complete frames are kept (continue with --resume)")
             sys.exit(130)

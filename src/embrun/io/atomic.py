@@ -42,13 +42,17 @@ def _not_a_folder(path: Path) -> str | None:
     return None
 
 
+def os_error_reason(e: OSError, path: str | Path | None = None) -> str:
+    """Why ``e`` happened, in words a user acts on (``path``: the file it was about)."""
+    reason = _REASONS.get(e.errno) if e.errno is not None else None
+    if reason is None and e.errno in (errno.EEXIST, errno.ENOTDIR) and path is not None:
+        reason = _not_a_folder(Path(path))
+    return reason or e.strerror or str(e)
+
+
 def write_failure(path: str | Path, e: OSError) -> OutputError:
     """The OutputError for ``e``, raised while writing ``path``."""
-    path = Path(path)
-    reason = _REASONS.get(e.errno) if e.errno is not None else None
-    if reason is None and e.errno in (errno.EEXIST, errno.ENOTDIR):
-        reason = _not_a_folder(path)
-    return OutputError(f"cannot write '{path}': {reason or e.strerror or e}", errno=e.errno)
+    return OutputError(f"cannot write '{path}': {os_error_reason(e, path)}", errno=e.errno)
 
 
 @contextmanager

@@ -177,9 +177,9 @@ def run_lock(folder: str | Path, command: str = "embrun") -> Iterator[Path]:
         finally:
             _held[key] -= 1
         return
-    _check_folder(folder)
     created: list[Path] = []
     try:
+        _check_folder(folder)
         created = _missing_folders(folder)
         folder.mkdir(parents=True, exist_ok=True)
         fd = _acquire(folder, command)

@@ -19,14 +19,20 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from embrun.errors import OutputCollisionError
-from embrun.io.atomic import write_json_atomic
+from embrun.io.atomic import write_json_atomic, writing
 
 MANIFEST = ".embrun-outputs.json"
 
 
 def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]:
-    """Record ``paths`` (inside ``folder``) as ours; refuse if one exists and is not ours."""
+    """Record ``paths`` (inside ``folder``) as ours; refuse if one exists and is not ours.
+    A folder that cannot be looked into (a name too long, no permission) raises OutputError."""
     folder = Path(folder)
+    with writing(folder):
+        return _claim(folder, [Path(p) for p in paths])
+
+
+def _claim(folder: Path, paths: list[Path]) -> list[Path]:
     manifest = folder / MANIFEST
     owned: set[str] = set()
     if manifest.is_file():
@@ -35,7 +41,6 @@ def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
                                        "output folder") from None
-    paths = [Path(p) for p in paths]
     names = []
     for p in paths:
         try:

@@ -84,17 +84,20 @@ class SurfaceMeshes(FilePostProcess):
         if bad.any():
             raise SequenceError(f"{where} cannot be meshed: {int(bad.sum())} of its {len(bad)} particles "
                                 f"have non-finite positions (the first is particle {int(np.argmax(bad))})")
-        radius = seq.particle_radius
-        if not (math.isfinite(radius) and radius > 0):
-            raise SequenceError(f"'{seq.path / META_FILE}': particle_radius must be finite and > 0, "
-                                f"got {radius}; it cannot be meshed")
         try:
-            return reconstruct_frame(frame, radius, self.params)
+            return reconstruct_frame(frame, seq.particle_radius, self.params)
         except BaseException as e:  # splashsurf's panics derive from BaseException
             if not isinstance(e, RuntimeError) and type(e).__name__ != "PanicException":
                 raise
             why = " ".join(line.strip() for line in str(e).split("Stack backtrace")[0].splitlines() if line.strip())
             raise SequenceError(f"{where} cannot be meshed: splashsurf failed: {why}") from None
+
+    def run(self, seq: Sequence, *args, **kwargs) -> list[int]:
+        radius = seq.particle_radius
+        if not (math.isfinite(radius) and radius > 0):
+            raise SequenceError(f"'{seq.path / META_FILE}': particle_radius must be finite and > 0, "
+                                f"got {radius}; its frames cannot be meshed")
+        return super().run(seq, *args, **kwargs)
 
     def frame_files(self, folder: Path, index: int) -> list[Path]:
         return [mesh_file(folder, index, ".obj"), mesh_file(folder, index, ".ply")]
