@@ -221,6 +221,7 @@ IMPOSSIBLE = {
     "FLIP cell far too small": ({"type": "flip", "cell_size": 1e-300}, "solver.cell_size"),
     "FLIP cell too large": ({"type": "flip", "cell_size": 0.9}, "solver.cell_size"),
     "FLIP grid beyond memory": ({"type": "flip", "resolution": 1024}, "solver.resolution"),
+    "FLIP steps across the whole grid": ({"type": "flip", "resolution": 8, "cfl": 1e300}, "solver.cfl"),
     "SPH particles larger than the fluid": ({"type": "dfsph", "particle_radius": 1.0}, "particle_radius"),
     "WCSPH particles larger than the fluid": ({"type": "wcsph", "particle_radius": 3.0}, "particle_radius"),
     "SPH particles far too small": ({"type": "wcsph", "particle_radius": 1e-300}, "solver.particle_radius"),
@@ -390,3 +391,60 @@ def test_api_arguments_of_the_wrong_type(tmp_path, case):
     with pytest.raises(error, match=f"^{param}: "):
         call()
     assert_kept(before, snapshot(tmp_path))
+
+
+# -- the file system refuses a path given on the command line ------------------------------
+
+
+@pytest.mark.parametrize("args", [
+    ["info", "TOO_LONG"],
+    ["run", "TOO_LONG/scene.json", "-o", "out", "--no-progress"],
+    ["render", "TOO_LONG", "--width", "32", "--height", "32"],
+    ["schema", "-o", "TOO_LONG/schema.json"],
+    ["schema", "-o", "A_FILE/schema.json"],
+])
+def test_paths_the_file_system_refuses(tmp_path, monkeypatch, args):
+    """Any command given a path the file system refuses (a name too long, a file where a
+    folder belongs): exit 2 naming it; nothing changes."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a_file").write_text("not a folder")
+    says = "too long" if any("TOO_LONG" in a for a in args) else "is a file, not a folder"
+    args = [a.replace("TOO_LONG", str(tmp_path / ("n" * 300))).replace("A_FILE", str(tmp_path / "a_file"))
+            for a in args]
+    before = snapshot(tmp_path)
+    refused(args, says, str(tmp_path))
+    assert_kept(before, snapshot(tmp_path))
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 256 KiB tmpfs at ``tmp_path/disk`` (root only; skipped where mounting is refused)."""
+    import subprocess
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
+
+
+def test_a_real_full_disk_then_resume(small_disk, run_folder):
+    """A real full disk (a small tmpfs): exit 2 saying so, the complete frames kept; after
+    space is freed (the tmpfs made larger) --resume finishes bitwise as an uninterrupted run."""
+    import subprocess
+
+    scene = dict(SCENE, output=dict(SCENE["output"], end_time=2.0, checkpoint_every=1))
+    path = scene_file(small_disk.parent, scene)
+    out = small_disk / "run"
+    refused(["run", path, "-o", out, "--no-progress", "--device", "cpu"], "no space left", "is kept", "--resume")
+    assert not list(out.rglob(".tmp-*"))
+    subprocess.run(["mount", "-o", "remount,size=16m", str(small_disk)], check=True)
+    result = runner.invoke(app, ["run", str(path), "-o", str(out), "--resume", "--no-progress", "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert len(list((out / "frames").glob("*.npz"))) == 61
+    for p in sorted((run_folder / "frames").glob("*.npz")):  # the first 7 frames, as the short run's
+        assert (out / "frames" / p.name).read_bytes() == p.read_bytes(), p.name

@@ -141,6 +141,7 @@ def demo(
 
 
 @app.command()
+@handles_bad_input
 def schema(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="write to a file")] = None,
 ) -> None:

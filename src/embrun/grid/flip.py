@@ -126,6 +126,9 @@ class FLIPLiquid(Solver):
         self.cfg = cfg
         apic = cfg.transfer == "apic"
         h, dims = grid_layout(scene)
+        if cfg.cfl > max(dims):  # the band and the extrapolation reach ceil(cfl) cells: no further than the grid
+            raise SceneError(f"solver.cfl: {cfg.cfl:.3g} lets a particle cross more than the grid's {max(dims)} "
+                             "cells in one step; give at most that (about 1 to 5)")
         self.h = h
         self.spacing = cfg.particle_spacing(scene.domain)
         num_cells = dims[0] * dims[1] * dims[2]

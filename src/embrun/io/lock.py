@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
+from embrun.io.atomic import os_error_reason
 from embrun.io.sequence import SequenceError
 
 try:
@@ -186,7 +187,8 @@ def run_lock(folder: str | Path, command: str = "embrun") -> Iterator[Path]:
     except BaseException as e:
         _remove_empty(created)
         if isinstance(e, OSError):
-            raise SequenceError(f"output '{folder}' cannot be written: {e.strerror or e}") from None
+            raise SequenceError(f"output '{folder}' cannot be written: {os_error_reason(e, folder / LOCK_FILE)}") \
+                from None
         raise
     _held[key] = 1
     try:
