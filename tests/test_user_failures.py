@@ -448,3 +448,43 @@ def test_a_real_full_disk_then_resume(small_disk, run_folder):
     assert len(list((out / "frames").glob("*.npz"))) == 61
     for p in sorted((run_folder / "frames").glob("*.npz")):  # the first 7 frames, as the short run's
         assert (out / "frames" / p.name).read_bytes() == p.read_bytes(), p.name
+
+
+@pytest.mark.parametrize("command", [["export", "-f", "usd"], ["export", "-f", "ply"], ["surface"],
+                                     ["render", "--width", "32", "--height", "32"],
+                                     ["run", "--resume", "--end-time", "0.4", "--no-progress", "--device", "cpu"]])
+def test_a_real_read_only_file_system(small_disk, run_folder, command):
+    """A run on a file system mounted read-only: every writer stops with exit 2 saying so,
+    naming the folder; not a byte changes."""
+    import subprocess
+
+    run = small_disk / "run"
+    shutil.copytree(run_folder, run, ignore=shutil.ignore_patterns("checkpoints"))
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    before = snapshot(small_disk)
+    target = [scene_file(small_disk.parent), "-o", run] if command[0] == "run" else [run]
+    refused([command[0], *target, *command[1:]], "read-only", str(run))
+    assert_kept(before, snapshot(small_disk))
+
+
+def test_a_real_full_disk_under_a_render(small_disk, run_folder):
+    """render onto a full disk: exit 2 naming the image and 'no space left'; no temporary."""
+    import subprocess
+
+    subprocess.run(["mount", "-o", "remount,size=24k", str(small_disk)], check=True)
+    refused(["render", run_folder, "-o", small_disk / "render", "--width", "640", "--height", "480"],
+            "no space left", "frame_00000.png")
+    assert not list(small_disk.rglob(".tmp-*"))
+
+
+def test_an_unfinished_video_is_refused(tmp_path):
+    """ffmpeg reports a failed write only in its log: a video whose boxes do not fill it, or
+    without its index, counts as unfinished (write_mp4 then raises OutputError)."""
+    from embrun.render.video import mp4_complete, write_mp4
+
+    path = write_mp4(tmp_path / "v.mp4", [np.zeros((16, 16, 3), np.uint8)] * 3, 10)
+    assert mp4_complete(path)
+    data = path.read_bytes()
+    for cut in (len(data) - 1, len(data) // 2, 7):
+        (tmp_path / "cut.mp4").write_bytes(data[:cut])
+        assert not mp4_complete(tmp_path / "cut.mp4"), cut

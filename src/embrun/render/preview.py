@@ -74,8 +74,9 @@ def _image(view: View, seq: Sequence, i: int, surface: bool, label: str | None =
 def _save_png(path: Path, img: np.ndarray) -> None:
     import imageio.v2 as iio
 
+    data = iio.imwrite("<bytes>", img, format="PNG")  # encoded first: a failing write is ours to report
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, img)
+        tmp.write_bytes(data)
 
 
 def _write(out: Path, prefix: str, video: str, indices: list[int], fps: float,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -24,4 +25,21 @@ def write_mp4(path: str | Path, images: Iterable[np.ndarray], fps: float) -> Pat
                 writer.append_data(img)
         finally:
             writer.close()
+        if not mp4_complete(tmp):  # ffmpeg reports a failed write (a full disk) only in its log
+            raise OSError(errno.EIO, "ffmpeg could not finish the video (is the disk full?)")
     return path
+
+
+def mp4_complete(path: Path) -> bool:
+    """Whether the MP4 file's top-level boxes fill it exactly and include the index ('moov')."""
+    data = path.read_bytes()
+    pos, kinds = 0, set()
+    while pos + 8 <= len(data):
+        size = int.from_bytes(data[pos:pos + 4], "big")
+        kinds.add(data[pos + 4:pos + 8])
+        if size == 1 and pos + 16 <= len(data):  # a 64-bit size follows the type
+            size = int.from_bytes(data[pos + 8:pos + 16], "big")
+        if size < 8:
+            return False
+        pos += size
+    return pos == len(data) and b"moov" in kinds
