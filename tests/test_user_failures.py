@@ -488,3 +488,24 @@ def test_an_unfinished_video_is_refused(tmp_path):
     for cut in (len(data) - 1, len(data) // 2, 7):
         (tmp_path / "cut.mp4").write_bytes(data[:cut])
         assert not mp4_complete(tmp_path / "cut.mp4"), cut
+
+
+FRAME_DAMAGE = {
+    "time of two numbers": ("time", np.array([0.0, 1.0])),
+    "text step": ("step", np.array(["a"])),
+    "kinetic energy per particle": ("kinetic_energy", np.zeros(3)),
+    "complex positions": ("position", np.zeros((125, 3), np.complex64)),
+    "text diagnostics": ("step_dt", np.array(["x"])),
+}
+
+
+@pytest.mark.parametrize("case", FRAME_DAMAGE)
+@pytest.mark.parametrize("command", [["info"], ["export"], ["render", "--width", "32", "--height", "32"]])
+def test_frame_arrays_of_the_wrong_kind(run, case, command):
+    """A frame file whose single numbers are arrays, or whose arrays hold no numbers:
+    exit 2 naming the frame and the array."""
+    name, value = FRAME_DAMAGE[case]
+    damage(run, 1, **{name: value})
+    before = snapshot(run)
+    refused([command[0], run, *command[1:]], "frame 1", "frame_00001.npz", f"'{name}'")
+    assert_kept(before, snapshot(run), ("export/", "render/"))

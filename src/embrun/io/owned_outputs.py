@@ -38,7 +38,9 @@ def _claim(folder: Path, paths: list[Path]) -> list[Path]:
     if manifest.is_file():
         try:
             owned = set(json.loads(manifest.read_text(encoding="utf-8")).get("files", []))
-        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+            if not all(isinstance(name, str) for name in owned):
+                raise TypeError("a name that is no string")
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError):
             raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
                                        "output folder") from None
     names = []

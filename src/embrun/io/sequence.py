@@ -35,6 +35,7 @@ META_FILE = "sequence.json"
 FRAMES_DIR = "frames"
 CHECKPOINTS_DIR = "checkpoints"
 STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
+_SCALARS = ("time", "step", "kinetic_energy")  # the single numbers of a frame file
 
 
 def frame_name(index: int) -> str:
@@ -96,14 +97,18 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
         raise SequenceError(f"{what} '{path}' is corrupt: {e}") from None
 
 
-def attribute_damage(attrs: dict[str, np.ndarray]) -> str | None:
-    """What is wrong with a frame's per-particle attributes (None: nothing): each holds
-    numbers (booleans, integers, floats), one row per particle of ``position``."""
-    n = len(attrs["position"])
-    for name, a in attrs.items():
+def frame_damage(data: dict[str, np.ndarray]) -> str | None:
+    """What is wrong with a frame file's arrays (None: nothing). Every array holds numbers
+    (booleans, integers, floats); ``time``, ``step`` and ``kinetic_energy`` are single
+    numbers; every per-particle attribute has one row per particle of ``position``."""
+    n = len(data["position"])
+    for name, a in data.items():
         if a.dtype.kind not in "biuf":
-            return f"attribute '{name}' holds {a.dtype} values, not numbers"
-        if a.ndim == 0 or len(a) != n:
+            return f"'{name}' holds {a.dtype} values, not numbers"
+        if name in _SCALARS:
+            if a.size != 1:
+                return f"'{name}' has shape {a.shape}, not a single number"
+        elif not name.startswith(STEP_PREFIX) and (a.ndim == 0 or len(a) != n):
             return f"attribute '{name}' has shape {a.shape}, not one row for each of the {n} particles"
     return None
 
@@ -115,12 +120,11 @@ def read_frame_file(path: Path, index: int) -> Frame:
     pos = data["position"]
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise SequenceError(f"frame {index} '{path}' is corrupt: position has shape {pos.shape}")
-    steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
-    scalars = ("time", "step", "kinetic_energy")
-    attrs = {k: v for k, v in data.items() if k not in scalars and not k.startswith(STEP_PREFIX)}
-    damage = attribute_damage(attrs)
+    damage = frame_damage(data)
     if damage:
         raise SequenceError(f"frame {index} '{path}' is corrupt: {damage}")
+    steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
+    attrs = {k: v for k, v in data.items() if k not in _SCALARS and not k.startswith(STEP_PREFIX)}
     ke = float(data["kinetic_energy"]) if "kinetic_energy" in data else None
     return Frame(index=index, time=float(data["time"]), attributes=attrs, steps=steps,
                  step=int(data.get("step", 0)), kinetic_energy=ke)

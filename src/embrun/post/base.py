@@ -173,6 +173,8 @@ class _FileTarget(_Target):
                 before = json.loads(self.params_path.read_text(encoding="utf-8"))
             except (json.JSONDecodeError, UnicodeDecodeError) as e:
                 raise SequenceError(f"'{self.params_path}' is corrupt: {e}") from None
+            if not isinstance(before, dict):
+                raise SequenceError(f"'{self.params_path}' is corrupt: it holds no parameters (an object)")
             why = params_difference(before, self.params)
             if why is not None:
                 raise SequenceError(f"cannot resume '{folder}': {why}; give the same parameters "
