@@ -505,7 +505,7 @@ def test_frame_arrays_of_the_wrong_kind(run, case, command):
     """A frame file whose single numbers are arrays, or whose arrays hold no numbers:
     exit 2 naming the frame and the array."""
     name, value = FRAME_DAMAGE[case]
-    damage(run, 1, **{name: value})
+    damage(run, 0, **{name: value})  # frame 0: the one info reads
     before = snapshot(run)
-    refused([command[0], run, *command[1:]], "frame 1", "frame_00001.npz", f"'{name}'")
+    refused([command[0], run, *command[1:]], "frame 0", "frame_00000.npz", f"'{name}'")
     assert_kept(before, snapshot(run), ("export/", "render/"))
