@@ -14,6 +14,7 @@ from embrun.errors import (
     DeviceError,
     EmbrunError,
     MissingExtraError,
+    OutputError,
     OutputExistsError,
     SceneError,
     SequenceError,
@@ -40,7 +41,8 @@ class UsageError(ValueError):
     """Bad command-line input that is not a scene or a sequence problem."""
 
 
-BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, SolverError, MissingExtraError)
+BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, OutputError, SolverError,
+             MissingExtraError)
 
 
 #: library parameters whose option is not ``--`` and the parameter with dashes
@@ -73,6 +75,15 @@ def handles_bad_input(fn: F) -> F:
             from rich.markup import escape
 
             err_console.print(f"[bold red]error:[/] {escape(message_of(e))}", soft_wrap=True)
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        except OSError as e:  # the file system refused a path the user gave (read or written)
+            from rich.markup import escape
+
+            from embrun.io.atomic import os_error_reason
+
+            where = f"'{e.filename}': " if e.filename else ""
+            err_console.print(f"[bold red]error:[/] {escape(where + os_error_reason(e, e.filename))}",
+                              soft_wrap=True)
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except KeyboardInterrupt:
             err_console.print("interrupted; complete frames are kept (continue with --resume)")

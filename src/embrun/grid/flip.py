@@ -60,6 +60,8 @@ from embrun.solver import Solver
 
 #: fewest cells along the longest domain axis
 MIN_CELLS = 8
+#: most cells along one axis (far more than any memory holds: refused before the memory estimate)
+MAX_CELLS = 2**20
 #: refuse runs whose estimated memory exceeds this share of the device's memory
 MEMORY_SHARE = 0.75
 #: particle slots per seeded particle (room for reseeding)
@@ -84,6 +86,11 @@ def grid_layout(scene: Scene) -> tuple[float, tuple[int, int, int]]:
     h = cfg.cell_size_in(scene.domain)
     if not h > 0.0:
         raise SceneError(f"{field}: the cell size must be positive (got {h})")
+    if float(np.max(extent / h)) > MAX_CELLS:
+        raise SceneError(
+            f"{field}: a cell size of {h:.3g} m gives {float(np.max(extent / h)):.3g} cells along the longest "
+            f"domain axis; at most {MAX_CELLS} are possible (use a larger cell_size or a smaller resolution)"
+        )
     dims = tuple(int(max(1, math.ceil(e / h - 1e-6))) for e in extent)
     if max(dims) < MIN_CELLS:
         raise SceneError(
@@ -119,6 +126,9 @@ class FLIPLiquid(Solver):
         self.cfg = cfg
         apic = cfg.transfer == "apic"
         h, dims = grid_layout(scene)
+        if cfg.cfl > max(dims):  # the band and the extrapolation reach ceil(cfl) cells: no further than the grid
+            raise SceneError(f"solver.cfl: {cfg.cfl:.3g} lets a particle cross more than the grid's {max(dims)} "
+                             "cells in one step; give at most that (about 1 to 5)")
         self.h = h
         self.spacing = cfg.particle_spacing(scene.domain)
         num_cells = dims[0] * dims[1] * dims[2]

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from embrun.errors import OutputCollisionError
-from embrun.io.atomic import write_json_atomic
+from embrun.io.atomic import write_json_atomic, writing
 
 MANIFEST = ".embrun-outputs.json"
 
@@ -39,6 +39,8 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         data = json.loads(manifest.read_text(encoding="utf-8"))
         files = set(data.get("files", []))
         stamps = dict(data.get("stamps", {}))
+        if not all(isinstance(name, str) for name in files):
+            raise TypeError("a name that is no string")
     except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError, ValueError):
         raise OutputCollisionError(f"'{manifest}' is corrupt; remove it or pick another "
                                    "output folder") from None
@@ -82,11 +84,16 @@ def _stamp(p: Path) -> list[int] | None:
 
 def claim_outputs(folder: str | Path, paths: Iterable[str | Path]) -> list[Path]:
     """Record ``paths`` (inside ``folder``) as ours; refuse if one exists and is not ours.
-    Their stamps are dropped: they are about to be (re)written."""
+    Their stamps are dropped: they are about to be (re)written. A folder that cannot be looked
+    into (a name too long, no permission) raises OutputError."""
     folder = Path(folder)
+    with writing(folder):
+        return _claim(folder, [Path(p) for p in paths])
+
+
+def _claim(folder: Path, paths: list[Path]) -> list[Path]:
     m = _read_manifest(folder)
     owned, stamps = m["files"], m["stamps"]
-    paths = [Path(p) for p in paths]
     names = []
     name_of = _Names(folder)
     for p in paths:

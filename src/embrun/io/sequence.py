@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from embrun.errors import SequenceError
+from embrun.errors import SequenceError, path_argument
 
 FORMAT = "embrun-sequence"
 FORMAT_VERSION = 1
@@ -37,6 +37,7 @@ META_FILE = "sequence.json"
 FRAMES_DIR = "frames"
 CHECKPOINTS_DIR = "checkpoints"
 STEP_PREFIX = "step_"  # per-step diagnostics inside frame files
+_SCALARS = ("time", "step", "kinetic_energy")  # the single numbers of a frame file
 
 
 #: the files of a run, as regular expressions by folder (relative to the Sequence's)
@@ -157,6 +158,22 @@ def read_meta(meta_path: Path) -> dict[str, Any]:
     return meta
 
 
+def frame_damage(data: dict[str, np.ndarray]) -> str | None:
+    """What is wrong with a frame file's arrays (None: nothing). Every array holds numbers
+    (booleans, integers, floats); ``time``, ``step`` and ``kinetic_energy`` are single
+    numbers; every per-particle attribute has one row per particle of ``position``."""
+    n = len(data["position"])
+    for name, a in data.items():
+        if a.dtype.kind not in "biuf":
+            return f"'{name}' holds {a.dtype} values, not numbers"
+        if name in _SCALARS:
+            if a.size != 1:
+                return f"'{name}' has shape {a.shape}, not a single number"
+        elif not name.startswith(STEP_PREFIX) and (a.ndim == 0 or len(a) != n):
+            return f"attribute '{name}' has shape {a.shape}, not one row for each of the {n} particles"
+    return None
+
+
 def read_frame_file(path: Path, index: int) -> Frame:
     data = load_npz(path, f"frame {index}")
     if "time" not in data or "position" not in data:
@@ -164,9 +181,11 @@ def read_frame_file(path: Path, index: int) -> Frame:
     pos = data["position"]
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise SequenceError(f"frame {index} '{path}' is corrupt: position has shape {pos.shape}")
+    damage = frame_damage(data)
+    if damage:
+        raise SequenceError(f"frame {index} '{path}' is corrupt: {damage}")
     steps = {k[len(STEP_PREFIX) :]: v for k, v in data.items() if k.startswith(STEP_PREFIX)}
-    scalars = ("time", "step", "kinetic_energy")
-    attrs = {k: v for k, v in data.items() if k not in scalars and not k.startswith(STEP_PREFIX)}
+    attrs = {k: v for k, v in data.items() if k not in _SCALARS and not k.startswith(STEP_PREFIX)}
     ke = float(data["kinetic_energy"]) if "kinetic_energy" in data else None
     return Frame(index=index, time=float(data["time"]), attributes=attrs, steps=steps,
                  step=int(data.get("step", 0)), kinetic_energy=ke)
@@ -176,7 +195,7 @@ class Sequence:
     """A Sequence folder. ``len()`` counts its frames; ``seq[i]`` loads frame ``i``."""
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        self.path = Path(path_argument(path, "path", SequenceError))
         meta_path = self.path / META_FILE
         if not meta_path.is_file():
             raise SequenceError(f"'{self.path}' is not an embrun Sequence (no {META_FILE})")

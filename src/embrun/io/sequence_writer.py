@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from embrun.errors import SequenceError
-from embrun.io.atomic import atomic_path, remove_stale_temps, write_json_atomic
+from embrun.errors import OutputError, SequenceError
+from embrun.io.atomic import atomic_path, remove_stale_temps, write_json_atomic, writing
 from embrun.io.owned_outputs import MANIFEST, stamp_outputs
 from embrun.io.sequence import (
     CHECKPOINTS_DIR,
@@ -206,6 +206,14 @@ def frame_arrays(frame: Frame) -> dict[str, Any]:
     return arrays
 
 
+def _frames_kept(e: OutputError, first_lost: int) -> OutputError:
+    """``e`` saying that the complete frames before ``first_lost`` stay, and how to go on."""
+    if first_lost == 0:
+        return OutputError(f"{e.problem}; no frame was written", errno=e.errno)
+    return OutputError(f"{e.problem}; every complete frame up to frame {first_lost - 1} is kept",
+                       errno=e.errno, switches={"resume": "continue from the last checkpoint once fixed"})
+
+
 class SequenceWriter:
     """Writes the Sequence folder ``path``: metadata once, then frames and checkpoints."""
 
@@ -240,7 +248,8 @@ class SequenceWriter:
     def create(cls, path: str | Path, meta: SequenceMeta) -> SequenceWriter:
         """Start a new Sequence (the folder may hold an earlier one: its metadata is replaced)."""
         root = Path(path)
-        (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
+        with writing(root / FRAMES_DIR):
+            (root / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
         data = meta.to_json()
         write_json_atomic(root / META_FILE, data)
         writer = cls(root, data)
@@ -267,11 +276,17 @@ class SequenceWriter:
         return self.path / CHECKPOINTS_DIR / checkpoint_name(index)
 
     def write_frame(self, frame: Frame) -> Path:
-        self._written.append(save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame)))
+        try:
+            self._written.append(save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame)))
+        except OutputError as e:
+            raise _frames_kept(e, frame.index) from e
         return self._written[-1]
 
     def write_checkpoint(self, index: int, arrays: dict[str, Any]) -> Path:
-        self._written.append(save_npz_atomic(self.checkpoint_path(index), arrays))
+        try:
+            self._written.append(save_npz_atomic(self.checkpoint_path(index), arrays))
+        except OutputError as e:
+            raise _frames_kept(e, index + 1) from e
         return self._written[-1]
 
     def frame_complete(self, index: int) -> bool:

@@ -17,6 +17,7 @@ heights of a splash output, applied from :mod:`embrun.splash.surface_waves`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +26,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
-from embrun.io.sequence import Frame, Sequence
+from embrun.io.sequence import META_FILE, Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.particles import ParticleKind
 from embrun.post.base import FilePostProcess, Progress
@@ -91,8 +92,26 @@ class SurfaceMeshes(FilePostProcess):
         self.displace = displace
 
     def process_frame(self, frame: Frame, seq: Sequence) -> SurfaceMesh:
-        mesh = reconstruct_frame(frame, seq.particle_radius, self.params)
+        where = f"frame {frame.index} '{seq.frame_path(frame.index)}'"
+        bad = ~np.isfinite(frame.position).all(axis=1)
+        if bad.any():
+            raise SequenceError(f"{where} cannot be meshed: {int(bad.sum())} of its {len(bad)} particles "
+                                f"have non-finite positions (the first is particle {int(np.argmax(bad))})")
+        try:
+            mesh = reconstruct_frame(frame, seq.particle_radius, self.params)
+        except BaseException as e:  # splashsurf's panics derive from BaseException
+            if not isinstance(e, RuntimeError) and type(e).__name__ != "PanicException":
+                raise
+            why = " ".join(line.strip() for line in str(e).split("Stack backtrace")[0].splitlines() if line.strip())
+            raise SequenceError(f"{where} cannot be meshed: splashsurf failed: {why}") from None
         return mesh if self.displace is None else self.displace(mesh, frame)
+
+    def run(self, seq: Sequence, *args, **kwargs) -> list[int]:
+        radius = seq.particle_radius
+        if not (math.isfinite(radius) and radius > 0):
+            raise SequenceError(f"'{seq.path / META_FILE}': particle_radius must be finite and > 0, "
+                                f"got {radius}; its frames cannot be meshed")
+        return super().run(seq, *args, **kwargs)
 
     def frame_files(self, folder: Path, index: int) -> list[Path]:
         return [mesh_file(folder, index, ".obj"), mesh_file(folder, index, ".ply")]
