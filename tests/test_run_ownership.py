@@ -345,11 +345,11 @@ FRAME_DAMAGE = {
     "truncated": (lambda p: p.write_bytes(p.read_bytes()[:40]), "not a readable archive"),
     "no position": (lambda p: write_npz(p, time=np.float64(0.15)), "no time or position"),
     "flat position": (lambda p: write_npz(p, time=np.float64(0.15), position=np.zeros((50, 2), np.float32)),
-                      "position has shape (50, 2)"),
+                      "'position' has shape (50, 2)"),
     "short velocity": (lambda p: write_npz(p, time=np.float64(0.15), position=np.zeros((50, 3), np.float32),
-                                           velocity=np.zeros((49, 3), np.float32)), "velocity has shape (49, 3)"),
+                                           velocity=np.zeros((49, 3), np.float32)), "'velocity' has shape (49, 3)"),
     "time an array": (lambda p: write_npz(p, time=np.zeros(3), position=np.zeros((50, 3), np.float32)),
-                      "time has shape (3,)"),
+                      "'time' has shape (3,)"),
 }
 
 

@@ -7,6 +7,7 @@ advance their state (see :mod:`embrun.solver`).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import time
@@ -22,6 +23,7 @@ from embrun.errors import (
     BlowUpError,
     DeviceError,
     OutputCollisionError,
+    OutputError,
     OutputExistsError,
     SceneError,
     SequenceError,
@@ -369,9 +371,14 @@ class Simulation:
                     written += 1
                     steps_log = {}
                 bar.update(t, frame, solver.num_particles(), run_steps, time.perf_counter() - wall0)
-        finally:
+        except BaseException:
             bar.close()
-            self._writer.close()
+            # stamp what was written; if that fails too (a full disk), the first error is the one to report
+            with contextlib.suppress(OutputError):
+                self._writer.close()
+            raise
+        bar.close()
+        self._writer.close()
 
         wall = time.perf_counter() - wall0
         if run_steps == 0 and self.resume_from is not None:

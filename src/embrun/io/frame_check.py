@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from embrun.io.sequence import FRAMES_DIR, RUN_FILES, STEP_PREFIX, Sequence
+from embrun.io.sequence import FRAMES_DIR, RUN_FILES, STEP_PREFIX, Sequence, frame_name
 
 _FRAME_FILE = re.compile(RUN_FILES[FRAMES_DIR])
 _SCALARS = ("time.npy", "step.npy", "kinetic_energy.npy")
@@ -39,16 +39,16 @@ def frame_problem(path: Path) -> str | None:
             if not {"time.npy", "position.npy"} <= names:
                 return "no time or position in it"
             if _shape(z, "time.npy") != ():
-                return f"time has shape {_shape(z, 'time.npy')}, not a scalar"
+                return f"'time' has shape {_shape(z, 'time.npy')}, not a scalar"
             pos = _shape(z, "position.npy")
             if len(pos) != 2 or pos[1] != 3:
-                return f"position has shape {pos}, not (N, 3)"
+                return f"'position' has shape {pos}, not (N, 3)"
             for member in sorted(names - {"position.npy", *_SCALARS}):
                 if member.startswith(STEP_PREFIX):
                     continue
                 shape = _shape(z, member)
                 if not shape or shape[0] != pos[0]:
-                    return f"{member[:-4]} has shape {shape}, not {pos[0]} rows like position"
+                    return f"'{member[:-4]}' has shape {shape}, not {pos[0]} rows like position"
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
         return f"not a readable archive ({e})"
     return None
@@ -67,7 +67,7 @@ class FrameReport:
         return min(self.damaged) if self.damaged else None
 
     def message(self) -> str:
-        shown = [f"frame {i} ({why})" for i, why in sorted(self.damaged.items())[:5]]
+        shown = [f"frame {i} ({frame_name(i)}: {why})" for i, why in sorted(self.damaged.items())[:5]]
         more = len(self.damaged) - len(shown)
         return (f"{len(self.damaged)} of {self.frames} frames are missing or damaged: {', '.join(shown)}"
                 + (f" and {more} more" if more > 0 else ""))
