@@ -32,7 +32,7 @@ import time
 from benchmarks.common import alternate, print_table, write_result
 from benchmarks.peers import PeerMissing
 from benchmarks.peers import mantaflow as peer
-from embrun import backend
+from embrun import backend, launch
 from embrun.grid.flip import estimate_bytes
 from embrun.memory import device_bytes
 from embrun.scene import scene_from_dict
@@ -192,8 +192,8 @@ def main() -> None:
     if args.threads is not None:
         if args.threads < 1:
             ap.error(f"--threads: give 1 or more, got {args.threads}")
-        backend.set_cpu_threads(args.threads)
-    threads = backend.cpu_threads()
+        launch.set_cpu_threads(args.threads)
+    threads = launch.cpu_threads()
     manta = None
     if not args.skip_peer:
         try:
