@@ -147,6 +147,10 @@ def wedge(
         return result
 
 
+#: how long an interrupted wedge waits for its cancelled tasks' workers to end
+_CANCEL_WAIT_S = 60.0
+
+
 def _run_on_ray(ray, todo: list[Sample], records: list[dict[str, Any]], out: Path, address: str | None,
                 workers: int | None, cpus_per_run: int, device: str, save: Callable[[], None],
                 changed: Callable[[], None]) -> None:
@@ -181,6 +185,9 @@ def _run_on_ray(ray, todo: list[Sample], records: list[dict[str, Any]], out: Pat
         for ref, s in running.items():
             ray.cancel(ref, force=True)
             records[s.index]["status"] = "interrupted"
+        # until the killed workers are gone their run locks hold the folders: wait for them
+        if running:
+            ray.wait(list(running), num_returns=len(running), timeout=_CANCEL_WAIT_S)
         save()
         raise
     finally:
