@@ -25,11 +25,11 @@ sys.path[:0] = [str(ROOT)]
 
 from benchmarks.common import scratch, write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
+from embrun.metrics import chamfer, nearest_distances  # noqa: E402
 from embrun.scene import load_scene  # noqa: E402
 from embrun.simulation import simulate  # noqa: E402
 from embrun.upres import correspond  # noqa: E402
 from embrun.upres.correspondence import PairParams  # noqa: E402
-from embrun.upres.metrics import chamfer, nearest_distances  # noqa: E402
 
 
 def run(radius: float, end_time: float, out: Path) -> tuple[Path, float]:

@@ -27,8 +27,9 @@ sys.path[:0] = [str(ROOT)]
 
 from benchmarks.common import RESULTS, run_embrun, scratch, write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
+from embrun.metrics import chamfer  # noqa: E402
 from embrun.splash import SplashParams, upsample  # noqa: E402
-from embrun.splash.metrics import chamfer, splash_sets  # noqa: E402
+from embrun.splash.metrics import splash_sets  # noqa: E402
 
 SCENE = ROOT / "scenes" / "double_dam_break.json"
 

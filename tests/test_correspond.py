@@ -13,12 +13,12 @@ from typer.testing import CliRunner
 from embrun.cli import app
 from embrun.io.sequence import Frame, Sequence
 from embrun.io.sequence_writer import SequenceMeta, SequenceWriter
+from embrun.metrics import chamfer, nearest_distances
 from embrun.upres import correspond, interpolate
 from embrun.upres.align import align
 from embrun.upres.correspondence import PairParams
 from embrun.upres.flow import sdf_flow
 from embrun.upres.grid import CellGrid3, sample_field
-from embrun.upres.metrics import chamfer, nearest_distances
 from embrun.upres.sdf import liquid_sdf, redistance
 
 N = 40  # cells of the flow tests' grid along each side

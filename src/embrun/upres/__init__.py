@@ -6,7 +6,7 @@
 - :mod:`~embrun.upres.align`: key events of a run and the monotone time warp between two;
 - :mod:`~embrun.upres.correspondence`: per-particle target displacements of a low-resolution run
   towards a high-resolution one, and the blend of two runs (``interpolate``);
-- :mod:`~embrun.upres.metrics`: Chamfer distance between point sets.
+- the Chamfer distance between point sets is :mod:`embrun.metrics` (shared with the splash benchmark).
 """
 
 from embrun.upres.correspondence import correspond, interpolate

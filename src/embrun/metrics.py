@@ -1,4 +1,6 @@
-"""Chamfer distance between point sets, by nearest neighbours on a uniform grid hash.
+"""Chamfer distance between point sets, by nearest neighbours on a uniform grid hash: the
+measure of the splash benchmark (upsampled splash against a finer run's) and of the
+correspondence (displaced low-resolution particles against the high-resolution liquid).
 
 The target points are sorted into cubic cells (:class:`embrun.neighbors.CellGrid`); each
 query point searches the shells of cells around its own, nearest first, and stops once no
@@ -69,6 +71,8 @@ def nearest_distances(queries: np.ndarray, points: np.ndarray, device: str = "cp
 
 
 def chamfer(a: np.ndarray, b: np.ndarray, device: str = "cpu") -> float:
-    """Symmetric Chamfer distance: the mean nearest-neighbour distance from a to b plus that
-    from b to a, halved (metres)."""
+    """Symmetric Chamfer distance of two non-empty point sets: the mean nearest-neighbour
+    distance from a to b plus that from b to a, halved (metres)."""
+    if len(a) == 0 or len(b) == 0:
+        raise ValueError("the Chamfer distance needs two non-empty point sets")
     return 0.5 * (float(nearest_distances(a, b, device).mean()) + float(nearest_distances(b, a, device).mean()))
