@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-import re
 import time
-from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,6 @@ from embrun.backend import resolve_device
 from embrun.errors import (
     BlowUpError,
     DeviceError,
-    OutputCollisionError,
     OutputError,
     OutputExistsError,
     SceneError,
@@ -33,12 +30,12 @@ from embrun.errors import (
     switch_argument,
 )
 from embrun.io.atomic import write_json_atomic
+from embrun.io.clear import clear_previous_sequence
 from embrun.io.frame_check import check_frames
 from embrun.io.lock import LOCK_FILE, run_lock
-from embrun.io.owned_outputs import MANIFEST, claim_outputs, plan_removal
+from embrun.io.owned_outputs import claim_outputs
 from embrun.io.sequence import (
     META_FILE,
-    RUN_FILES,
     Frame,
     Sequence,
     sequence_problem,
@@ -120,34 +117,6 @@ def _scene_for_resume(stored: dict[str, Any], scene: Scene | None) -> Scene:
             param="resume",
         )
     return scene
-
-
-def clear_previous_run(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
-    """Remove what embrun wrote into ``out`` (for ``force``) and return what it kept.
-
-    Removed: the files the outputs manifests below ``out`` list (the run's frames,
-    checkpoints, metadata and summary; what renders, exports and post-processes of it
-    wrote), then the folders that held them if that left them empty. Kept: every other
-    file, and the outputs of renders, exports and post-processes whose size or modification
-    time changed since embrun wrote them (someone edited them). A file of the run's own
-    that is not embrun's or was changed (a frame, checkpoint, the metadata: kept, it would
-    be read as part of the new run), or one the new run writes (``to_write``): nothing is
-    removed, OutputCollisionError names it. A run made before embrun kept manifests has its
-    own files recognised by their exact names.
-    """
-    plan = plan_removal(out)
-    run_files = [p for sub, pattern in RUN_FILES.items() if (out / sub).is_dir()
-                 for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
-    if not (out / MANIFEST).is_file():
-        plan.remove += run_files
-    removed = set(plan.remove)
-    changed = set(plan.changed)
-    # an edited frame, checkpoint or metadata kept would be read as part of the new run
-    for p in [*to_write, *(p for p in run_files if p in changed)]:
-        if p.exists() and p not in removed:
-            why = "was changed since embrun wrote it" if p in changed else "was not written by embrun"
-            raise OutputCollisionError(f"'{p}' {why}; move it away, then run again", param="force")
-    return [p for p in plan.apply() if p != out / LOCK_FILE]
 
 
 def _checkpoint_problem(data: dict[str, np.ndarray], index: int, fps: float, settings: str) -> str | None:
@@ -296,7 +265,7 @@ class Simulation:
             to_write = to_write[1:] if first <= n_frames else []
         SequenceWriter.remove_stale_temps(self.out)
         if self.force:
-            self.kept = clear_previous_run(self.out, to_write)
+            self.kept = clear_previous_sequence(self.out, to_write)
         claim_outputs(self.out, to_write)
         if self.resume_from is None:
             self._writer = SequenceWriter.create(self.out, self._meta())

@@ -18,20 +18,20 @@ from __future__ import annotations
 
 import hashlib
 import math
-import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from embrun.errors import OutputCollisionError, OutputExistsError, SceneError, SequenceError
+from embrun.errors import OutputExistsError, SceneError, SequenceError
+from embrun.io.clear import clear_previous_sequence
 from embrun.io.lock import LOCK_FILE
-from embrun.io.owned_outputs import claim_outputs, plan_removal
+from embrun.io.owned_outputs import claim_outputs
 from embrun.io.point_files import PointFile, find_frames, frame_times, read_points
 from embrun.io.point_pairs import nearest_spacing
 from embrun.io.point_tracking import difference_velocities, match_ids
-from embrun.io.sequence import FRAMES_DIR, META_FILE, RUN_FILES, Frame, Sequence, frame_name, sequence_problem
+from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name, sequence_problem
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter
 
 PROCESS = "import"
@@ -62,20 +62,6 @@ def _check_output(out: Path, force: bool, resume: bool) -> bool:
         raise OutputExistsError(f"output '{out}' is not an embrun Sequence ({why}); only Sequences "
                                 "are replaced", param="force")
     return exists
-
-
-def _clear(out: Path) -> list[Path]:
-    """Remove what embrun wrote into ``out`` (``force``); return what it kept. A kept frame
-    or metadata file (changed since embrun wrote it) would be read as part of the new
-    Sequence: OutputCollisionError names it and nothing is removed."""
-    plan = plan_removal(out)
-    for p in plan.changed:
-        rel = p.relative_to(out)
-        folder = "." if len(rel.parts) == 1 else rel.parts[0]
-        if len(rel.parts) <= 2 and folder in RUN_FILES and re.fullmatch(RUN_FILES[folder], p.name):
-            raise OutputCollisionError(f"'{p}' was changed since embrun wrote it; move it away, then "
-                                       "import again", param="force")
-    return [p for p in plan.apply() if p != out / LOCK_FILE]
 
 
 def _read_all(files: list[PointFile]) -> list[dict[str, np.ndarray]]:
@@ -184,7 +170,7 @@ def import_points(
     writer = SequenceWriter.resume(out, meta) if resume else None
     todo = [k for k in range(len(files)) if writer is None or not writer.frame_complete(k)]
     if force and exists and not resume:
-        _clear(out)
+        clear_previous_sequence(out)
     claim_outputs(out, ([] if resume else [out / META_FILE]) + [out / FRAMES_DIR / frame_name(k) for k in todo])
     if writer is None:
         writer = SequenceWriter.create(out, meta)

@@ -1,0 +1,40 @@
+"""Clearing an earlier Sequence out of a folder for ``force``: what embrun wrote goes, the rest stays."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable
+from pathlib import Path
+
+from embrun.errors import OutputCollisionError
+from embrun.io.lock import LOCK_FILE
+from embrun.io.owned_outputs import MANIFEST, plan_removal
+from embrun.io.sequence import RUN_FILES
+
+
+def clear_previous_sequence(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
+    """Remove what embrun wrote into ``out`` (for ``force``) and return what it kept.
+
+    Removed: the files the outputs manifests below ``out`` list (the Sequence's frames,
+    checkpoints, metadata and summary; what renders, exports and post-processes of it
+    wrote), then the folders that held them if that left them empty. Kept: every other
+    file, and the outputs of renders, exports and post-processes whose size or modification
+    time changed since embrun wrote them (someone edited them). A file of the Sequence's own
+    that is not embrun's or was changed (a frame, checkpoint, the metadata: kept, it would
+    be read as part of the new Sequence), or one the new writer writes (``to_write``):
+    nothing is removed, OutputCollisionError names it. A run made before embrun kept
+    manifests has its own files recognised by their exact names.
+    """
+    plan = plan_removal(out)
+    own_files = [p for sub, pattern in RUN_FILES.items() if (out / sub).is_dir()
+                 for p in sorted((out / sub).iterdir()) if re.fullmatch(pattern, p.name) and p.is_file()]
+    if not (out / MANIFEST).is_file():
+        plan.remove += own_files
+    removed = set(plan.remove)
+    changed = set(plan.changed)
+    # an edited frame, checkpoint or metadata kept would be read as part of the new Sequence
+    for p in [*to_write, *(p for p in own_files if p in changed)]:
+        if p.exists() and p not in removed:
+            why = "was changed since embrun wrote it" if p in changed else "was not written by embrun"
+            raise OutputCollisionError(f"'{p}' {why}; move it away, then start again", param="force")
+    return [p for p in plan.apply() if p != out / LOCK_FILE]
