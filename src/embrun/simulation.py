@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from embrun.backend import resolve_device
-from embrun.errors import (
+from embrun.errors import (  # noqa: F401  (importable from here, as before)
     BlowUpError,
     DeviceError,
+    OutputCollisionError,
     OutputError,
     OutputExistsError,
     SceneError,
@@ -30,15 +31,14 @@ from embrun.errors import (
     switch_argument,
 )
 from embrun.io.atomic import write_json_atomic
-from embrun.io.clear import clear_previous_sequence
+from embrun.io.clear import check_output, clear_previous_sequence
 from embrun.io.frame_check import check_frames
-from embrun.io.lock import LOCK_FILE, run_lock
+from embrun.io.lock import run_lock
 from embrun.io.owned_outputs import claim_outputs
 from embrun.io.sequence import (
     META_FILE,
     Frame,
     Sequence,
-    sequence_problem,
 )
 from embrun.io.sequence_writer import SequenceMeta, SequenceWriter, settings_difference
 from embrun.scene import Scene, scene_from_dict
@@ -162,25 +162,14 @@ class Simulation:
         self.device = resolve_device(device)
         self.resume_from: int | None = None
         self._checkpoint: dict[str, np.ndarray] | None = None
-        exists = self.out.exists() and any(p.name != LOCK_FILE for p in self.out.iterdir())
+        exists = check_output(self.out, force, resume, what="run")
         if resume:
-            if (why := sequence_problem(self.out)) is not None:
-                raise SequenceError(f"'{self.out}' holds no embrun run to resume: {why}", param="resume")
             seq = Sequence(self.out)
             if (why := settings_difference(seq.meta)) is not None:
                 raise SequenceError(f"cannot resume '{self.out}': in '{seq.path / META_FILE}', {why}",
                                     param="resume", switches={"force": "start it again"})
             scene = _scene_for_resume(seq.meta["scene"], scene)
             self.resume_from, self._checkpoint = self._latest_checkpoint(seq, scene.output.fps)
-        elif exists and not force:
-            raise OutputExistsError(
-                f"output '{self.out}' already exists and is not empty",
-                switches={"force": "replace it", "resume": "continue it"},
-            )
-        elif exists and force and (why := sequence_problem(self.out)) is not None:
-            raise OutputExistsError(
-                f"output '{self.out}' is not an embrun run ({why}); only embrun runs are replaced",
-                param="force")
         if scene is None:
             raise SceneError("no scene given")
         if end_time is not None:

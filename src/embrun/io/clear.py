@@ -1,4 +1,5 @@
-"""Clearing an earlier Sequence out of a folder for ``force``: what embrun wrote goes, the rest stays."""
+"""An output folder for a new Sequence: whether it may be written (force, resume), and clearing an
+earlier Sequence out of it for ``force`` (what embrun wrote goes, the rest stays)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,10 @@ import re
 from collections.abc import Iterable
 from pathlib import Path
 
-from embrun.errors import OutputCollisionError
+from embrun.errors import OutputCollisionError, OutputExistsError, SequenceError
 from embrun.io.lock import LOCK_FILE
 from embrun.io.owned_outputs import MANIFEST, plan_removal
-from embrun.io.sequence import RUN_FILES
+from embrun.io.sequence import RUN_FILES, sequence_problem
 
 
 def clear_previous_sequence(out: Path, to_write: Iterable[Path] = ()) -> list[Path]:
@@ -38,3 +39,23 @@ def clear_previous_sequence(out: Path, to_write: Iterable[Path] = ()) -> list[Pa
             why = "was changed since embrun wrote it" if p in changed else "was not written by embrun"
             raise OutputCollisionError(f"'{p}' {why}; move it away, then start again", param="force")
     return [p for p in plan.apply() if p != out / LOCK_FILE]
+
+
+def check_output(out: Path, force: bool, resume: bool, what: str = "Sequence") -> bool:
+    """Whether ``out`` holds something already (its lock file aside). Refused: ``out`` a file;
+    ``resume`` of a folder that holds no embrun Sequence; an existing folder without ``force``
+    or ``resume``; ``force`` on a folder that is not an embrun Sequence. ``what`` names the
+    Sequence in the messages ("run", "Sequence")."""
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"output '{out}' is a file, not a folder")
+    exists = out.exists() and any(p.name != LOCK_FILE for p in out.iterdir())
+    if resume:
+        if (why := sequence_problem(out)) is not None:
+            raise SequenceError(f"'{out}' holds no embrun {what} to resume: {why}", param="resume")
+    elif exists and not force:
+        raise OutputExistsError(f"output '{out}' already exists and is not empty",
+                                switches={"force": "replace it", "resume": "continue it"})
+    elif exists and (why := sequence_problem(out)) is not None:
+        raise OutputExistsError(f"output '{out}' is not an embrun {what} ({why}); only embrun {what}s are replaced",
+                                param="force")
+    return exists

@@ -24,14 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from embrun.errors import OutputExistsError, SceneError, SequenceError
-from embrun.io.clear import clear_previous_sequence
-from embrun.io.lock import LOCK_FILE
+from embrun.errors import SceneError, SequenceError
+from embrun.io.clear import check_output, clear_previous_sequence
 from embrun.io.owned_outputs import claim_outputs
 from embrun.io.point_files import PointFile, find_frames, frame_times, read_points
 from embrun.io.point_pairs import nearest_spacing
 from embrun.io.point_tracking import difference_velocities, match_ids
-from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name, sequence_problem
+from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter
 
 PROCESS = "import"
@@ -45,23 +44,6 @@ def files_identity(files: list[PointFile]) -> str:
         st = f.path.stat()
         h.update(f"{f.path.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     return "sha256:" + h.hexdigest()
-
-
-def _check_output(out: Path, force: bool, resume: bool) -> bool:
-    """Whether ``out`` holds something already; refuse what ``embrun run`` refuses."""
-    exists = out.exists() and (not out.is_dir() or any(p.name != LOCK_FILE for p in out.iterdir()))
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"output '{out}' is a file, not a folder")
-    if resume:
-        if (why := sequence_problem(out)) is not None:
-            raise SequenceError(f"'{out}' holds no embrun Sequence to resume: {why}", param="resume")
-    elif exists and not force:
-        raise OutputExistsError(f"output '{out}' already exists and is not empty",
-                                switches={"force": "replace it", "resume": "continue it"})
-    elif exists and (why := sequence_problem(out)) is not None:
-        raise OutputExistsError(f"output '{out}' is not an embrun Sequence ({why}); only Sequences "
-                                "are replaced", param="force")
-    return exists
 
 
 def _read_all(files: list[PointFile]) -> list[dict[str, np.ndarray]]:
@@ -120,7 +102,7 @@ def import_points(
         raise SceneError(f"must be a finite number > 0, got {reach!r}", param="reach")
     files = find_frames(folder, pattern)
     fps_value, times, fps_source = _fps_and_times(files, fps)
-    exists = _check_output(out, force, resume)
+    exists = check_output(out, force, resume)
     frames = _read_all(files)
     positions = [fr["position"] for fr in frames]
     has_velocity, has_ids = "velocity" in frames[0], "id" in frames[0]
