@@ -28,13 +28,23 @@ class _Rate(TextColumn):
 
 @contextmanager
 def frame_progress(description: str) -> Iterator[Callable[..., None]]:
-    """Yield ``update(done, total, *_)`` for a library ``progress`` callback."""
+    """Yield ``update(done, total, *_)`` for a library ``progress`` callback. The bar shows
+    from the first update on, so input refused before any work prints its error alone."""
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), _Rate(),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    with Progress(*columns, console=err_console, transient=False) as bar:
-        task = bar.add_task(description, total=None)
+    bar = Progress(*columns, console=err_console, transient=False)
+    task = bar.add_task(description, total=None)
+    started = False
 
-        def update(done: int, total: int, *_: object) -> None:
-            bar.update(task, completed=done, total=total)
+    def update(done: int, total: int, *_: object) -> None:
+        nonlocal started
+        if not started:
+            bar.start()
+            started = True
+        bar.update(task, completed=done, total=total)
 
+    try:
         yield update
+    finally:
+        if started:
+            bar.stop()
