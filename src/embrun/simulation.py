@@ -25,6 +25,7 @@ from embrun.errors import (  # noqa: F401  (importable from here, as before)
     OutputExistsError,
     SceneError,
     SequenceError,
+    SolverError,
     instance_argument,
     path_argument,
     positive_argument,
@@ -239,6 +240,11 @@ class Simulation:
         state = self.solver.state()
         attrs = {k: state[k] for k in self._attribute_names() if k in state}
         step_arrays = {k: np.asarray(v, dtype=np.float64) for k, v in steps.items()}
+        fields = self.solver.frame_fields()
+        if clash := sorted(set(fields) & set(step_arrays)):
+            raise SolverError(f"solver '{self.solver.name}' gives '{clash[0]}' both as a frame field "
+                              "and as a step statistic")
+        step_arrays.update(fields)
         self._writer.write_frame(Frame(index=index, time=t, attributes=attrs, steps=step_arrays, step=step,
                                        kinetic_energy=_kinetic_energy(state)))
 

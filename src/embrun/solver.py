@@ -104,6 +104,13 @@ class Solver(ABC):
     def state(self) -> dict[str, np.ndarray]:
         """Output attributes (at least position, velocity, id), ordered by id."""
 
+    def frame_fields(self) -> dict[str, np.ndarray]:
+        """Arrays of the state that are not per-particle, written into every frame beside the
+        step diagnostics (``Frame.steps``): e.g. the grid level set of a solver that keeps part
+        of its liquid on a grid (:func:`embrun.io.grid_levelset.encode_levelset`). None by
+        default."""
+        return {}
+
     @abstractmethod
     def checkpoint(self) -> dict[str, np.ndarray]:
         """The full solver state (internal order included), enough to resume bitwise."""

@@ -1,7 +1,8 @@
 """Checking the frame files of a Sequence without loading them: missing, damaged, extra.
 
 A frame is whole when its archive opens, holds a scalar ``time`` and a ``position`` of
-shape (N, 3), and every other per-particle attribute has N rows. Only the archive's index
+shape (N, 3), every other per-particle attribute has N rows, and a grid level set
+(:mod:`embrun.io.grid_levelset`) has all its arrays in their shapes. Only the archive's index
 and the arrays' headers are read, so checking a long run stays cheap.
 """
 
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from embrun.io.grid_levelset import KEYS as GRID_KEYS
+from embrun.io.grid_levelset import levelset_problem
 from embrun.io.sequence import FRAMES_DIR, RUN_FILES, STEP_PREFIX, Sequence, frame_name
 
 _FRAME_FILE = re.compile(RUN_FILES[FRAMES_DIR])
@@ -49,6 +52,10 @@ def frame_problem(path: Path) -> str | None:
                 shape = _shape(z, member)
                 if not shape or shape[0] != pos[0]:
                     return f"'{member[:-4]}' has shape {shape}, not {pos[0]} rows like position"
+            grid = levelset_problem({k: _shape(z, f"{STEP_PREFIX}{k}.npy") for k in GRID_KEYS
+                                     if f"{STEP_PREFIX}{k}.npy" in names})
+            if grid is not None:
+                return grid
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
         return f"not a readable archive ({e})"
     return None

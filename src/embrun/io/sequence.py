@@ -6,7 +6,9 @@ Layout::
       sequence.json                 metadata: format version, scene, solver, fps, particle radius, ...
                                     (and derived_from for the output of a post-process)
       frames/frame_00000.npz        one file per frame: time, step, per-particle attributes,
-                                    and the per-step diagnostics of the steps that led to it
+                                    the per-step diagnostics of the steps that led to it, and
+                                    the solver's frame fields (e.g. a grid level set,
+                                    :mod:`embrun.io.grid_levelset`), stored as ``step_*`` too
       checkpoints/state_00010.npz   full solver state at a frame (to resume from)
       summary.json                  timing statistics of the last run
 
@@ -30,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from embrun.errors import SequenceError, path_argument
+from embrun.io.grid_levelset import levelset_problem
 
 FORMAT = "embrun-sequence"
 FORMAT_VERSION = 1
@@ -62,7 +65,9 @@ def _index_of(p: Path) -> int | None:
 
 @dataclass
 class Frame:
-    """One frame: time and per-particle attributes (``position`` is (N, 3) float32)."""
+    """One frame: time and per-particle attributes (``position`` is (N, 3) float32); ``steps``
+    holds the arrays that are not per-particle: the step diagnostics and the solver's frame
+    fields."""
 
     index: int
     time: float
@@ -161,7 +166,8 @@ def read_meta(meta_path: Path) -> dict[str, Any]:
 def frame_damage(data: dict[str, np.ndarray]) -> str | None:
     """What is wrong with a frame file's arrays (None: nothing). Every array holds numbers
     (booleans, integers, floats); ``time``, ``step`` and ``kinetic_energy`` are single
-    numbers; every per-particle attribute has one row per particle of ``position``."""
+    numbers; every per-particle attribute has one row per particle of ``position``; a grid
+    level set (:mod:`embrun.io.grid_levelset`) is whole."""
     n = len(data["position"])
     for name, a in data.items():
         if a.dtype.kind not in "biuf":
@@ -171,7 +177,8 @@ def frame_damage(data: dict[str, np.ndarray]) -> str | None:
                 return f"'{name}' has shape {a.shape}, not a single number"
         elif not name.startswith(STEP_PREFIX) and (a.ndim == 0 or len(a) != n):
             return f"attribute '{name}' has shape {a.shape}, not one row for each of the {n} particles"
-    return None
+    steps = {k[len(STEP_PREFIX):]: a for k, a in data.items() if k.startswith(STEP_PREFIX)}
+    return levelset_problem({k: a.shape for k, a in steps.items()}, steps)
 
 
 def read_frame_file(path: Path, index: int) -> Frame:
@@ -261,11 +268,14 @@ class Sequence:
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """Per-step statistics over the whole run (time, dt, iterations, errors, ...),
-        plus per-frame ``frame_time`` and ``kinetic_energy``."""
+        plus per-frame ``frame_time`` and ``kinetic_energy``. The 3-D grids a frame may hold
+        (a solver's frame fields, e.g. its level set) are no series and are left out."""
         steps: dict[str, list[np.ndarray]] = {}
         frame_time, energy = [], []
         for fr in self:
             for k, v in fr.steps.items():
+                if np.ndim(v) >= 3:
+                    continue
                 steps.setdefault(k, []).append(np.atleast_1d(v))
             frame_time.append(fr.time)
             if fr.kinetic_energy is not None:

@@ -187,11 +187,27 @@ class SequenceMeta:
                             scene=self.scene, derived_from=derivation)
 
 
-def save_npz_atomic(path: Path, arrays: dict[str, Any]) -> Path:
+def save_npz_atomic(path: Path, arrays: dict[str, Any], deflate: frozenset[str] = frozenset()) -> Path:
+    """Write ``arrays`` as an npz archive (atomic). The members named in ``deflate`` are
+    compressed; without any, the archive is ``np.savez``'s, every member stored."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            if not deflate:
+                np.savez(f, **arrays)
+            else:
+                with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+                    for name, value in arrays.items():
+                        info = zipfile.ZipInfo(name + ".npy")
+                        info.compress_type = zipfile.ZIP_DEFLATED if name in deflate else zipfile.ZIP_STORED
+                        with z.open(info, "w", force_zip64=True) as member:
+                            np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
     return path
+
+
+def grid_members(frame: Frame) -> frozenset[str]:
+    """The members of a frame file that hold grids (the 3-D arrays among a frame's steps, e.g.
+    a solver's level set): they are deflated, smooth fields compress well."""
+    return frozenset(STEP_PREFIX + k for k, v in frame.steps.items() if np.ndim(v) >= 3)
 
 
 def frame_arrays(frame: Frame) -> dict[str, Any]:
@@ -277,7 +293,8 @@ class SequenceWriter:
 
     def write_frame(self, frame: Frame) -> Path:
         try:
-            self._written.append(save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame)))
+            self._written.append(save_npz_atomic(self.frame_path(frame.index), frame_arrays(frame),
+                                                 grid_members(frame)))
         except OutputError as e:
             raise _frames_kept(e, frame.index) from e
         return self._written[-1]
