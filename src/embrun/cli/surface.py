@@ -31,6 +31,9 @@ def surface(
         help="Weighted Laplacian smoothing iterations of the mesh.")] = 20,
     normal_smoothing: Annotated[int, typer.Option(
         help="Smoothing iterations of the vertex normals.")] = 10,
+    grid_offset: Annotated[float, typer.Option(
+        help="Frames with a grid level set (hybrid): its liquid is meshed from this depth below "
+             "its surface, in particle radii (the particles make the surface above).")] = 4.0,
     frames: Annotated[str | None, typer.Option(help="Frames a:b (b excluded).")] = None,
     resume: Annotated[bool, typer.Option(
         help="Skip frames that already have meshes.")] = False,
@@ -40,9 +43,11 @@ def surface(
     """Mesh every frame into OUT/surface/mesh_NNNNN.obj and .ply (normals, velocity).
 
     The fine splash particles of an `embrun splash` output are not meshed (the renderer
-    draws them as spheres); its bulk's meshes move along their normals by its wave heights."""
+    draws them as spheres); its bulk's meshes move along their normals by its wave heights.
+    Frames holding a grid level set (the hybrid solver's) are meshed as one surface of the
+    particles' liquid and the grid's."""
     seq = read_sequence(out)
-    params = SurfaceParams(smoothing_length, iso, cube_size, mesh_smoothing, normal_smoothing)
+    params = SurfaceParams(smoothing_length, iso, cube_size, mesh_smoothing, normal_smoothing, grid_offset)
     selected = parse_frames(frames, len(seq))
     displace = wave_displacement(up_index(seq.meta)) if waves else None
     with frame_progress("surface") as update:

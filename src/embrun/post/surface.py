@@ -8,9 +8,19 @@ particle velocity SPH-interpolated to the vertices. Written atomically as
     OUT/surface/mesh_00000.ply    the same plus per-vertex velocity (vx, vy, vz)
     OUT/surface/surface.json      the parameters used (checked when resuming)
 
-Lengths (smoothing length, cube size) are in multiples of the particle radius, as in
-splashsurf. Particles of kind SPLASH (the fine particles of `embrun splash`, smaller than the
-Sequence's radius) are not meshed: the renderer draws them as spheres. A ``displace`` hook
+Lengths (smoothing length, cube size, grid offset) are in multiples of the particle radius, as
+in splashsurf. Particles of kind SPLASH (the fine particles of `embrun splash`, smaller than the
+Sequence's radius) are not meshed: the renderer draws them as spheres; nor are FICTITIOUS ones
+(the hybrid solver's heavy particles under its band, inside the grid's liquid).
+
+A frame holding a grid level set (:mod:`embrun.io.grid_levelset`, the hybrid solver's coarse
+level set of the whole liquid) is meshed as the union of its particles' liquid and the grid's:
+the grid's liquid deeper than ``grid_offset`` below the grid's surface becomes particles on the
+rest lattice (spacing 2 r, at rest) in the lattice cells no particle holds, and splashsurf meshes
+them all together, so the band and the grid make one closed surface with no sheet where they
+meet (the band overlaps the grid's particles by its width less the offset). Near the free
+surface the band's particles alone make it: the coarse level set would blur their detail.
+A ``displace`` hook
 (mesh, frame) -> mesh moves the vertices of each frame's mesh before it is written (the wave
 heights of a splash output, applied from :mod:`embrun.splash.surface_waves`).
 """
@@ -26,6 +36,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.sequence import META_FILE, Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.particles import ParticleKind
@@ -42,8 +53,12 @@ class SurfaceParams:
     cube_size: float = 0.5          # marching-cubes cell, x particle radius
     mesh_smoothing: int = 20        # weighted Laplacian smoothing iterations
     normal_smoothing: int = 10      # smoothing iterations of the normal field
+    grid_offset: float = 4.0        # x particle radius: depth below a grid level set's surface
+                                    # from which its liquid is meshed (frames with one only)
 
     def check(self) -> None:
+        if not self.grid_offset >= 0:
+            raise SceneError(f"must be >= 0, got {self.grid_offset}", param="grid_offset")
         for name in ("smoothing_length", "iso", "cube_size"):
             if not getattr(self, name) > 0:
                 raise SceneError(f"must be > 0, got {getattr(self, name)}", param=name)
@@ -52,17 +67,40 @@ class SurfaceParams:
                 raise SceneError(f"must be >= 0, got {getattr(self, name)}", param=name)
 
 
+#: the kinds of particle a surface is not made of (see the module's docstring)
+NOT_MESHED = (int(ParticleKind.SPLASH), int(ParticleKind.FICTITIOUS))
+
+
+def surface_particles(frame: Frame, particle_radius: float, grid_offset: float
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Positions (N, 3) and velocities (None without) of the particles a frame's surface is
+    made of: its particles but the SPLASH and FICTITIOUS ones, and for a frame with a grid level
+    set the grid's liquid deeper than ``grid_offset`` (x particle radius) as particles on the
+    rest lattice where no particle is, at rest (frames hold no grid velocity)."""
+    keep = ~np.isin(frame["kind"], NOT_MESHED) if "kind" in frame else slice(None)
+    pos = np.asarray(frame.position[keep], dtype=np.float32)
+    vel = np.asarray(frame.velocity[keep], dtype=np.float32) if "velocity" in frame else None
+    grid = decode_levelset(frame)
+    if grid is not None:
+        extra = grid.liquid_points(2.0 * particle_radius, grid_offset * particle_radius, taken=pos)
+        pos = np.concatenate([pos, extra])
+        if vel is not None:
+            vel = np.concatenate([vel, np.zeros_like(extra)])
+    return pos, vel
+
+
 def reconstruct_frame(frame: Frame, particle_radius: float, params: SurfaceParams) -> SurfaceMesh:
-    """The surface of one frame's particles (all but those of kind SPLASH)."""
+    """The surface of one frame's liquid: its particles (all but those of kind SPLASH and
+    FICTITIOUS) and the liquid of its grid level set (:func:`surface_particles`)."""
     import pysplashsurf
 
-    keep = (np.asarray(frame["kind"]) != int(ParticleKind.SPLASH)) if "kind" in frame else slice(None)
-    pos = np.ascontiguousarray(frame.position[keep], dtype=np.float32)
+    pos, vel = surface_particles(frame, particle_radius, params.grid_offset)
+    pos = np.ascontiguousarray(pos)
     if len(pos) == 0:
         return SurfaceMesh.empty()
     interp = {}
-    if "velocity" in frame:
-        interp["velocity"] = np.ascontiguousarray(frame.velocity[keep], dtype=np.float32)
+    if vel is not None:
+        interp["velocity"] = np.ascontiguousarray(vel)
     mesh, _ = pysplashsurf.reconstruction_pipeline(
         pos, attributes_to_interpolate=interp, particle_radius=particle_radius,
         smoothing_length=params.smoothing_length, cube_size=params.cube_size,

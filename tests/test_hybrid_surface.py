@@ -1,0 +1,68 @@
+"""Frames of the hybrid solver (band particles over a grid level set of the whole liquid):
+`embrun surface` meshes the union of the band's liquid and the grid's as one closed surface
+with no sheet at the band's inner edge; renders, info and exports show / keep the whole."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from synthetic_sequences import hybrid_slab
+from test_surface import edge_use_counts, mesh_volume
+from typer.testing import CliRunner
+
+import embrun.cli.surface  # noqa: F401  (registers the command)
+from embrun.cli.common import app
+from embrun.io.sequence import Frame
+from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
+from embrun.post.surface import SurfaceParams, reconstruct_frame
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def slab(tmp_path_factory):
+    """0.4 x 0.3 x 0.4 m of liquid: 4 layers of band particles (r = 1 cm) over the grid's part."""
+    return hybrid_slab(tmp_path_factory.mktemp("slab") / "run", frames=2)
+
+
+def inner_edge_vertices(v: np.ndarray, geo, s: float) -> np.ndarray:
+    """Vertices within one particle spacing of the band's inner edge, away from the sides."""
+    lo, hi = geo.lower[[0, 2]] + 2 * s, geo.upper[[0, 2]] - 2 * s
+    return (np.abs(v[:, 1] - geo.band_bottom) < s) & np.all((v[:, [0, 2]] > lo) & (v[:, [0, 2]] < hi), axis=1)
+
+
+def test_union_is_one_closed_surface_without_a_sheet(slab):
+    """The mesh of a hybrid frame is closed (every edge in two triangles), has no vertex at the
+    band's inner edge inside the liquid (no internal sheet between band and grid), and encloses
+    the slab's volume (band + grid) within 3 %."""
+    seq, geo = slab
+    s = 2 * seq.particle_radius
+    m = reconstruct_frame(seq[0], seq.particle_radius, SurfaceParams())
+    assert set(edge_use_counts(m.triangles)) == {2}
+    assert inner_edge_vertices(m.vertices, geo, s).sum() == 0
+    assert mesh_volume(m.vertices, m.triangles) == pytest.approx(geo.volume, rel=0.03)
+    # the band's particles alone: a thin closed shell whose underside is the sheet the union removes
+    band = reconstruct_frame(Frame(0, 0.0, seq[0].attributes), seq.particle_radius, SurfaceParams())
+    assert inner_edge_vertices(band.vertices, geo, s).sum() > 100
+    assert mesh_volume(band.vertices, band.triangles) < 0.4 * geo.volume
+
+
+def test_grid_offset_deeper_than_the_band_leaves_a_gap(slab):
+    """The check above can fail: meshing the grid's liquid only from deeper than the band
+    (offset 6 diameters, band 4 thick) leaves a layer without liquid under the band -- a sheet
+    of vertices at its inner edge and a volume short by more than that layer's."""
+    seq, geo = slab
+    s = 2 * seq.particle_radius
+    m = reconstruct_frame(seq[0], seq.particle_radius, SurfaceParams(grid_offset=12.0))
+    assert inner_edge_vertices(m.vertices, geo, s).sum() > 100
+    assert mesh_volume(m.vertices, m.triangles) < 0.95 * geo.volume
+
+
+def test_cli_surface_meshes_the_whole_liquid(slab):
+    """`embrun surface` on a hybrid Sequence writes a mesh per frame spanning the whole depth."""
+    seq, geo = slab
+    res = runner.invoke(app, ["surface", str(seq.path), "--frames", "0:1"])
+    assert res.exit_code == 0, res.output
+    m = read_surface_mesh(surface_mesh_path(seq.path, 0))
+    assert m.vertices[:, 1].min() < geo.lower[1] + seq.particle_radius
+    assert m.vertices[:, 1].max() > geo.upper[1] - seq.particle_radius
