@@ -66,3 +66,46 @@ def test_cli_surface_meshes_the_whole_liquid(slab):
     m = read_surface_mesh(surface_mesh_path(seq.path, 0))
     assert m.vertices[:, 1].min() < geo.lower[1] + seq.particle_radius
     assert m.vertices[:, 1].max() > geo.upper[1] - seq.particle_radius
+
+
+def grid_side_pixels(view, geo) -> list[tuple[int, int]]:
+    """Pixels of the centres of the slab's side faces the camera sees, half way down the
+    grid's part (below the band)."""
+    y = 0.5 * (geo.lower[1] + geo.band_bottom)
+    mid = 0.5 * (geo.lower + geo.upper)
+    out = []
+    for axis in (0, 2):
+        for side, normal in ((geo.lower, -1.0), (geo.upper, 1.0)):
+            c = mid.copy()
+            c[1], c[axis] = y, side[axis]
+            n = np.zeros(3)
+            n[axis] = normal
+            if n @ (view.camera.eye - c) > 0:
+                px, py, _ = view.camera.project(c[None])
+                out.append((int(py[0]), int(px[0])))
+    return out
+
+
+def test_render_shows_the_grids_liquid(slab):
+    """A rendered hybrid frame has liquid pixels where the grid's part of the slab is (the
+    visible side faces below the band), with particles and with the surface mesh; the band's
+    particles alone leave those pixels empty."""
+    from test_render import liquid_pixels
+
+    from embrun.render.frame import render_frame
+    from embrun.render.preview import make_view
+
+    seq, geo = slab
+    view = make_view(seq, 192, 144, 1.0)
+    fr = seq[0]
+    none = np.zeros((0, 3), np.float32)
+    empty = render_frame(view, Frame(0, 0.0, {"position": none, "velocity": none}))
+    pixels = grid_side_pixels(view, geo)
+    assert len(pixels) >= 1
+    band_only = liquid_pixels(render_frame(view, Frame(0, 0.0, fr.attributes)), empty)
+    particles = liquid_pixels(render_frame(view, fr), empty)
+    mesh = reconstruct_frame(fr, seq.particle_radius, SurfaceParams())
+    surface = liquid_pixels(render_frame(view, fr, mesh), empty)
+    for p in pixels:
+        assert particles[p] and surface[p] and not band_only[p]
+    assert particles.sum() > 1.3 * band_only.sum()

@@ -36,7 +36,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
-from embrun.io.grid_levelset import decode_levelset
+from embrun.io.grid_levelset import GridLevelSet, decode_levelset
 from embrun.io.sequence import META_FILE, Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.particles import ParticleKind
@@ -87,6 +87,25 @@ def surface_particles(frame: Frame, particle_radius: float, grid_offset: float
         if vel is not None:
             vel = np.concatenate([vel, np.zeros_like(extra)])
     return pos, vel
+
+
+def levelset_mesh(grid: GridLevelSet, below: float = 0.0) -> SurfaceMesh:
+    """The surface phi = -``below`` of a grid level set (marching cubes over its cell centres),
+    closed where the liquid meets the grid's sides; no normals or velocity."""
+    import pysplashsurf
+
+    # splashsurf's marching cubes takes a density (inside above the threshold): -phi, padded
+    # with a layer of outside so that the liquid touching the grid's sides is closed there: the
+    # padding mirrors its neighbour about the threshold, which puts the closing surface half a
+    # cell out, on the grid's side
+    values = np.pad(-grid.phi, 1, mode="edge")
+    border = np.pad(np.zeros(grid.phi.shape, bool), 1, constant_values=True)
+    values[border] = np.minimum(values[border], 2.0 * below - values[border])
+    mesh = pysplashsurf.marching_cubes(np.ascontiguousarray(values, dtype=np.float32),
+                                       iso_surface_threshold=float(below), cube_size=float(grid.dx),
+                                       translation=(grid.origin - grid.dx).tolist())
+    return SurfaceMesh(np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.triangles, dtype=np.int64),
+                       None, None)
 
 
 def reconstruct_frame(frame: Frame, particle_radius: float, params: SurfaceParams) -> SurfaceMesh:

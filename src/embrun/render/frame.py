@@ -1,4 +1,9 @@
-"""One preview image: domain box, obstacles, particles (coloured by speed) or surface mesh."""
+"""One preview image: domain box, obstacles, particles (coloured by speed) or surface mesh.
+
+For a frame holding a grid level set (the hybrid solver's), the particle image also draws the
+grid's liquid: its coarse surface at the depth the surface meshes take it from
+(:func:`embrun.post.surface.levelset_mesh`), in the water colour (frames hold no grid
+velocity), under the band's particles."""
 
 from __future__ import annotations
 
@@ -9,9 +14,11 @@ import numpy as np
 from pydantic import TypeAdapter
 
 from embrun.geometry.motion import RigidMotion
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.sequence import Frame
 from embrun.io.surface_mesh import SurfaceMesh
 from embrun.particles import ParticleKind
+from embrun.post.surface import SurfaceParams, levelset_mesh
 from embrun.render.camera import Camera, box_corners
 from embrun.render.raster import Canvas
 from embrun.render.text import draw_colorbar, draw_text
@@ -128,6 +135,10 @@ def render_frame(view: View, frame: Frame | None = None, mesh: SurfaceMesh | Non
             radius = frame["radius"][fine] if "radius" in frame else view.particle_radius
             canvas.spheres(cam, frame.position[fine], radius, np.tile(WATER, (len(fine), 1)), light_view)
     elif frame is not None:
+        grid = decode_levelset(frame)
+        if grid is not None:
+            liquid = levelset_mesh(grid, SurfaceParams().grid_offset * view.particle_radius)
+            canvas.triangles(cam, liquid.vertices, liquid.triangles, WATER, light_world)
         idx = visible_particles(frame)
         speed = (np.linalg.norm(frame.velocity[idx], axis=1) if "velocity" in frame
                  else np.zeros(len(idx)))
