@@ -6,7 +6,8 @@ other scalars 1). Arrays are inline ``binary`` (base64 of a UInt64 byte count fo
 little-endian data), which ParaView, VTK, meshio and splashsurf all read. The ``.pvd``
 file lists the frames with their simulation times so that ParaView plays them in real
 time. (A .pvd can only reference XML VTK files, which is why frames are .vtu and not
-legacy .vtk.)
+legacy .vtk.) A frame's grid level set (the hybrid solver's, :mod:`embrun.io.grid_levelset`)
+is an ImageData file (``.vti``: ``phi`` at the cell centres), the .pvd's second part.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path
+from embrun.io.grid_levelset import GridLevelSet
 
 _VTK_TYPES = {"f4": "Float32", "f8": "Float64", "i1": "Int8", "u1": "UInt8", "i2": "Int16",
               "u2": "UInt16", "i4": "Int32", "u4": "UInt32", "i8": "Int64", "u8": "UInt64"}
@@ -71,13 +73,35 @@ def write_vtu_points(path: str | Path, attributes: dict[str, np.ndarray]) -> Pat
     return path
 
 
-def write_pvd(path: str | Path, entries: list[tuple[float, Path]]) -> Path:
-    """A ParaView collection: (time, file) pairs, files relative to the .pvd's folder."""
+def write_vti_levelset(path: str | Path, grid: GridLevelSet) -> Path:
+    """A grid level set as a VTK ImageData file (atomic): point data ``phi`` (float32, m,
+    negative inside) on the cell centres, the first at the image's origin."""
     path = Path(path)
+    extent = " ".join(f"0 {n - 1}" for n in grid.shape)
+    origin = " ".join(repr(float(c)) for c in grid.origin)
+    spacing = " ".join([repr(float(grid.dx))] * 3)
+    phi = np.asarray(grid.phi, dtype=np.float32).ravel(order="F")  # VTK: x varies fastest
+    text = (
+        '<?xml version="1.0"?>\n'
+        '<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
+        f'<ImageData WholeExtent="{extent}" Origin="{origin}" Spacing="{spacing}">\n'
+        f'<Piece Extent="{extent}">\n<PointData Scalars="phi">{_data_array("phi", phi)}</PointData>\n'
+        "</Piece>\n</ImageData>\n</VTKFile>\n"
+    )
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="ascii")
+    return path
+
+
+def write_pvd(path: str | Path, entries: list[tuple[float, Path]], part: int | list[int] = 0) -> Path:
+    """A ParaView collection: (time, file) pairs, files relative to the .pvd's folder; ``part``
+    numbers the datasets of one time (one for all, or one per entry)."""
+    path = Path(path)
+    parts = part if isinstance(part, list) else [part] * len(entries)
     rows = "".join(
-        f'  <DataSet timestep="{t!r}" group="" part="0" '
+        f'  <DataSet timestep="{t!r}" group="" part="{k}" '
         f"file={quoteattr(Path(f).relative_to(path.parent).as_posix())}/>\n"
-        for t, f in entries
+        for (t, f), k in zip(entries, parts, strict=True)
     )
     text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" '
             f'byte_order="LittleEndian">\n<Collection>\n{rows}</Collection>\n</VTKFile>\n')
@@ -90,22 +114,27 @@ _ARRAY = re.compile(r'<DataArray type="(\w+)" Name="([^"]*)" NumberOfComponents=
                     r'format="binary">([^<]*)</DataArray>')
 
 
-def read_vtu_points(path: str | Path) -> dict[str, np.ndarray]:
-    """Read back a .vtu written by :func:`write_vtu_points` (``Points`` → ``position``)."""
-    path = Path(path)
+def _read_arrays(path: Path, what: str) -> tuple[str, dict[str, np.ndarray]]:
+    """The text of a VTK XML file written here and its DataArrays by name."""
     try:
         text = path.read_text(encoding="ascii")
     except OSError as e:
-        raise SequenceError(f"VTU file '{path}' cannot be read: {e}") from None
+        raise SequenceError(f"{what} file '{path}' cannot be read: {e}") from None
     out: dict[str, np.ndarray] = {}
     for vtk_t, name, comps, payload in _ARRAY.findall(text):
         raw = base64.b64decode(payload)
         nbytes = int(np.frombuffer(raw[:8], dtype="<u8")[0])
         a = np.frombuffer(raw[8 : 8 + nbytes], dtype=np.dtype(_NUMPY_TYPES[vtk_t]).newbyteorder("<"))
-        if int(comps) > 1:
-            a = a.reshape(-1, int(comps))
-        if name not in ("connectivity", "offsets", "types"):
-            out["position" if name == "Points" else name] = a.copy()
+        out[name] = a.reshape(-1, int(comps)).copy() if int(comps) > 1 else a.copy()
+    return text, out
+
+
+def read_vtu_points(path: str | Path) -> dict[str, np.ndarray]:
+    """Read back a .vtu written by :func:`write_vtu_points` (``Points`` → ``position``)."""
+    path = Path(path)
+    _, arrays = _read_arrays(path, "VTU")
+    out = {"position" if k == "Points" else k: a for k, a in arrays.items()
+           if k not in ("connectivity", "offsets", "types")}
     if "position" not in out:
         raise SequenceError(f"'{path}' has no Points")
     return out
@@ -115,3 +144,15 @@ def read_pvd(path: str | Path) -> list[tuple[float, str]]:
     """(time, relative file) pairs of a .pvd collection."""
     text = Path(path).read_text(encoding="ascii")
     return [(float(t), f) for t, f in re.findall(r'timestep="([^"]+)"[^>]*file="([^"]+)"', text)]
+
+
+def read_vti_levelset(path: str | Path) -> GridLevelSet:
+    """Read back a .vti written by :func:`write_vti_levelset`."""
+    path = Path(path)
+    text, arrays = _read_arrays(path, "VTI")
+    head = re.search(r'WholeExtent="([^"]+)" Origin="([^"]+)" Spacing="([^"]+)"', text)
+    if head is None or "phi" not in arrays:
+        raise SequenceError(f"'{path}' is no level set written by embrun (no extent or phi)")
+    shape = tuple(int(b) + 1 for b in head.group(1).split()[1::2])
+    return GridLevelSet(arrays["phi"].reshape(shape, order="F"), np.array(head.group(2).split(), float),
+                        float(head.group(3).split()[0]))

@@ -2,8 +2,10 @@
 
 Default output folder: ``OUT/export/<format>/``. Per-frame formats write
 ``frame_00000.<ext>``; USD writes one stage ``<scene name>.usdc``; VTK adds
-``<scene name>.pvd``. Outputs are claimed with :mod:`embrun.io.owned_outputs` first:
-existing files that embrun did not write are never overwritten.
+``<scene name>.pvd``, and for frames holding a grid level set (the hybrid solver's) its
+``frame_00000_grid.vti`` beside each frame (the .pvd's second part). Outputs are claimed
+with :mod:`embrun.io.owned_outputs` first: existing files that embrun did not write are never
+overwritten.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ from pathlib import Path
 from embrun.errors import SceneError
 from embrun.io.bgeo import write_bgeo
 from embrun.io.export_ply import write_points_ply
-from embrun.io.export_vtk import write_pvd, write_vtu_points
+from embrun.io.export_vtk import write_pvd, write_vti_levelset, write_vtu_points
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.owned_outputs import claim_outputs, stamp_outputs
 from embrun.io.sequence import Sequence
 
@@ -74,23 +77,31 @@ def export_sequence(seq: Sequence, fmt: str, out_dir: str | Path | None = None,
     ext = FORMATS[fmt]
     paths = [out / f"frame_{i:05d}{ext}" for i in frames]
     pvd = out / f"{_stem(seq)}.pvd"
-    claim_outputs(out, paths + ([pvd] if fmt == "vtk" else []))
-    times = []
+    # a Sequence whose first frame holds a grid level set: every frame's grid as ImageData
+    grids = ([out / f"frame_{i:05d}_grid.vti" for i in frames]
+             if fmt == "vtk" and decode_levelset(seq[frames[0]]) is not None else [])
+    claim_outputs(out, paths + grids + ([pvd] if fmt == "vtk" else []))
+    entries: list[tuple[float, Path]] = []
+    parts: list[int] = []
     for k, (i, path) in enumerate(zip(frames, paths, strict=True)):
         fr = seq[i]
-        times.append(fr.time)
+        entries.append((fr.time, path))
+        parts.append(0)
         attrs = fr.attributes if attributes is None else \
             {k: v for k, v in fr.attributes.items() if k == "position" or k in attributes}
         if fmt == "ply":
             write_points_ply(path, attrs)
         elif fmt == "vtk":
             write_vtu_points(path, attrs)
+            if grids and (grid := decode_levelset(fr)) is not None:
+                entries.append((fr.time, write_vti_levelset(grids[k], grid)))
+                parts.append(1)
         else:
             write_bgeo(path, attrs, pscale=seq.particle_radius if attributes is None else None)
         if progress is not None:
             progress(k + 1, len(frames))
     if fmt == "vtk":
-        write_pvd(pvd, list(zip(times, paths, strict=True)))
-        paths.append(pvd)
+        write_pvd(pvd, entries, parts)
+        paths = [p for _, p in entries] + [pvd]
     stamp_outputs(out, paths)  # --force then keeps a file someone changed since
     return paths

@@ -12,6 +12,11 @@ from typer.testing import CliRunner
 
 import embrun.cli.surface  # noqa: F401  (registers the command)
 from embrun.cli.common import app
+from embrun.io.bgeo import read_bgeo
+from embrun.io.export_ply import read_ply
+from embrun.io.export_vtk import read_pvd, read_vti_levelset, read_vtu_points
+from embrun.io.exporters import export_sequence
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.sequence import Frame
 from embrun.io.surface_mesh import read_surface_mesh, surface_mesh_path
 from embrun.post.surface import SurfaceParams, reconstruct_frame
@@ -109,3 +114,46 @@ def test_render_shows_the_grids_liquid(slab):
     for p in pixels:
         assert particles[p] and surface[p] and not band_only[p]
     assert particles.sum() > 1.3 * band_only.sum()
+
+
+@pytest.mark.parametrize("fmt", ["ply", "vtk", "usd", "bgeo"])
+def test_export_writes_the_particles_of_hybrid_frames(slab, tmp_path, fmt):
+    """Every exporter takes hybrid frames: the band's particles are written as they are; VTK
+    also writes each frame's grid level set as ImageData (phi to float16's precision, origin,
+    cell size), listed in the .pvd as the frame's second part."""
+    seq, _ = slab
+    paths = export_sequence(seq, fmt, tmp_path)
+    fr = seq[0]
+    if fmt == "ply":
+        cols, _ = read_ply(paths[0])
+        assert np.array_equal(np.stack([cols["x"], cols["y"], cols["z"]], 1), fr.position)
+    elif fmt == "bgeo":
+        assert np.array_equal(read_bgeo(paths[0])["position"], fr.position)
+    elif fmt == "usd":
+        from pxr import Usd, UsdGeom
+
+        stage = Usd.Stage.Open(str(paths[0]))
+        pts = UsdGeom.Points(stage.GetPrimAtPath("/World/Particles"))
+        assert np.array_equal(np.asarray(pts.GetPointsAttr().Get(stage.GetStartTimeCode())), fr.position)
+    else:
+        assert [p.name for p in paths] == ["frame_00000.vtu", "frame_00000_grid.vti", "frame_00001.vtu",
+                                           "frame_00001_grid.vti", "hybrid_slab.pvd"]
+        assert np.array_equal(read_vtu_points(paths[0])["position"], fr.position)
+        grid, stored = read_vti_levelset(paths[1]), decode_levelset(fr)
+        np.testing.assert_array_equal(grid.phi, stored.phi)
+        np.testing.assert_array_equal(grid.origin, stored.origin)
+        assert grid.dx == stored.dx
+        assert [f for _, f in read_pvd(paths[-1])] == [p.name for p in paths[:-1]]
+
+
+def test_info_describes_a_hybrid_sequence(slab):
+    """`embrun info` on hybrid frames: exit 0, the band's particle count, no damaged frame."""
+    import json
+
+    import embrun.cli.info  # noqa: F401  (registers the command)
+
+    seq, _ = slab
+    res = runner.invoke(app, ["info", str(seq.path), "--json"])
+    assert res.exit_code == 0, res.output
+    facts = json.loads(res.output)
+    assert facts["particles"] == [len(seq[0])] * 2 and "damaged_frames" not in facts
