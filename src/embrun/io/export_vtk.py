@@ -55,10 +55,7 @@ def write_vtu_points(path: str | Path, attributes: dict[str, np.ndarray]) -> Pat
         _data_array(k, v) for k, v in attributes.items()
         if k != "position" and np.asarray(v).ndim in (1, 2) and len(v) == n
     )
-    text = (
-        '<?xml version="1.0"?>\n'
-        '<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" '
-        'header_type="UInt64">\n<UnstructuredGrid>\n'
+    return _write_vtk_file(path, "UnstructuredGrid", "", (
         f'<Piece NumberOfPoints="{n}" NumberOfCells="{n}">\n'
         f"<PointData>{point_data}</PointData>\n"
         f"<Points>{_data_array('Points', pos)}</Points>\n"
@@ -66,8 +63,15 @@ def write_vtu_points(path: str | Path, attributes: dict[str, np.ndarray]) -> Pat
         f"{_data_array('connectivity', np.arange(n, dtype=np.int64))}"
         f"{_data_array('offsets', np.arange(1, n + 1, dtype=np.int64))}"
         f"{_data_array('types', np.full(n, VTK_VERTEX, dtype=np.uint8))}"
-        "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n"
-    )
+        "</Cells>\n</Piece>\n"))
+
+
+def _write_vtk_file(path: Path, kind: str, attrs: str, body: str) -> Path:
+    """A VTK XML file of dataset ``kind`` (its element's attributes ``attrs``) around ``body``
+    (atomic)."""
+    text = ('<?xml version="1.0"?>\n'
+            f'<VTKFile type="{kind}" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
+            f"<{kind}{attrs}>\n{body}</{kind}>\n</VTKFile>\n")
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="ascii")
     return path
@@ -81,16 +85,9 @@ def write_vti_levelset(path: str | Path, grid: GridLevelSet) -> Path:
     origin = " ".join(repr(float(c)) for c in grid.origin)
     spacing = " ".join([repr(float(grid.dx))] * 3)
     phi = np.asarray(grid.phi, dtype=np.float32).ravel(order="F")  # VTK: x varies fastest
-    text = (
-        '<?xml version="1.0"?>\n'
-        '<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
-        f'<ImageData WholeExtent="{extent}" Origin="{origin}" Spacing="{spacing}">\n'
-        f'<Piece Extent="{extent}">\n<PointData Scalars="phi">{_data_array("phi", phi)}</PointData>\n'
-        "</Piece>\n</ImageData>\n</VTKFile>\n"
-    )
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="ascii")
-    return path
+    return _write_vtk_file(path, "ImageData", f' WholeExtent="{extent}" Origin="{origin}" Spacing="{spacing}"',
+                           f'<Piece Extent="{extent}">\n<PointData Scalars="phi">{_data_array("phi", phi)}'
+                           "</PointData>\n</Piece>\n")
 
 
 def write_pvd(path: str | Path, entries: list[tuple[float, Path]], part: int | list[int] = 0) -> Path:
