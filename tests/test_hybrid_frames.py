@@ -11,7 +11,7 @@ from test_surface import edge_use_counts, mesh_volume
 from typer.testing import CliRunner
 
 import embrun.cli.surface  # noqa: F401  (registers the command)
-from embrun.cli.common import app
+from embrun.cli.common import EXIT_BAD_INPUT, app
 from embrun.io.bgeo import read_bgeo
 from embrun.io.export_ply import read_ply
 from embrun.io.export_vtk import read_pvd, read_vti_levelset, read_vtu_points
@@ -36,19 +36,29 @@ def inner_edge_vertices(v: np.ndarray, geo, s: float) -> np.ndarray:
     return (np.abs(v[:, 1] - geo.band_bottom) < s) & np.all((v[:, [0, 2]] > lo) & (v[:, [0, 2]] < hi), axis=1)
 
 
-def test_union_is_one_closed_surface_without_a_sheet(slab):
+@pytest.mark.parametrize("jitter", [0.0, 0.3])
+def test_union_is_one_closed_surface_without_a_sheet(slab, jitter):
     """The mesh of a hybrid frame is closed (every edge in two triangles), has no vertex at the
     band's inner edge inside the liquid (no internal sheet between band and grid), and encloses
-    the slab's volume (band + grid) within 3 %."""
+    the slab's volume (band + grid) within 3 %: with the band on the rest lattice and with its
+    particles moved off it by up to 0.3 spacings (disordered, as a run leaves them)."""
     seq, geo = slab
     s = 2 * seq.particle_radius
-    m = reconstruct_frame(seq[0], seq.particle_radius, SurfaceParams())
+    fr = seq[0]
+    moved = fr.position + np.random.default_rng(0).uniform(-jitter, jitter, fr.position.shape) * s
+    fr = Frame(0, 0.0, {**fr.attributes, "position": moved.astype(np.float32)}, fr.steps)
+    m = reconstruct_frame(fr, seq.particle_radius, SurfaceParams())
     assert set(edge_use_counts(m.triangles)) == {2}
     assert inner_edge_vertices(m.vertices, geo, s).sum() == 0
     assert mesh_volume(m.vertices, m.triangles) == pytest.approx(geo.volume, rel=0.03)
-    # the band's particles alone: a thin closed shell whose underside is the sheet the union removes
+
+
+def test_the_band_alone_has_the_sheet(slab):
+    """Without the grid's liquid the band is a thin closed shell: its underside is the sheet at
+    the inner edge that the union removes (so the check above sees one where it is)."""
+    seq, geo = slab
     band = reconstruct_frame(Frame(0, 0.0, seq[0].attributes), seq.particle_radius, SurfaceParams())
-    assert inner_edge_vertices(band.vertices, geo, s).sum() > 100
+    assert inner_edge_vertices(band.vertices, geo, 2 * seq.particle_radius).sum() > 100
     assert mesh_volume(band.vertices, band.triangles) < 0.4 * geo.volume
 
 
@@ -157,3 +167,10 @@ def test_info_describes_a_hybrid_sequence(slab):
     assert res.exit_code == 0, res.output
     facts = json.loads(res.output)
     assert facts["particles"] == [len(seq[0])] * 2 and "damaged_frames" not in facts
+
+
+def test_cli_refuses_a_negative_grid_offset(slab):
+    """--grid-offset below 0 (the grid's liquid above its own surface) exits 2 naming it."""
+    seq, _ = slab
+    res = runner.invoke(app, ["surface", str(seq.path), "--grid-offset", "-1"])
+    assert res.exit_code == EXIT_BAD_INPUT and "--grid-offset" in res.output
