@@ -5,6 +5,7 @@ fields into every frame, deflated grids, and damaged grid fields refused naming 
 from __future__ import annotations
 
 import zipfile
+import zlib
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ def test_round_trip_through_a_frame_file(tmp_path):
     and dx exactly; sampling at the cell centres gives the cells' values and, for a linear
     field, trilinear sampling anywhere inside is exact."""
     phi, origin, dx = sphere_phi()
-    fields = encode_levelset(phi, origin, dx)
+    fields = encode_levelset(phi, origin, dx, narrow_band=100)
     assert fields[GRID_PHI].dtype == np.float16 and fields[GRID_ORIGIN].dtype == np.float64
     path = save_npz_atomic(tmp_path / "f.npz", {"time": np.float64(0), "position": np.zeros((1, 3), np.float32),
                                                 **{STEP_PREFIX + k: v for k, v in fields.items()}})
@@ -45,12 +46,25 @@ def test_round_trip_through_a_frame_file(tmp_path):
     np.testing.assert_allclose(ls.sample(centres), ls.phi[(0, 3, 11), (0, 4, 9), (0, 5, 13)], rtol=1e-6)
     plane = np.einsum("ijkl,l->ijk", np.stack(np.meshgrid(*[np.arange(n) * dx for n in phi.shape],
                                                          indexing="ij"), -1), [0.5, -0.25, 1.0])
-    linear = decode_levelset(Frame(0, 0.0, {}, encode_levelset(plane, origin, dx)))
+    linear = decode_levelset(Frame(0, 0.0, {}, encode_levelset(plane, origin, dx, narrow_band=100)))
     rng = np.random.default_rng(0)
     p = origin + rng.uniform(0, 1, (200, 3)) * dx * (np.asarray(phi.shape) - 1)
     expect = (p - origin) @ np.array([0.5, -0.25, 1.0])
     np.testing.assert_allclose(linear.sample(p), expect, atol=2e-3)  # float16 of values up to ~1.2
     assert decode_levelset(Frame(0, 0.0, {}, {"dt": np.ones(2)})) is None
+
+
+def test_far_field_keeps_only_its_sign():
+    """Within the narrow band (4 cells) the distances are kept; beyond it each value is 4 cells
+    with its sign, so inside and outside stay apart while the far field deflates to little."""
+    phi, origin, dx = sphere_phi(shape=(40, 40, 40), dx=0.02, centre=(0.5, 0.2, 0.7), r=0.25)
+    stored = encode_levelset(phi, origin, dx)[GRID_PHI].astype(np.float64)
+    near = np.abs(phi) < 4 * dx
+    np.testing.assert_allclose(stored[near], phi[near], rtol=1e-3, atol=1e-5)
+    np.testing.assert_allclose(np.abs(stored[~near]), 4 * dx, rtol=1e-3)
+    assert np.array_equal(np.sign(stored), np.sign(phi))
+    full = encode_levelset(phi, origin, dx, narrow_band=1000)[GRID_PHI]
+    assert len(zlib.compress(stored.astype(np.float16).tobytes())) < 0.5 * len(zlib.compress(full.tobytes()))
 
 
 def test_encode_refuses_what_is_no_level_set():
@@ -62,6 +76,8 @@ def test_encode_refuses_what_is_no_level_set():
         encode_levelset(np.where(phi > 0.1, np.nan, phi), origin, dx)
     with pytest.raises(SolverError, match="grid_phi_dx"):
         encode_levelset(phi, origin, 0.0)
+    with pytest.raises(SolverError, match="narrow band"):
+        encode_levelset(phi, origin, dx, narrow_band=0)
 
 
 class GridBallistic(Ballistic):
@@ -69,7 +85,7 @@ class GridBallistic(Ballistic):
 
     def frame_fields(self):
         phi, origin, dx = sphere_phi()
-        return encode_levelset(phi + 0.01 * self.t, origin, dx)
+        return encode_levelset(phi + 0.01 * self.t, origin, dx, narrow_band=100)
 
 
 def test_driver_writes_a_solvers_frame_fields(tmp_path, monkeypatch):

@@ -10,7 +10,9 @@ renders and exports read them back with :func:`decode_levelset`:
     grid_phi_dx       () float64            the cell size (m)
 
 float16 keeps about three significant digits: near the surface, where the level set is used,
-that is far below a cell. The writer deflates these grids (:mod:`embrun.io.sequence_writer`).
+that is far below a cell. Farther than ``NARROW_BAND`` cells from the surface only the sign is
+kept (the distance is stored as that many cells): the far field then deflates to almost
+nothing, and the writer deflates these grids (:mod:`embrun.io.sequence_writer`).
 """
 
 from __future__ import annotations
@@ -27,20 +29,25 @@ GRID_PHI = "grid_phi"
 GRID_ORIGIN = "grid_phi_origin"
 GRID_DX = "grid_phi_dx"
 KEYS = (GRID_PHI, GRID_ORIGIN, GRID_DX)
-_F16_MAX = float(np.finfo(np.float16).max)
+#: cells from the surface within which the stored level set keeps its distances
+NARROW_BAND = 4.0
 
 
-def encode_levelset(phi: np.ndarray, origin: Any, dx: float) -> dict[str, np.ndarray]:
+def encode_levelset(phi: np.ndarray, origin: Any, dx: float, narrow_band: float = NARROW_BAND
+                    ) -> dict[str, np.ndarray]:
     """The frame arrays of the level set ``phi`` (nx, ny, nz; m, negative inside) whose cell
-    (0, 0, 0) is centred at ``origin`` and whose cells are ``dx`` wide. Values beyond the
-    float16 range are clamped to it (they are far from any surface)."""
+    (0, 0, 0) is centred at ``origin`` and whose cells are ``dx`` wide. Distances beyond
+    ``narrow_band`` cells are stored as that many cells, with their sign."""
     phi = np.asarray(phi)
     origin = np.asarray(origin, dtype=np.float64)
     why = _shape_problem({GRID_PHI: phi.shape, GRID_ORIGIN: origin.shape, GRID_DX: np.shape(dx)})
     why = why or _value_problem(phi, origin, np.float64(dx))
+    if why is None and not narrow_band > 0:
+        why = f"the narrow band must be > 0 cells, got {narrow_band}"
     if why is not None:
         raise SolverError(f"cannot store the grid level set: {why}")
-    return {GRID_PHI: np.clip(phi, -_F16_MAX, _F16_MAX).astype(np.float16),
+    far = float(narrow_band) * float(dx)
+    return {GRID_PHI: np.clip(phi, -far, far).astype(np.float16),
             GRID_ORIGIN: origin.copy(), GRID_DX: np.float64(dx)}
 
 

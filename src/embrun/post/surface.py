@@ -82,7 +82,12 @@ def surface_particles(frame: Frame, particle_radius: float, grid_offset: float
     vel = np.asarray(frame.velocity[keep], dtype=np.float32) if "velocity" in frame else None
     grid = decode_levelset(frame)
     if grid is not None:
-        extra = grid.liquid_points(2.0 * particle_radius, grid_offset * particle_radius, taken=pos)
+        below, deepest = grid_offset * particle_radius, -float(grid.phi.min())
+        if deepest > 0 and below >= deepest:
+            raise SceneError(f"{grid_offset} particle radii ({below:.4g} m) is deeper than the frame's "
+                             f"grid level set reaches ({deepest:.4g} m): none of the grid's liquid "
+                             "would be meshed", param="grid_offset")
+        extra = grid.liquid_points(2.0 * particle_radius, below, taken=pos)
         pos = np.concatenate([pos, extra])
         if vel is not None:
             vel = np.concatenate([vel, np.zeros_like(extra)])
