@@ -157,7 +157,8 @@ def test_export_writes_the_particles_of_hybrid_frames(slab, tmp_path, fmt):
 
 
 def test_info_describes_a_hybrid_sequence(slab):
-    """`embrun info` on hybrid frames: exit 0, the band's particle count, no damaged frame."""
+    """`embrun info` on hybrid frames: exit 0, the band's particle count, the grid's cells and
+    cell size, no damaged frame."""
     import json
 
     import embrun.cli.info  # noqa: F401  (registers the command)
@@ -167,6 +168,7 @@ def test_info_describes_a_hybrid_sequence(slab):
     assert res.exit_code == 0, res.output
     facts = json.loads(res.output)
     assert facts["particles"] == [len(seq[0])] * 2 and "damaged_frames" not in facts
+    assert facts["grid_levelset"]["cells"] == [5, 4, 5] and facts["grid_levelset"]["dx"] == pytest.approx(0.08)
 
 
 @pytest.mark.parametrize("offset, why", [("-1", "must be >= 0"), ("40", "deeper than the frame's grid")])

@@ -12,6 +12,7 @@ from rich.table import Table
 from embrun.cli.common import app, console, err_console, handles_bad_input
 from embrun.errors import SequenceError
 from embrun.io.frame_check import check_frames
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.sequence import read_sequence
 
 
@@ -35,7 +36,8 @@ def info(
     sequence: Annotated[Path, typer.Argument(help="Sequence folder")],
     as_json: Annotated[bool, typer.Option("--json", help="print machine-readable JSON")] = False,
 ) -> None:
-    """Describe a Sequence: solver, frames, particles, time span, checkpoints, last run's timing.
+    """Describe a Sequence: solver, frames, particles, time span, checkpoints, last run's timing
+    (and the grid level set of a hybrid run's frames).
     Its frames are checked: missing or damaged ones are named and the exit code is 2; files
     in frames/ that are no frame are named in a warning."""
     seq = read_sequence(sequence)
@@ -59,6 +61,9 @@ def info(
         "device": seq.meta.get("device"),
         "embrun_version": seq.meta.get("embrun_version"),
     }
+    grid = decode_levelset(first) if first is not None else None
+    if grid is not None:
+        facts["grid_levelset"] = {"cells": list(grid.shape), "dx": grid.dx, "origin": grid.origin.tolist()}
     if seq.derived_from:
         facts["derived_from"] = seq.derived_from
     if summary:
