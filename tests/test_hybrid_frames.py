@@ -171,10 +171,10 @@ def test_info_describes_a_hybrid_sequence(slab):
     assert facts["grid_levelset"]["cells"] == [5, 4, 5] and facts["grid_levelset"]["dx"] == pytest.approx(0.08)
 
 
-@pytest.mark.parametrize("offset, why", [("-1", "must be >= 0"), ("40", "deeper than the frame's grid")])
+@pytest.mark.parametrize("offset, why", [("-1", "must be >= 0"), ("40", "deeper than a frame's grid")])
 def test_cli_refuses_a_grid_offset_it_cannot_mesh(slab, offset, why):
     """--grid-offset below 0 (above the grid's own surface), or deeper than the stored level
-    set reaches (its narrow band: nothing of the grid would be meshed), exits 2 naming it."""
+    set keeps distances (its narrow band of 4 cells, 0.32 m here), exits 2 naming it."""
     seq, _ = slab
     res = runner.invoke(app, ["surface", str(seq.path), "--grid-offset", offset], terminal_width=200)
     assert res.exit_code == EXIT_BAD_INPUT and "--grid-offset" in res.output and why in res.output

@@ -137,7 +137,8 @@ class GridLevelSet:
         """Points of a cubic lattice of ``spacing`` centred in the grid's box where
         phi < -``below``, float32 (N, 3): the grid's liquid as particles. A lattice point whose
         lattice cell holds one of the points ``taken`` (particles already there) is left out."""
-        count = np.maximum(np.floor((self.upper - self.lower) / spacing).astype(np.int64), 1)
+        # (the tolerance: a box of exactly n spacings holds n points despite rounding)
+        count = np.maximum(np.floor((self.upper - self.lower) / spacing * (1 + 1e-9)).astype(np.int64), 1)
         start = self.lower + 0.5 * (self.upper - self.lower - (count - 1) * spacing)
         axes = [start[a] + spacing * np.arange(count[a]) for a in range(3)]
         held = np.zeros(0, np.int64)

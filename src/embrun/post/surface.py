@@ -36,7 +36,7 @@ import numpy as np
 
 from embrun.errors import SceneError, SequenceError
 from embrun.io.export_ply import read_ply
-from embrun.io.grid_levelset import GridLevelSet, decode_levelset
+from embrun.io.grid_levelset import NARROW_BAND, GridLevelSet, decode_levelset
 from embrun.io.sequence import META_FILE, Frame, Sequence
 from embrun.io.surface_mesh import SURFACE_DIR, SurfaceMesh, mesh_file, write_mesh_ply, write_obj
 from embrun.particles import ParticleKind
@@ -82,11 +82,12 @@ def surface_particles(frame: Frame, particle_radius: float, grid_offset: float
     vel = np.asarray(frame.velocity[keep], dtype=np.float32) if "velocity" in frame else None
     grid = decode_levelset(frame)
     if grid is not None:
-        below, deepest = grid_offset * particle_radius, -float(grid.phi.min())
-        if deepest > 0 and below >= deepest:
-            raise SceneError(f"{grid_offset} particle radii ({below:.4g} m) is deeper than the frame's "
-                             f"grid level set reaches ({deepest:.4g} m): none of the grid's liquid "
-                             "would be meshed", param="grid_offset")
+        below, reach = grid_offset * particle_radius, NARROW_BAND * grid.dx
+        if below >= reach:
+            raise SceneError(f"{grid_offset} particle radii ({below:.4g} m) is deeper than a frame's grid "
+                             f"level set keeps distances ({NARROW_BAND:g} cells, {reach:.4g} m): the "
+                             "grid's liquid would be lost where it is stored as only 'inside'",
+                             param="grid_offset")
         extra = grid.liquid_points(2.0 * particle_radius, below, taken=pos)
         pos = np.concatenate([pos, extra])
         if vel is not None:
