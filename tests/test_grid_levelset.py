@@ -51,6 +51,10 @@ def test_round_trip_through_a_frame_file(tmp_path):
     p = origin + rng.uniform(0, 1, (200, 3)) * dx * (np.asarray(phi.shape) - 1)
     expect = (p - origin) @ np.array([0.5, -0.25, 1.0])
     np.testing.assert_allclose(linear.sample(p), expect, atol=2e-3)  # float16 of values up to ~1.2
+    # between the outer centres and the grid's side a cell's value holds; beyond, distance is added
+    side = np.array([[ls.lower[0] + 0.2 * dx, centres[1, 1], centres[1, 2]],
+                     [ls.lower[0] - 0.1, centres[1, 1], centres[1, 2]]])
+    np.testing.assert_allclose(ls.sample(side), ls.phi[0, 4, 5] + np.array([0.0, 0.1]), rtol=1e-6)
     assert decode_levelset(Frame(0, 0.0, {}, {"dt": np.ones(2)})) is None
 
 
@@ -155,3 +159,19 @@ def test_damaged_grid_fields_name_the_frame(tmp_path, damage, why):
     if "must be" not in why:  # values are not read by the header check
         assert set(report.damaged) == {1} and why in report.damaged[1]
     assert decode_levelset(seq[0]) is not None
+
+
+def test_liquid_points_fill_the_grids_liquid_on_the_rest_lattice():
+    """The grid's liquid as lattice points: a box of exactly n spacings holds n per axis, centred
+    (0.01 + 0.02 k for 0.4 m at 0.02, whatever the rounding of 0.4 / 0.02), only where
+    phi < -below, and none in a lattice cell another point already holds."""
+    ls = decode_levelset(Frame(0, 0.0, {}, encode_levelset(
+        np.broadcast_to((0.04 + 0.08 * np.arange(5))[None, :, None] - 0.3, (5, 5, 5)),
+        np.full(3, 0.04), 0.08)))
+    pts = ls.liquid_points(0.02, below=0.04)
+    ys = np.unique(np.round(pts[:, 1], 6))
+    np.testing.assert_allclose(ys, 0.01 + 0.02 * np.arange(13), atol=1e-6)   # y < 0.26
+    assert len(np.unique(np.round(pts[:, 0], 6))) == 20 and len(pts) == 20 * 13 * 20
+    taken = pts[::7] + 0.004
+    left = ls.liquid_points(0.02, below=0.04, taken=taken)
+    assert len(left) == len(pts) - len(taken)

@@ -178,3 +178,15 @@ def test_cli_refuses_a_grid_offset_it_cannot_mesh(slab, offset, why):
     seq, _ = slab
     res = runner.invoke(app, ["surface", str(seq.path), "--grid-offset", offset], terminal_width=200)
     assert res.exit_code == EXIT_BAD_INPUT and "--grid-offset" in res.output and why in res.output
+
+
+def test_a_grid_all_within_the_offset_meshes_the_band_alone(slab):
+    """Where the band holds all the liquid (the grid's level set nowhere deeper than the
+    offset, as over a shallow flow) the frame is meshed from its band alone, without error."""
+    seq, geo = slab
+    fr = seq[0]
+    shallow = {**fr.steps, "grid_phi": np.maximum(fr.steps["grid_phi"], np.float16(-0.02))}
+    m = reconstruct_frame(Frame(0, 0.0, fr.attributes, shallow), seq.particle_radius, SurfaceParams())
+    band = reconstruct_frame(Frame(0, 0.0, fr.attributes), seq.particle_radius, SurfaceParams())
+    assert len(m.vertices) == len(band.vertices)
+    np.testing.assert_array_equal(m.vertices, band.vertices)

@@ -114,14 +114,15 @@ class GridLevelSet:
         return self.origin + (np.asarray(self.phi.shape) - 0.5) * self.dx
 
     def sample(self, points: np.ndarray) -> np.ndarray:
-        """phi at ``points`` (N, 3), trilinear between cell centres, float32. Outside the
-        centres' box the nearest point of the box is sampled and the distance to it added
-        (outside the grid reads as farther from the liquid)."""
+        """phi at ``points`` (N, 3), trilinear between cell centres, float32. Between the
+        outer centres and the grid's sides a cell's value holds; beyond the sides the nearest
+        point on them is sampled and the distance to it added (outside the grid reads as
+        farther from the liquid)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = np.asarray(self.phi.shape)
         u = (p - self.origin) / self.dx
         uc = np.clip(u, 0.0, n - 1)
-        outside = np.linalg.norm(u - uc, axis=1) * self.dx
+        outside = np.linalg.norm(p - np.clip(p, self.lower, self.upper), axis=1)
         i0 = np.minimum(np.floor(uc).astype(np.int64), np.maximum(n - 2, 0))
         f = uc - i0
         i1 = np.minimum(i0 + 1, n - 1)
