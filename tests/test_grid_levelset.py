@@ -29,7 +29,7 @@ def sphere_phi(shape=(12, 10, 14), dx=0.05, origin=(0.1, -0.2, 0.3), centre=(0.4
 def test_round_trip_through_a_frame_file(tmp_path):
     """encode -> frame file -> decode gives phi to float16's precision (3 digits), origin
     and dx exactly; sampling at the cell centres gives the cells' values and, for a linear
-    field, trilinear sampling anywhere inside is exact."""
+    field, sampling anywhere in the grid's cells (the outer half cells too) is exact."""
     phi, origin, dx = sphere_phi()
     fields = encode_levelset(phi, origin, dx, narrow_band=100)
     assert fields[GRID_PHI].dtype == np.float16 and fields[GRID_ORIGIN].dtype == np.float64
@@ -48,13 +48,17 @@ def test_round_trip_through_a_frame_file(tmp_path):
                                                          indexing="ij"), -1), [0.5, -0.25, 1.0])
     linear = decode_levelset(Frame(0, 0.0, {}, encode_levelset(plane, origin, dx, narrow_band=100)))
     rng = np.random.default_rng(0)
-    p = origin + rng.uniform(0, 1, (200, 3)) * dx * (np.asarray(phi.shape) - 1)
+    n = np.asarray(phi.shape)
+    p = origin + dx * (0.5 * (n - 1) + rng.uniform(-0.5, 0.5, (200, 3)) * n)  # the cells, outer halves too
     expect = (p - origin) @ np.array([0.5, -0.25, 1.0])
     np.testing.assert_allclose(linear.sample(p), expect, atol=2e-3)  # float16 of values up to ~1.2
-    # between the outer centres and the grid's side a cell's value holds; beyond, distance is added
+    # between the outer centres and the grid's side the outer gradient continues; beyond the
+    # side the distance to it is added
     side = np.array([[ls.lower[0] + 0.2 * dx, centres[1, 1], centres[1, 2]],
                      [ls.lower[0] - 0.1, centres[1, 1], centres[1, 2]]])
-    np.testing.assert_allclose(ls.sample(side), ls.phi[0, 4, 5] + np.array([0.0, 0.1]), rtol=1e-6)
+    slope = (ls.phi[1, 4, 5] - ls.phi[0, 4, 5]) / dx
+    edge = ls.phi[0, 4, 5] - slope * np.array([0.3 * dx, 0.5 * dx])
+    np.testing.assert_allclose(ls.sample(side), edge + np.array([0.0, 0.1]), rtol=1e-5)
     assert decode_levelset(Frame(0, 0.0, {}, {"dt": np.ones(2)})) is None
 
 

@@ -115,16 +115,17 @@ class GridLevelSet:
 
     def sample(self, points: np.ndarray) -> np.ndarray:
         """phi at ``points`` (N, 3), trilinear between cell centres, float32. Between the
-        outer centres and the grid's sides a cell's value holds; beyond the sides the nearest
-        point on them is sampled and the distance to it added (outside the grid reads as
-        farther from the liquid)."""
+        outer centres and the grid's sides the outer cells' gradient continues (linear
+        extrapolation: a free surface in the last half cell stays where it is); beyond the
+        sides the nearest point on them is sampled and the distance to it added (outside the
+        grid reads as farther from the liquid)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = np.asarray(self.phi.shape)
         u = (p - self.origin) / self.dx
-        uc = np.clip(u, 0.0, n - 1)
+        uc = np.clip(u, -0.5, n - 0.5)
         outside = np.linalg.norm(p - np.clip(p, self.lower, self.upper), axis=1)
-        i0 = np.minimum(np.floor(uc).astype(np.int64), np.maximum(n - 2, 0))
-        f = uc - i0
+        i0 = np.clip(np.floor(uc).astype(np.int64), 0, np.maximum(n - 2, 0))
+        f = uc - i0  # in -0.5 .. 1.5 at the outer cells
         i1 = np.minimum(i0 + 1, n - 1)
         out = np.zeros(len(p))
         for corner in range(8):
