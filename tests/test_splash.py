@@ -248,15 +248,92 @@ def test_cli_output_is_a_sequence_that_export_and_render_read(tmp_path):
         assert res.exit_code == 0, res.output
 
 
-def test_stateful_post_process_refuses_resume_and_a_selection(run, tmp_path):
-    """Splash upsampling carries state from frame to frame: resuming, or a selection of frames,
-    is refused naming the parameter, before anything is written."""
+def test_stateful_post_process_refuses_a_selection(run, tmp_path):
+    """Splash upsampling carries state from frame to frame: a selection of frames is refused
+    naming the parameter, before anything is written."""
     from embrun.errors import SequenceError
     from embrun.splash import SplashUpsampling
 
     seq = run[0]
-    with pytest.raises(SequenceError, match="resume"):
-        SplashUpsampling().run(seq, tmp_path / "a", resume=True)
     with pytest.raises(SequenceError, match="frames"):
         SplashUpsampling().run(seq, tmp_path / "b", frames=[2, 3])
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert not (tmp_path / "b").exists()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(frame: int):
+    def progress(done, total, index):
+        if index == frame:
+            raise _Stop
+    return progress
+
+
+def _same_frames(a, b) -> None:
+    assert len(a) == len(b)
+    for fa, fb in zip(a, b, strict=True):
+        assert fa.time == fb.time and set(fa.attributes) == set(fb.attributes) and set(fa.steps) == set(fb.steps)
+        for k in fa.attributes:
+            assert np.array_equal(fa[k], fb[k]), (fa.index, k)
+        for k in fa.steps:
+            assert np.array_equal(fa.steps[k], fb.steps[k]), (fa.index, k)
+
+
+@pytest.mark.parametrize("stop", [4, 8])
+def test_resume_goes_on_bitwise_like_an_uninterrupted_run(run, tmp_path, stop):
+    """A run stopped after frame `stop` (fine particles in flight at 4, re-entries and waves
+    at 8) and resumed writes bitwise the frames of the uninterrupted run (positions,
+    velocities, ids, kinds, radii and every step diagnostic), computing only the frames after
+    the last checkpoint; resuming with another seed is refused naming it."""
+    from embrun.errors import SequenceError
+
+    seq, out, _, _ = run
+    params = SplashParams(factor=8, seed=3)
+    with pytest.raises(_Stop):
+        upsample(seq, tmp_path / "r", params, progress=_stop_after(stop))
+    assert len(read_sequence(tmp_path / "r")) == stop + 1
+    with pytest.raises(SequenceError, match="seed"):
+        upsample(seq, tmp_path / "r", SplashParams(factor=8, seed=4), resume=True)
+    done = upsample(seq, tmp_path / "r", params, resume=True)
+    assert done == list(range(stop + 1, len(seq)))
+    _same_frames(out, read_sequence(tmp_path / "r"))
+
+
+def test_resume_without_a_usable_last_checkpoint_starts_from_an_earlier_one(run, tmp_path):
+    """A missing or corrupt last checkpoint (killed while writing it) and a checkpoint left by
+    a run with other parameters are not taken back: the resume goes on from the last good
+    one (or the first frame) and still writes the uninterrupted run's frames bitwise."""
+    seq, out, _, _ = run
+    params = SplashParams(factor=8, seed=3)
+    folder = tmp_path / "r"
+    with pytest.raises(_Stop):
+        upsample(seq, folder, params, progress=_stop_after(6))
+    (folder / "checkpoints" / "state_00006.npz").write_bytes(b"not a zip")
+    (folder / "checkpoints" / "state_00005.npz").unlink()
+    assert upsample(seq, folder, params, resume=True) == list(range(5, len(seq)))
+    _same_frames(out, read_sequence(folder))
+    # a finished run with seed 4 over it, stopped at frame 2: its frames 3.. are still the
+    # seed-3 ones, with their seed-3 checkpoints, which a seed-4 resume must not take
+    other = SplashParams(factor=8, seed=4)
+    with pytest.raises(_Stop):
+        upsample(seq, folder, other, progress=_stop_after(2))
+    assert upsample(seq, folder, other, resume=True) == list(range(3, len(seq)))
+    upsample(seq, tmp_path / "o", other)
+    _same_frames(read_sequence(tmp_path / "o"), read_sequence(folder))
+
+
+def test_cli_resume_continues_the_output(tmp_path):
+    """`embrun splash --resume` continues an interrupted output and ends as the full run."""
+    import embrun.cli  # noqa: F401  (registers the commands)
+
+    seq, _ = pool_and_droplets(tmp_path / "in", frames=8)
+    with pytest.raises(_Stop):
+        upsample(seq, tmp_path / "out", SplashParams(factor=4, seed=1), progress=_stop_after(4))
+    runner = CliRunner()
+    res = runner.invoke(app, ["splash", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "--factor", "4",
+                              "--seed", "1", "--resume"])
+    assert res.exit_code == 0, res.output
+    upsample(seq, tmp_path / "full", SplashParams(factor=4, seed=1))
+    _same_frames(read_sequence(tmp_path / "full"), read_sequence(tmp_path / "out"))

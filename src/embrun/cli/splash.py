@@ -37,11 +37,16 @@ def splash(
     rho_air: Annotated[float, typer.Option(help="Air density, kg/m^3 (drag).")] = 1.2,
     drag_coefficient: Annotated[float, typer.Option(help="Drag coefficient of a droplet.")] = 0.47,
     rho_liquid: Annotated[float, typer.Option(help="Liquid density, kg/m^3.")] = 1000.0,
+    follow: Annotated[bool, typer.Option(
+        help="At each frame, fine particles take on their parent's deviation from free flight.")] = True,
+    resume: Annotated[bool, typer.Option(
+        help="Continue an interrupted run into OUT from its last checkpoint (same parameters).")] = False,
 ) -> None:
     """Replace the splash particles of IN by FACTOR fine particles each, in ballistic flight."""
     seq = read_sequence(input)
-    params = SplashParams(factor, seed, substeps, jitter, ClassifyParams(min_neighbours, tolerance, enter, leave),
+    params = SplashParams(factor, seed, substeps, jitter, follow,
+                          ClassifyParams(min_neighbours, tolerance, enter, leave),
                           AirDrag(rho_air, drag_coefficient, rho_liquid))
     with frame_progress("splash") as update:
-        done = upsample(seq, output, params, progress=update)
+        done = upsample(seq, output, params, progress=update, resume=resume)
     console.print(f"upsampled {len(done)} frame(s) into {output or seq.path / 'splash'}")

@@ -14,8 +14,13 @@ an optional ``check()`` that raises :class:`~embrun.errors.SceneError` naming th
 
 A post-process that carries state from frame to frame (``stateful = True``: splash
 upsampling) gets its frames in order, all of them from the first, after one call of
-``prepare(seq)`` (which checks the input and starts the state); it refuses ``resume``
-and a selection of frames, since its state at a later frame depends on every frame before.
+``prepare(seq)`` (which checks the input and starts the state); it refuses a selection of
+frames, since its state at a later frame depends on every frame before. It can resume when
+it writes a Sequence and defines ``checkpoint()`` (its state after a frame, as arrays) and
+``restore(state)``: the runner then writes ``checkpoints/state_NNNNN.npz`` after each frame,
+and ``resume`` restores the latest checkpoint among the complete frames from the first one
+in a row and goes on from the frame after it, as an uninterrupted run would (frames after
+it are written again). Without those methods it refuses ``resume``.
 
 :class:`SequencePostProcess` returns a :class:`Frame` per frame and writes a new Sequence
 (:class:`~embrun.io.sequence_writer.SequenceWriter`); :class:`FilePostProcess` returns
@@ -24,6 +29,7 @@ anything and writes it to the files ``frame_files`` names (surface meshes, image
 
 from __future__ import annotations
 
+import hashlib
 import json
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -31,14 +37,28 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
+import numpy as np
+
 from embrun.errors import SequenceError
 from embrun.io.atomic import write_json_atomic
 from embrun.io.owned_outputs import claim_outputs, stamp_outputs
-from embrun.io.sequence import FRAMES_DIR, META_FILE, Frame, Sequence, frame_name, is_sequence
+from embrun.io.sequence import (
+    CHECKPOINTS_DIR,
+    FRAMES_DIR,
+    META_FILE,
+    Frame,
+    Sequence,
+    checkpoint_name,
+    frame_name,
+    is_sequence,
+)
 from embrun.io.sequence_writer import Derivation, SequenceMeta, SequenceWriter, params_difference
 
 #: ``progress(done, total, frame_index)``, called after each frame
 Progress = Callable[[int, int, int], None]
+#: the key of a checkpoint that holds the index of the frame it follows
+CHECKPOINT_FRAME = "post_frame"
+_MADE_BY = "post_made_by"
 
 
 class PostProcess(ABC):
@@ -68,12 +88,25 @@ class PostProcess(ABC):
         """Check ``seq`` and start the state before the first frame (default: nothing)."""
         return None
 
+    def checkpoint(self) -> dict[str, np.ndarray] | None:
+        """A stateful post-process's state after the frame just processed, as arrays, for
+        ``resume`` (default None: it cannot resume)."""
+        return None
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Take back a :meth:`checkpoint` (after :meth:`prepare`)."""
+        raise NotImplementedError
+
+    @property
+    def resumable(self) -> bool:
+        return type(self).checkpoint is not PostProcess.checkpoint
+
     @abstractmethod
     def _target(self, seq: Sequence, folder: Path, resume: bool) -> _Target: ...
 
     def _refuse_partial(self, seq: Sequence, frames: list[int], resume: bool) -> None:
         """A stateful post-process runs over every frame from the first, without resuming."""
-        if resume:
+        if resume and not self.resumable:
             raise SequenceError(f"{self.name} carries state from frame to frame and cannot resume; "
                                 "run it again over all frames", param="resume")
         if frames != list(range(len(seq))):
@@ -96,17 +129,37 @@ class PostProcess(ABC):
         self.prepare(seq)
         folder = Path(output) if output is not None else seq.path / self.name
         target = self._target(seq, folder, resume)
-        todo = [i for i in frames if not (resume and target.complete(i))]
-        claim_outputs(folder, target.records() + [p for i in todo for p in target.files(i)])
+        saves = self.stateful and self.resumable
+        if saves:
+            todo = frames[self._restart(target, len(seq)) if resume else 0:]
+        else:
+            todo = [i for i in frames if not (resume and target.complete(i))]
+        claim_outputs(folder, target.records() + [p for i in todo for p in target.files(i, saves)])
         target.start()
         try:
             for k, i in enumerate(todo):
                 target.write(i, self.process_frame(seq[i], seq))
+                if saves:
+                    target.write_state(i, {**(self.checkpoint() or {}), CHECKPOINT_FRAME: np.int64(i)})
                 if progress is not None:
                     progress(k + 1, len(todo), i)
         finally:
             target.close()
         return todo
+
+
+    def _restart(self, target: _Target, n: int) -> int:
+        """Restore the latest usable checkpoint of ``target`` and return the frame after it
+        (0: none, start from the first frame)."""
+        done = 0
+        while done < n and target.complete(done):
+            done += 1
+        for i in reversed(range(done)):
+            state = target.read_state(i)
+            if state is not None and int(np.asarray(state.get(CHECKPOINT_FRAME, -1))) == i:
+                self.restore(state)
+                return i + 1
+        return 0
 
 
 class _Target(ABC):
@@ -120,7 +173,15 @@ class _Target(ABC):
         """The files that record what made the outputs (metadata, parameters)."""
 
     @abstractmethod
-    def files(self, index: int) -> list[Path]: ...
+    def files(self, index: int, state: bool = False) -> list[Path]:
+        """Frame ``index``'s outputs (and with ``state`` its checkpoint)."""
+
+    def write_state(self, index: int, state: dict[str, np.ndarray]) -> None:
+        raise SequenceError("only a post-process that writes a Sequence can checkpoint its state")
+
+    def read_state(self, index: int) -> dict[str, np.ndarray] | None:
+        """The checkpoint after frame ``index``; None where it is missing or unreadable."""
+        return None
 
     @abstractmethod
     def start(self) -> None:
@@ -154,6 +215,10 @@ class SequencePostProcess(PostProcess):
 class _SequenceTarget(_Target):
     def __init__(self, folder: Path, meta: SequenceMeta, resume: bool) -> None:
         self.folder, self.meta = folder, meta
+        # in every checkpoint: what made it (a checkpoint an earlier run with other parameters
+        # left in the folder is not taken back)
+        made = meta.derived_from.to_json() if meta.derived_from is not None else {}
+        self.made_by = hashlib.sha256(json.dumps(made, sort_keys=True, default=str).encode()).hexdigest()
         # refuses an output made from another input or with other parameters
         self.writer = SequenceWriter.resume(folder, meta) if resume and is_sequence(folder) else None
 
@@ -163,8 +228,22 @@ class _SequenceTarget(_Target):
     def records(self) -> list[Path]:
         return [self.folder / META_FILE]
 
-    def files(self, index: int) -> list[Path]:
-        return [self.folder / FRAMES_DIR / frame_name(index)]
+    def files(self, index: int, state: bool = False) -> list[Path]:
+        return [self.folder / FRAMES_DIR / frame_name(index),
+                *([self.folder / CHECKPOINTS_DIR / checkpoint_name(index)] if state else [])]
+
+    def write_state(self, index: int, state: dict[str, np.ndarray]) -> None:
+        assert self.writer is not None
+        self.writer.write_checkpoint(index, {**state, _MADE_BY: np.str_(self.made_by)})
+
+    def read_state(self, index: int) -> dict[str, np.ndarray] | None:
+        if self.writer is None:
+            return None
+        try:
+            state = self.writer.sequence().read_checkpoint(index)
+        except (SequenceError, OSError):
+            return None
+        return state if str(state.pop(_MADE_BY, "")) == self.made_by else None
 
     def start(self) -> None:
         if self.writer is None:
@@ -222,7 +301,7 @@ class _FileTarget(_Target):
     def records(self) -> list[Path]:
         return [self.params_path]
 
-    def files(self, index: int) -> list[Path]:
+    def files(self, index: int, state: bool = False) -> list[Path]:
         return self.process.frame_files(self.folder, index)
 
     def start(self) -> None:

@@ -180,3 +180,8 @@ class Classifier:
 
     def state(self) -> dict[str, np.ndarray]:
         return {"ids": self.ids, "x1": self.x1, "x2": self.x2, "streak": self.streak, "splash": self.splash}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Take back a :meth:`state`."""
+        self.ids, self.x1, self.x2 = (np.asarray(state[k]) for k in ("ids", "x1", "x2"))
+        self.streak, self.splash = np.asarray(state["streak"]), np.asarray(state["splash"])

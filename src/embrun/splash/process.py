@@ -7,10 +7,13 @@ Per frame, in order (the process carries its state from frame to frame):
    (:mod:`embrun.splash.ballistic`);
 3. re-entry: a fine particle inside the level set of this frame's liquid (every particle
    that is not splash), or whose parent is no longer splash (the parent is written again),
-   is removed; its
-   position and momentum (liquid density x its volume x its velocity) are recorded, and
+   is removed; its position and momentum (liquid density x its volume x its velocity) are recorded, and
    its impulse becomes a source of the surface waves (:mod:`embrun.splash.wave_coupling`),
    which step over the frame on the calm parts of the bulk;
+   with ``follow`` (default), each remaining fine particle whose parent was splash in the
+   last frame then takes on its parent's deviation from free flight over the frame (the
+   coarse simulation's forces on the parent: see ``_follow_parents``), a shift at the
+   frame boundary; between frames every fine particle flies ballistically;
 4. upsample the particles that became splash in this frame (:mod:`embrun.splash.upsample`);
 5. write the bulk particles (kind FLUID, the input's radius and ids) and the fine particles
    (kind SPLASH, their radius, ids from :data:`FINE_ID_BASE` up, never reused); the splash
@@ -37,7 +40,7 @@ from embrun.io.sequence_writer import SequenceMeta
 from embrun.particles import ParticleKind
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.splash.ballistic import AirDrag, Solids, fly
-from embrun.splash.classify import BulkField, Classifier, ClassifyParams
+from embrun.splash.classify import BulkField, Classifier, ClassifyParams, match_ids, take
 from embrun.splash.surface_waves import up_index
 from embrun.splash.upsample import fine_radius, neighbour_motion, particle_volume, spawn
 from embrun.splash.wave_coupling import WaveCoupling, WaveParams
@@ -54,6 +57,7 @@ class SplashParams:
     seed: int = 0                   # of the fine particles' placement and jitter
     substeps: int = 8               # RK4 flight sub-steps per frame
     jitter: float = 0.5             # x the neighbours' unexplained velocity spread
+    follow: bool = True             # fine particles follow their parent's deviation from free flight
     classify: ClassifyParams = field(default_factory=ClassifyParams)
     drag: AirDrag = field(default_factory=AirDrag)
     waves: WaveParams = field(default_factory=WaveParams)
@@ -99,6 +103,15 @@ class FineParticles:
         self.parent = np.concatenate([self.parent, parents])
 
 
+@dataclass
+class ParentStates:
+    """The splash particles of the last frame (input ids, positions, velocities)."""
+
+    id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
 def scene_gravity(scene: dict) -> np.ndarray:
     return np.asarray((scene or {}).get("gravity", (0.0, -9.81, 0.0)), dtype=np.float64)
 
@@ -130,9 +143,37 @@ class SplashUpsampling(SequencePostProcess):
         self.fine = FineParticles()
         self.next_fine = FINE_ID_BASE
         self.time: float | None = None
+        self.parents = ParentStates()
         up = up_index(seq.meta)
         self.waves = (WaveCoupling(p.waves, seq.meta["domain"], up, fine_radius(self.radius, p.factor), self.device)
                       if p.waves.enabled else None)
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The state after the last frame: classifier history, fine particles, last splash
+        parents, wave field, next fine id and time (``resume`` goes on from it bitwise)."""
+        parts = {"classify": self.classifier.state(), "fine": vars(self.fine), "parents": vars(self.parents),
+                 "waves": self.waves.waves.state() if self.waves is not None else {}}
+        state = {f"{part}_{k}": np.asarray(a) for part, arrays in parts.items() for k, a in arrays.items()}
+        state["next_fine"] = np.int64(self.next_fine)
+        state["time"] = np.float64(np.nan if self.time is None else self.time)
+        return state
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        def part(name: str) -> dict[str, np.ndarray]:
+            return {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + "_")}
+
+        try:
+            self.classifier.restore(part("classify"))
+            self.fine = FineParticles(**part("fine"))
+            self.parents = ParentStates(**part("parents"))
+            if self.waves is not None:
+                self.waves.waves.restore(part("waves"))
+            self.next_fine = int(state["next_fine"])
+            t = float(state["time"])
+        except (KeyError, TypeError, SceneError) as e:
+            raise SequenceError(f"a splash checkpoint lacks its state ({e}); run again without resuming",
+                                param="resume") from None
+        self.time = None if np.isnan(t) else t
 
     def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         where = f"frame {frame.index} '{seq.frame_path(frame.index)}'"
@@ -147,6 +188,29 @@ class SplashUpsampling(SequencePostProcess):
         if len(np.unique(ids)) != len(ids):
             raise SequenceError(f"{where}: its ids are not distinct")
         return ids, frame.position.astype(np.float64), frame.velocity.astype(np.float64)
+
+    def _follow_parents(self, ids: np.ndarray, x: np.ndarray, v: np.ndarray, dt: float) -> None:
+        """At the frame boundary, move each fine particle whose parent was splash in the last
+        frame and is still in this one by its parent's deviation from free flight over the
+        frame: the parent's position and velocity now minus those of the same flight from its
+        last state (what the coarse simulation's forces did to it). Between frames the fine
+        particles stay ballistic; a particle the shift puts into a solid is pushed out."""
+        fine, prev, p = self.fine, self.parents, self.params
+        if len(fine.x) == 0 or len(prev.id) == 0:
+            return
+        now = match_ids(ids, prev.id)          # the last frame's splash parents in this frame
+        px, pv = fly(prev.x, prev.v, np.full(len(prev.id), fine_radius(self.radius, p.factor)), p.drag,
+                     self.gravity, dt, p.substeps, self.solids)
+        dx, dv = take(x, now, np.nan) - px, take(v, now, np.nan) - pv
+        k = match_ids(prev.id, fine.parent)
+        moved = k >= 0
+        moved[moved] = now[k[moved]] >= 0
+        if not moved.any():
+            return
+        fine.x[moved] += dx[k[moved]]
+        fine.v[moved] += dv[k[moved]]
+        fine.x[moved], fine.v[moved] = fly(fine.x[moved], fine.v[moved], fine.radius[moved], p.drag,
+                                           self.gravity, 0.0, 1, self.solids)
 
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         p, r = self.params, self.radius
@@ -172,6 +236,8 @@ class SplashUpsampling(SequencePostProcess):
         reentry_x, reentry_v = fine.x[back], fine.v[back]
         reentry_p = p.drag.rho_liquid * volume[:, None] * reentry_v
         fine.keep(~back)
+        if p.follow:
+            self._follow_parents(ids, x, v, dt)
         wave_steps = {}
         if self.waves is not None:
             energy = self.waves.advance(dt, x[stays], v[stays], reentry_x, volume, reentry_v)
@@ -190,6 +256,7 @@ class SplashUpsampling(SequencePostProcess):
             fine.add(fx, fv, rf, np.arange(self.next_fine, self.next_fine + count, dtype=np.int64),
                      np.repeat(ids[new], p.factor))
             self.next_fine += count
+        self.parents = ParentStates(ids[splash], x[splash], v[splash])
         # 5. the output frame
         keep = ~splash
         n_bulk, n_fine = int(keep.sum()), len(fine.x)
@@ -213,7 +280,8 @@ class SplashUpsampling(SequencePostProcess):
 
 
 def upsample(seq: Sequence, output=None, params: SplashParams | None = None, device: str = "cpu",
-             progress: Progress | None = None) -> list[int]:
+             progress: Progress | None = None, resume: bool = False) -> list[int]:
     """Upsample the splash of every frame of ``seq`` into ``output`` (default ``INPUT/splash``);
-    return the frames written."""
-    return SplashUpsampling(params, device).run(seq, output, progress=progress)
+    return the frames written. With ``resume``, go on from the last checkpoint of an
+    interrupted run into ``output`` (same input and parameters), as if uninterrupted."""
+    return SplashUpsampling(params, device).run(seq, output, resume=resume, progress=progress)
