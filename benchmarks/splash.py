@@ -9,7 +9,12 @@ run both have splash) the Chamfer distance of the upsampled splash particles to 
 splash volume of each against the fine run's. Also renders input | upsampled | fine run side
 by side (benchmarks/results/splash_side_by_side.mp4). Results: benchmarks/results/splash.json.
 
-    uv run python benchmarks/splash.py [--radius 0.01] [--end-time 1.2] [--keep DIR]
+    uv run python benchmarks/splash.py [--radius 0.01] [--end-time 1.2] [--keep DIR] [--no-follow]
+        [--result NAME] [--no-video] [--repeats N]
+
+With ``--keep DIR`` the two simulations are kept in DIR and reused by the next run with the
+same DIR (only the post-process and the measures run again: how to try a change of the
+method on the same runs).
 """
 
 from __future__ import annotations
@@ -20,16 +25,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT)]
 
 from benchmarks.common import RESULTS, run_embrun, scratch, write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
-from embrun.metrics import chamfer  # noqa: E402
 from embrun.splash import SplashParams, upsample  # noqa: E402
-from embrun.splash.metrics import splash_sets  # noqa: E402
+from embrun.splash.metrics import compare_splash, splash_sets  # noqa: E402
 
 SCENE = ROOT / "scenes" / "double_dam_break.json"
 
@@ -45,39 +47,13 @@ def simulate(radius: float, end_time: float, out: Path, threads: int) -> float:
     return float(json.loads(summary.read_text())["wall_time"])
 
 
-def compare(up, coarse, fine) -> dict:
-    """Per splash frame (input and fine run both with splash): Chamfer distances and volumes."""
-    rows = []
-    for i, (u, c, f) in enumerate(zip(up, coarse, fine, strict=True)):
-        if len(c.position) == 0 or len(f.position) == 0:
-            continue
-        rows.append({"frame": i, "time": f.time, "fine_splash": len(f.position),
-                     "input_splash": len(c.position), "upsampled_splash": len(u.position),
-                     "chamfer_input": chamfer(c.position, f.position),
-                     "chamfer_upsampled": chamfer(u.position, f.position) if len(u.position) else None,
-                     "volume_fine": f.volume, "volume_input": c.volume, "volume_upsampled": u.volume})
-    if not rows:
-        return {"splash_frames": 0, "frames": []}
-    ok = [r for r in rows if r["chamfer_upsampled"] is not None]
-    ch_in = float(np.mean([r["chamfer_input"] for r in ok]))
-    ch_up = float(np.mean([r["chamfer_upsampled"] for r in ok]))
-    v_f = float(np.sum([r["volume_fine"] for r in rows]))
-    v_u = float(np.sum([r["volume_upsampled"] for r in rows]))
-    v_c = float(np.sum([r["volume_input"] for r in rows]))
-    return {"splash_frames": len(rows), "chamfer_input_mean": ch_in, "chamfer_upsampled_mean": ch_up,
-            "chamfer_reduction": 1.0 - ch_up / ch_in, "splash_volume_fine": v_f,
-            "splash_volume_upsampled": v_u, "splash_volume_input": v_c,
-            "volume_error_upsampled": v_u / v_f - 1.0, "volume_error_input": v_c / v_f - 1.0,
-            "frames": rows}
-
-
-def side_by_side(coarse, up, fine, width: int, height: int) -> Path:
+def side_by_side(coarse, up, fine, width: int, height: int, name: str) -> Path:
     from embrun.render.preview import render_side_by_side
 
     out = scratch("splash-render")
     _, mp4 = render_side_by_side([coarse, up, fine], out, ("input 2r", "upsampled x16", "fine run r"),
                                  width, height)
-    target = RESULTS / "splash_side_by_side.mp4"
+    target = RESULTS / f"{name}_side_by_side.mp4"
     target.write_bytes(mp4.read_bytes())
     return target
 
@@ -89,6 +65,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2, help="post-process runs (fastest kept)")
     ap.add_argument("--keep", type=Path, default=None, help="folder for the runs (reused when there)")
+    ap.add_argument("--follow", action=argparse.BooleanOptionalAction, default=True,
+                    help="fine particles follow their parent's deviation from free flight (SplashParams.follow)")
+    ap.add_argument("--result", default="splash", help="name of the result (RESULTS/NAME.json, NAME_side_by_side.mp4)")
     ap.add_argument("--video", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=180)
@@ -101,7 +80,7 @@ def main() -> None:
     t_coarse = simulate(2.0 * args.radius, args.end_time, work / "coarse", args.threads)
     t_fine = simulate(args.radius, args.end_time, work / "fine", args.threads)
     coarse = read_sequence(work / "coarse")
-    params = SplashParams()
+    params = SplashParams(follow=args.follow)
     walls = []
     for _ in range(args.repeats):
         t = time.perf_counter()
@@ -121,12 +100,13 @@ def main() -> None:
         "all_post_wall_s": walls, "post_vs_fine_sim": t_post / t_fine, "post_vs_input_sim": t_post / t_coarse,
         "splash_fine_particle_frames": fine_particles,
         "splash_particles_per_s": fine_particles / t_post,
-        "params": {"classify": vars(params.classify), "jitter": params.jitter, "substeps": params.substeps},
-        **compare(up_sets, coarse_sets, fine_sets),
+        "params": {"classify": vars(params.classify), "jitter": params.jitter, "substeps": params.substeps,
+                   "follow": params.follow},
+        **compare_splash(up_sets, coarse_sets, fine_sets),
     }
     if args.video:
-        result["video"] = str(side_by_side(coarse, up, fine, args.width, args.height).relative_to(ROOT))
-    path = write_result("splash", result)
+        result["video"] = str(side_by_side(coarse, up, fine, args.width, args.height, args.result).relative_to(ROOT))
+    path = write_result(args.result, result)
     summary = {k: v for k, v in result.items() if k != "frames"}
     print(json.dumps(summary, indent=2, default=float))
     print(f"wrote {path}")

@@ -246,15 +246,18 @@ class SplashUpsampling(SequencePostProcess):
                           "splash_wave_active": self.waves.waves.active.astype(np.uint8),
                           "splash_wave_grid": self.waves.grid()}
         # 4. upsample the new splash particles
+        # (in the order of the parents' ids: the fine ids do not depend on the input's order)
         if new.any():
+            born = np.flatnonzero(new)
+            born = born[np.argsort(ids[born], kind="stable")]
             support = 4.0 * r
-            grads, covs = neighbour_motion(x[new], v[new], x[splash], v[splash], support)
-            fx, fv, rf = spawn(x[new], v[new], ids[new], r, p.factor, grads, covs, p.jitter, p.seed,
+            grads, covs = neighbour_motion(x[born], v[born], x[splash], v[splash], support)
+            fx, fv, rf = spawn(x[born], v[born], ids[born], r, p.factor, grads, covs, p.jitter, p.seed,
                                frame.index)
             fx, fv = fly(fx, fv, np.full(len(fx), rf), p.drag, self.gravity, 0.0, 1, self.solids)
             count = len(fx)
             fine.add(fx, fv, rf, np.arange(self.next_fine, self.next_fine + count, dtype=np.int64),
-                     np.repeat(ids[new], p.factor))
+                     np.repeat(ids[born], p.factor))
             self.next_fine += count
         self.parents = ParentStates(ids[splash], x[splash], v[splash])
         # 5. the output frame
