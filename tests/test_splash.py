@@ -214,19 +214,22 @@ def test_particles_never_enter_an_obstacle_or_leave_the_domain():
         assert combined_solid_distance(check, x).min() >= 0.0
 
 
-@pytest.mark.parametrize("case", ["no_ids", "factor", "missing"])
+@pytest.mark.parametrize("case", ["no_ids", "factor", "missing", "damping"])
 def test_bad_input_exits_2(tmp_path, case):
-    """Input without ids, a factor below 2 and a missing frame are refused (exit 2) with a
-    message naming the field, option or file, and nothing is written."""
+    """Input without ids, a factor below 2, a missing frame and a negative wave damping are
+    refused (exit 2) with a message naming the field, option or file, and nothing is written."""
     seq, _ = pool_and_droplets(tmp_path / "in", frames=4, ids=case != "no_ids",
                                skip=2 if case == "missing" else None)
     args = ["splash", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
     if case == "factor":
         args += ["--factor", "1"]
+    if case == "damping":
+        args += ["--damping", "-1"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2, res.output
     text = " ".join(res.output.split())
-    assert {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz"}[case] in text
+    want = {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz", "damping": "damping"}
+    assert want[case] in text
     assert not (tmp_path / "out" / "frames").exists() or not any((tmp_path / "out" / "frames").iterdir())
 
 

@@ -14,6 +14,7 @@ from embrun.io.sequence import read_sequence
 from embrun.splash import SplashParams, upsample
 from embrun.splash.ballistic import AirDrag
 from embrun.splash.classify import ClassifyParams
+from embrun.splash.wave_coupling import WaveParams
 
 
 @app.command()
@@ -37,6 +38,12 @@ def splash(
     rho_air: Annotated[float, typer.Option(help="Air density, kg/m^3 (drag).")] = 1.2,
     drag_coefficient: Annotated[float, typer.Option(help="Drag coefficient of a droplet.")] = 0.47,
     rho_liquid: Annotated[float, typer.Option(help="Liquid density, kg/m^3.")] = 1000.0,
+    wave_speed: Annotated[float | None, typer.Option(
+        help="Surface wave speed, m/s (default: capillary-gravity waves at the droplets' scale).")] = None,
+    damping: Annotated[float | None, typer.Option(
+        help="Wave damping, 1/s (default: viscous damping of that wave in water).")] = None,
+    source_strength: Annotated[float, typer.Option(
+        help="Factor on each re-entry's impulse as a wave source.")] = 1.0,
     follow: Annotated[bool, typer.Option(
         help="At each frame, fine particles take on their parent's deviation from free flight.")] = True,
     resume: Annotated[bool, typer.Option(
@@ -46,7 +53,8 @@ def splash(
     seq = read_sequence(input)
     params = SplashParams(factor, seed, substeps, jitter, follow,
                           ClassifyParams(min_neighbours, tolerance, enter, leave),
-                          AirDrag(rho_air, drag_coefficient, rho_liquid))
+                          AirDrag(rho_air, drag_coefficient, rho_liquid),
+                          WaveParams(wave_speed=wave_speed, damping=damping, source_strength=source_strength))
     with frame_progress("splash") as update:
         done = upsample(seq, output, params, progress=update, resume=resume)
     console.print(f"upsampled {len(done)} frame(s) into {output or seq.path / 'splash'}")

@@ -80,6 +80,12 @@ class SplashParams:
                 raise SceneError(f"must be >= 0 (rho_liquid > 0), got {getattr(self.drag, name)}", param=name)
         if not self.waves.quiet_speed > 0:
             raise SceneError(f"must be > 0, got {self.waves.quiet_speed}", param="quiet_speed")
+        for name in ("wave_speed", "damping"):
+            value = getattr(self.waves, name)
+            if value is not None and not (value > 0 if name == "wave_speed" else value >= 0):
+                raise SceneError(f"must be {'> 0' if name == 'wave_speed' else '>= 0'}, got {value}", param=name)
+        if not self.waves.source_strength >= 0:
+            raise SceneError(f"must be >= 0, got {self.waves.source_strength}", param="source_strength")
 
 
 @dataclass
@@ -145,7 +151,8 @@ class SplashUpsampling(SequencePostProcess):
         self.time: float | None = None
         self.parents = ParentStates()
         up = up_index(seq.meta)
-        self.waves = (WaveCoupling(p.waves, seq.meta["domain"], up, fine_radius(self.radius, p.factor), self.device)
+        self.waves = (WaveCoupling(p.waves, seq.meta["domain"], up, fine_radius(self.radius, p.factor), self.device,
+                                   self.radius)
                       if p.waves.enabled else None)
 
     def checkpoint(self) -> dict[str, np.ndarray]:
