@@ -9,7 +9,12 @@ run both have splash) the Chamfer distance of the upsampled splash particles to 
 splash volume of each against the fine run's. Also renders input | upsampled | fine run side
 by side (benchmarks/results/splash_side_by_side.mp4). Results: benchmarks/results/splash.json.
 
-    uv run python benchmarks/splash.py [--radius 0.01] [--end-time 1.2] [--keep DIR] [--no-follow]
+The default r = 0.0075 makes both runs sample the same water: 2r and r lattices both fit the
+0.3 m columns a whole number of times (10 and 20 particles across). At r = 0.01 the 2r run's
+lattice puts 8 particles across the left column and 7 across the right (1,200 against 1,050
+particles), so its columns meet off the middle and its splash is not the fine run's scene.
+
+    uv run python benchmarks/splash.py [--radius 0.0075] [--end-time 1.2] [--keep DIR] [--no-follow]
         [--result NAME] [--no-video] [--repeats N]
 
 With ``--keep DIR`` the two simulations are kept in DIR and reused by the next run with the
@@ -60,7 +65,7 @@ def side_by_side(coarse, up, fine, width: int, height: int, name: str) -> Path:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--radius", type=float, default=0.01, help="the fine run's particle radius r")
+    ap.add_argument("--radius", type=float, default=0.0075, help="the fine run's particle radius r")
     ap.add_argument("--end-time", type=float, default=1.2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2, help="post-process runs (fastest kept)")

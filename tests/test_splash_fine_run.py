@@ -1,14 +1,17 @@
 """Splash upsampling against a run at half the particle radius (issue 17's comparison, CI-sized),
 and an imported PLY sequence against the Sequence it was exported from.
 
-The comparison: the double dam break of scenes/ at particle radius 0.04 (the input, 280
-particles) and at 0.02 (the fine run, 8x the particles), 1.2 s at 30 fps; the input upsampled
+The comparison: the double dam break of scenes/ at particle radius 0.05 (the input, 144
+particles: 3 lattice columns across each 0.3 m column of water, so both columns sample
+alike) and at 0.025 (the fine run, 8x the particles), 1.2 s at 30 fps; the input upsampled
 x16 with the defaults; splash sets and figures as in benchmarks/splash.py
-(:func:`embrun.splash.metrics.compare_splash`). At this size the method does NOT reach the
-issue's figures (Chamfer at least 30 % lower than the input's, splash volume within 25 %):
-the coarse run's splash is a different flow, not a blurred fine run (see
-benchmarks/results/splash.json and the notes). The test asserts what it does reach, with a
-margin: the upsampled splash is closer to the fine run's than the input's on both measures.
+(:func:`embrun.splash.metrics.compare_splash`). The method does NOT reach the issue's figures
+here (Chamfer at least 30 % lower than the input's over the splash frames: measured 4 %;
+splash volume within 25 %: measured +43 %): the coarse run's splash is a different flow, not a
+blurred fine run (benchmarks/results/splash.json, the notes). The test asserts what it reaches,
+with margins: nearer the fine run's splash volume, no farther from its splash over all the
+splash frames, and much nearer during the throw, where the input's splash is where the fine
+run's is.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from embrun.splash import SplashParams, upsample
 from embrun.splash.metrics import compare_splash, splash_sets
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "double_dam_break.json"
-RADIUS = 0.02        # the fine run's; the input's is twice it
+RADIUS = 0.025       # the fine run's; the input's is twice it
 
 
 def dam_break(radius: float, out: Path):
@@ -49,18 +52,23 @@ def figures(tmp_path_factory):
                           splash_sets(fine, params))
 
 
-def test_upsampled_splash_is_closer_to_the_fine_run_than_the_input(figures):
-    """Over the splash frames (at least 20 of the 37: the throw at the start and the sheet
-    where the columns meet; at most one of them without upsampled splash, measured 1: the
-    fine particles had re-entered while the input's parent was still splash), the upsampled splash's mean
-    Chamfer distance to the fine run's is at least 2 % below the input's (measured 5 %; the
-    issue asks 30 %, not met), and its splash volume is nearer the fine run's: its error at
-    most 0.8 x the input's (measured +49 % against +74 %; the issue asks within 25 %, not
-    met at this size, met at r = 0.0075 in the benchmark)."""
-    assert figures["splash_frames"] >= 20 and figures["upsampled_empty_frames"] <= 1
-    assert figures["chamfer_reduction"] >= 0.02, figures["chamfer_reduction"]
+def test_upsampled_splash_is_nearer_the_fine_run_than_the_input(figures):
+    """Over the splash frames (at least 20 of the 37, every one with upsampled splash):
+    - splash volume: the upsampled error is at most 0.75 x the input's (measured +43 % against
+      +73 %; the issue asks within 25 %, met only at r = 0.0075 in the benchmark);
+    - mean Chamfer distance to the fine run's splash: the upsampled one's is no larger than
+      the input's (measured 4 % lower; the issue asks 30 % lower: not met);
+    - during the throw (splash frames before 0.25 s, before the columns meet) it is at least
+      20 % lower (measured 27-37 % per frame): there the input's splash is where the fine run's
+      is, and its fine particles spread as the fine run's droplets do."""
+    assert figures["splash_frames"] >= 20 and figures["upsampled_empty_frames"] == 0
     assert figures["volume_error_input"] > 0.0
-    assert abs(figures["volume_error_upsampled"]) <= 0.8 * figures["volume_error_input"]
+    assert abs(figures["volume_error_upsampled"]) <= 0.75 * figures["volume_error_input"]
+    assert figures["chamfer_reduction"] >= 0.0, figures["chamfer_reduction"]
+    throw = [r for r in figures["frames"] if r["time"] < 0.25]
+    assert len(throw) >= 3
+    up = np.mean([r["chamfer_upsampled"] for r in throw])
+    assert up <= 0.8 * np.mean([r["chamfer_input"] for r in throw])
 
 
 def test_imported_ply_without_velocity_and_ids_upsamples_like_its_sequence(tmp_path):
