@@ -147,7 +147,6 @@ class PostProcess(ABC):
             target.close()
         return todo
 
-
     def _restart(self, target: _Target, n: int) -> int:
         """Restore the latest usable checkpoint of ``target`` and return the frame after it
         (0: none, start from the first frame)."""

@@ -7,17 +7,22 @@ Per frame, in order (the process carries its state from frame to frame):
    (:mod:`embrun.splash.ballistic`);
 3. re-entry: a fine particle inside the level set of this frame's liquid (every particle
    that is not splash), or whose parent is no longer splash (the parent is written again),
-   is removed; its position and momentum (liquid density x its volume x its velocity) are recorded, and
-   its impulse becomes a source of the surface waves (:mod:`embrun.splash.wave_coupling`),
-   which step over the frame on the calm parts of the bulk;
+   is removed; its position and momentum (liquid density x its volume x its velocity) are
+   recorded, and its impulse becomes a source of the surface waves
+   (:mod:`embrun.splash.wave_coupling`), which step over the frame on the calm parts of the
+   bulk;
    with ``follow`` (default), each remaining fine particle whose parent was splash in the
    last frame then takes on its parent's deviation from free flight over the frame (the
    coarse simulation's forces on the parent: see ``_follow_parents``), a shift at the
    frame boundary; between frames every fine particle flies ballistically;
-4. upsample the particles that became splash in this frame (:mod:`embrun.splash.upsample`);
+4. upsample the particles that became splash in this frame (:mod:`embrun.splash.upsample`),
+   in the order of their ids (the fine ids do not depend on the input's order);
 5. write the bulk particles (kind FLUID, the input's radius and ids) and the fine particles
    (kind SPLASH, their radius, ids from :data:`FINE_ID_BASE` up, never reused); the splash
    particles themselves are replaced by their fine particles.
+
+The state after each frame (:meth:`SplashUpsampling.checkpoint`) goes to the output's
+checkpoints, from which ``resume`` goes on bitwise as an uninterrupted run would.
 
 The frame's step diagnostics gain ``splash_particles``, ``splash_fine``,
 ``splash_reentries``, ``splash_wave_energy`` (the wave field's energy, m^4/s^2; one value each),
