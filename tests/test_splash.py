@@ -340,3 +340,61 @@ def test_cli_resume_continues_the_output(tmp_path):
     assert res.exit_code == 0, res.output
     upsample(seq, tmp_path / "full", SplashParams(factor=4, seed=1))
     _same_frames(read_sequence(tmp_path / "full"), read_sequence(tmp_path / "out"))
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_fine_particles_fly_ballistically_and_follow_their_parent_at_frame_boundaries(tmp_path, follow):
+    """A droplet pushed off its parabola by a steady sideways acceleration of 0.2 g (still
+    splash: within the classifier's tolerance), without air drag. Between two output frames
+    every fine particle moves as free flight from its state at the first (x + v dt + g dt^2/2,
+    velocity v + g dt) plus, with ``follow``, one shift at the frame boundary shared by all its
+    siblings: its parent's deviation from free flight over the frame (0.2 g dt^2 / 2 sideways,
+    1.1 mm), within 1e-5 m and 1e-4 m/s (float32 frames). So with ``follow`` the fine
+    particles' centroid keeps its place relative to the parent (within 1e-5 m); without, it
+    drifts from it as 0.2 g t^2 / 2 (within 0.1 %)."""
+    k = np.arange(R, 0.5, 2 * R)
+    pool = np.stack(np.meshgrid(k, np.arange(R, POOL_TOP, 2 * R), k, indexing="ij"), -1).reshape(-1, 3)
+    x0, v0, push = np.array([0.1, 0.3, 0.3]), np.array([0.5, 1.0, 0.0]), np.array([0.2 * 9.81, 0.0, 0.0])
+    meta = SequenceMeta(scene={"name": "pushed", "gravity": list(G)}, solver="synthetic", fps=FPS, particle_radius=R,
+                        domain=DOMAIN, up_axis="y", attributes=["position", "velocity", "id"])
+    writer = SequenceWriter.create(tmp_path / "in", meta)
+    frames = 12
+    for i in range(frames):
+        t = i / FPS
+        x, v = x0 + v0 * t + 0.5 * (G + push) * t * t, v0 + (G + push) * t
+        writer.write_frame(Frame(index=i, time=t, attributes={
+            "position": np.vstack([pool, x]).astype(np.float32),
+            "velocity": np.vstack([np.zeros_like(pool), v]).astype(np.float32),
+            "id": np.arange(len(pool) + 1, dtype=np.int32)}, steps={}))
+    upsample(writer.sequence(), tmp_path / "out", SplashParams(factor=8, seed=1, follow=follow,
+                                                               drag=AirDrag(rho_air=0.0)))
+    out, dt = read_sequence(tmp_path / "out"), 1.0 / FPS
+    shift = 0.5 * push * dt * dt if follow else np.zeros(3)
+    checked = 0
+    for a, b in zip(list(out)[:-1], list(out)[1:], strict=True):
+        fa, fb = a["kind"] == ParticleKind.SPLASH, b["kind"] == ParticleKind.SPLASH
+        common, ia, ib = np.intersect1d(a["id"][fa], b["id"][fb], return_indices=True)
+        if len(common) == 0:
+            continue
+        xa, va = a.position[fa][ia].astype(np.float64), a.velocity[fa][ia].astype(np.float64)
+        xb, vb = b.position[fb][ib].astype(np.float64), b.velocity[fb][ib].astype(np.float64)
+        free_x, free_v = xa + va * dt + 0.5 * G * dt * dt, va + G * dt
+        assert np.abs(xb - free_x - shift).max() <= 1e-5
+        assert np.abs(vb - free_v - (push * dt if follow else 0.0)).max() <= 1e-4
+        checked += 1
+    assert checked >= 5
+    # the same fine particles at their spawn and at their last frame: how far their centroid
+    # moved from the parent's path (the blue-noise offsets' mean is not zero at spawn)
+    flying = [f for f in out if np.any(f["kind"] == ParticleKind.SPLASH)]
+    first, last = flying[0], flying[-1]
+    assert last.time - first.time >= 5 * dt
+
+    def off_parent(f, ids):
+        sel = np.isin(f["id"], ids)
+        t = f.time
+        return f.position[sel].astype(np.float64).mean(0) - (x0 + v0 * t + 0.5 * (G + push) * t * t)
+
+    ids = last["id"][last["kind"] == ParticleKind.SPLASH]
+    drift = np.linalg.norm(off_parent(last, ids) - off_parent(first, ids))
+    free = 0.5 * np.linalg.norm(push) * (last.time - first.time) ** 2
+    assert drift <= 1e-5 if follow else drift == pytest.approx(free, rel=1e-3)
