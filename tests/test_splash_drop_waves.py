@@ -99,3 +99,28 @@ def test_ring_energy_decays_at_the_set_damping(out):
     assert np.all(energy > 0)
     rate = -np.polyfit(t, np.log(energy), 1)[0]
     assert rate == pytest.approx(DAMPING, rel=0.10)
+
+
+def test_calm_cells_are_those_the_slow_bulk_covers():
+    """A lattice of bulk particles (spacing 2 r) over part of the domain covers every wave cell
+    under it, however fine the cells (no gaps), and none beyond half a spacing from it; cells
+    that a particle faster than ``quiet_speed`` covers are not calm, those only slow ones cover
+    are."""
+    from embrun.splash.wave_coupling import WaveCoupling
+
+    domain = {"min": [0.0] * 3, "max": [SIDE, 0.6, SIDE]}
+    coupling = WaveCoupling(WaveParams(), domain, 1, 0.005, "cpu", R)
+    k = np.arange(R, SIDE / 2, 2 * R)                    # the pool covers x, z < SIDE / 2
+    xz = np.stack(np.meshgrid(k, k, indexing="ij"), -1).reshape(-1, 2)
+    x = np.column_stack([xz[:, 0], np.full(len(xz), TOP), xz[:, 1]])
+    v = np.zeros_like(x)
+    fast = xz[:, 0] > SIDE / 4                             # the half at larger x moves fast
+    v[fast, 0] = 2.0 * coupling.params.quiet_speed
+    xs, zs = coupling.waves.cell_centres()
+    under = (xs[:, None] < SIDE / 2) & (zs[None, :] < SIDE / 2)
+    assert coupling.waves.cell < R
+    assert np.all(coupling.calm(x, np.zeros_like(x)) == under)
+    calm = coupling.calm(x, v)
+    slow_only = under & (xs[:, None] < SIDE / 4 - R)
+    assert np.all(calm[slow_only]) and not np.any(calm[under & (xs[:, None] > SIDE / 4 + R)])
+    assert not np.any(calm[~under])

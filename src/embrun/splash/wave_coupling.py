@@ -63,8 +63,8 @@ class WaveCoupling:
 
     def calm(self, bulk_x: np.ndarray, bulk_v: np.ndarray) -> np.ndarray:
         """(nx, nz) bools: the cells the bulk covers (each particle its own cell and those whose
-        centres lie in the square of side 2 r about it) where every covering particle is slower than
-        ``quiet_speed``."""
+        centres lie in the square of side 2 r about it) where every covering particle is slower
+        than ``quiet_speed``."""
         w = self.waves
         shape = np.array(w.shape)
         # the cells whose centres lie within r of the particle along each axis, and its own
@@ -74,7 +74,7 @@ class WaveCoupling:
         first = np.minimum(np.ceil((xz - self.radius - w.lo) / w.cell - 0.5).astype(np.int64), own)
         last = np.maximum(np.floor((xz + self.radius - w.lo) / w.cell - 0.5).astype(np.int64), own)
         speed = np.linalg.norm(bulk_v, axis=1)
-        fastest = np.full(w.shape, np.inf)
+        fastest = np.zeros(w.shape)
         covered = np.zeros(w.shape, dtype=bool)
         span = int(np.max(last - first, initial=-1)) + 1
         for da in range(span):
@@ -83,7 +83,6 @@ class WaveCoupling:
                 ok = np.all((c <= last) & (c >= 0) & (c < shape), axis=1)
                 covered[c[ok, 0], c[ok, 1]] = True
                 np.maximum.at(fastest, (c[ok, 0], c[ok, 1]), speed[ok])
-        fastest[covered & np.isinf(fastest)] = 0.0
         return covered & (fastest < self.params.quiet_speed)
 
     def grid(self) -> np.ndarray:
