@@ -214,19 +214,22 @@ def test_particles_never_enter_an_obstacle_or_leave_the_domain():
         assert combined_solid_distance(check, x).min() >= 0.0
 
 
-@pytest.mark.parametrize("case", ["no_ids", "factor", "missing"])
+@pytest.mark.parametrize("case", ["no_ids", "factor", "missing", "damping"])
 def test_bad_input_exits_2(tmp_path, case):
-    """Input without ids, a factor below 2 and a missing frame are refused (exit 2) with a
-    message naming the field, option or file, and nothing is written."""
+    """Input without ids, a factor below 2, a missing frame and a negative wave damping are
+    refused (exit 2) with a message naming the field, option or file, and nothing is written."""
     seq, _ = pool_and_droplets(tmp_path / "in", frames=4, ids=case != "no_ids",
                                skip=2 if case == "missing" else None)
     args = ["splash", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
     if case == "factor":
         args += ["--factor", "1"]
+    if case == "damping":
+        args += ["--damping", "-1"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2, res.output
     text = " ".join(res.output.split())
-    assert {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz"}[case] in text
+    want = {"no_ids": "has no 'id'", "factor": "factor", "missing": "frame_00002.npz", "damping": "damping"}
+    assert want[case] in text
     assert not (tmp_path / "out" / "frames").exists() or not any((tmp_path / "out" / "frames").iterdir())
 
 
@@ -248,15 +251,150 @@ def test_cli_output_is_a_sequence_that_export_and_render_read(tmp_path):
         assert res.exit_code == 0, res.output
 
 
-def test_stateful_post_process_refuses_resume_and_a_selection(run, tmp_path):
-    """Splash upsampling carries state from frame to frame: resuming, or a selection of frames,
-    is refused naming the parameter, before anything is written."""
+def test_stateful_post_process_refuses_a_selection(run, tmp_path):
+    """Splash upsampling carries state from frame to frame: a selection of frames is refused
+    naming the parameter, before anything is written."""
     from embrun.errors import SequenceError
     from embrun.splash import SplashUpsampling
 
     seq = run[0]
-    with pytest.raises(SequenceError, match="resume"):
-        SplashUpsampling().run(seq, tmp_path / "a", resume=True)
     with pytest.raises(SequenceError, match="frames"):
         SplashUpsampling().run(seq, tmp_path / "b", frames=[2, 3])
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert not (tmp_path / "b").exists()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(frame: int):
+    def progress(done, total, index):
+        if index == frame:
+            raise _Stop
+    return progress
+
+
+def _same_frames(a, b) -> None:
+    assert len(a) == len(b)
+    for fa, fb in zip(a, b, strict=True):
+        assert fa.time == fb.time and set(fa.attributes) == set(fb.attributes) and set(fa.steps) == set(fb.steps)
+        for k in fa.attributes:
+            assert np.array_equal(fa[k], fb[k]), (fa.index, k)
+        for k in fa.steps:
+            assert np.array_equal(fa.steps[k], fb.steps[k]), (fa.index, k)
+
+
+@pytest.mark.parametrize("stop", [4, 8])
+def test_resume_goes_on_bitwise_like_an_uninterrupted_run(run, tmp_path, stop):
+    """A run stopped after frame `stop` (fine particles in flight at 4, re-entries and waves
+    at 8) and resumed writes bitwise the frames of the uninterrupted run (positions,
+    velocities, ids, kinds, radii and every step diagnostic), computing only the frames after
+    the last checkpoint; resuming with another seed is refused naming it."""
+    from embrun.errors import SequenceError
+
+    seq, out, _, _ = run
+    params = SplashParams(factor=8, seed=3)
+    with pytest.raises(_Stop):
+        upsample(seq, tmp_path / "r", params, progress=_stop_after(stop))
+    assert len(read_sequence(tmp_path / "r")) == stop + 1
+    with pytest.raises(SequenceError, match="seed"):
+        upsample(seq, tmp_path / "r", SplashParams(factor=8, seed=4), resume=True)
+    done = upsample(seq, tmp_path / "r", params, resume=True)
+    assert done == list(range(stop + 1, len(seq)))
+    _same_frames(out, read_sequence(tmp_path / "r"))
+
+
+def test_resume_without_a_usable_last_checkpoint_starts_from_an_earlier_one(run, tmp_path):
+    """A missing or corrupt last checkpoint (killed while writing it) and a checkpoint left by
+    a run with other parameters are not taken back: the resume goes on from the last good
+    one (or the first frame) and still writes the uninterrupted run's frames bitwise."""
+    seq, out, _, _ = run
+    params = SplashParams(factor=8, seed=3)
+    folder = tmp_path / "r"
+    with pytest.raises(_Stop):
+        upsample(seq, folder, params, progress=_stop_after(6))
+    (folder / "checkpoints" / "state_00006.npz").write_bytes(b"not a zip")
+    (folder / "checkpoints" / "state_00005.npz").unlink()
+    assert upsample(seq, folder, params, resume=True) == list(range(5, len(seq)))
+    _same_frames(out, read_sequence(folder))
+    # a finished run with seed 4 over it, stopped at frame 2: its frames 3.. are still the
+    # seed-3 ones, with their seed-3 checkpoints, which a seed-4 resume must not take
+    other = SplashParams(factor=8, seed=4)
+    with pytest.raises(_Stop):
+        upsample(seq, folder, other, progress=_stop_after(2))
+    assert upsample(seq, folder, other, resume=True) == list(range(3, len(seq)))
+    upsample(seq, tmp_path / "o", other)
+    _same_frames(read_sequence(tmp_path / "o"), read_sequence(folder))
+
+
+def test_cli_resume_continues_the_output(tmp_path):
+    """`embrun splash --resume` continues an interrupted output and ends as the full run."""
+    import embrun.cli  # noqa: F401  (registers the commands)
+
+    seq, _ = pool_and_droplets(tmp_path / "in", frames=8)
+    with pytest.raises(_Stop):
+        upsample(seq, tmp_path / "out", SplashParams(factor=4, seed=1), progress=_stop_after(4))
+    runner = CliRunner()
+    res = runner.invoke(app, ["splash", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "--factor", "4",
+                              "--seed", "1", "--resume"])
+    assert res.exit_code == 0, res.output
+    upsample(seq, tmp_path / "full", SplashParams(factor=4, seed=1))
+    _same_frames(read_sequence(tmp_path / "full"), read_sequence(tmp_path / "out"))
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_fine_particles_fly_ballistically_and_follow_their_parent_at_frame_boundaries(tmp_path, follow):
+    """A droplet pushed off its parabola by a steady sideways acceleration of 0.2 g (still
+    splash: within the classifier's tolerance), without air drag. Between two output frames
+    every fine particle moves as free flight from its state at the first (x + v dt + g dt^2/2,
+    velocity v + g dt) plus, with ``follow``, one shift at the frame boundary shared by all its
+    siblings: its parent's deviation from free flight over the frame (0.2 g dt^2 / 2 sideways,
+    1.1 mm), within 1e-5 m and 1e-4 m/s (float32 frames). So with ``follow`` the fine
+    particles' centroid keeps its place relative to the parent (within 1e-5 m); without, it
+    drifts from it as 0.2 g t^2 / 2 (within 0.1 %)."""
+    k = np.arange(R, 0.5, 2 * R)
+    pool = np.stack(np.meshgrid(k, np.arange(R, POOL_TOP, 2 * R), k, indexing="ij"), -1).reshape(-1, 3)
+    x0, v0, push = np.array([0.1, 0.3, 0.3]), np.array([0.5, 1.0, 0.0]), np.array([0.2 * 9.81, 0.0, 0.0])
+    meta = SequenceMeta(scene={"name": "pushed", "gravity": list(G)}, solver="synthetic", fps=FPS, particle_radius=R,
+                        domain=DOMAIN, up_axis="y", attributes=["position", "velocity", "id"])
+    writer = SequenceWriter.create(tmp_path / "in", meta)
+    frames = 12
+    for i in range(frames):
+        t = i / FPS
+        x, v = x0 + v0 * t + 0.5 * (G + push) * t * t, v0 + (G + push) * t
+        writer.write_frame(Frame(index=i, time=t, attributes={
+            "position": np.vstack([pool, x]).astype(np.float32),
+            "velocity": np.vstack([np.zeros_like(pool), v]).astype(np.float32),
+            "id": np.arange(len(pool) + 1, dtype=np.int32)}, steps={}))
+    upsample(writer.sequence(), tmp_path / "out", SplashParams(factor=8, seed=1, follow=follow,
+                                                               drag=AirDrag(rho_air=0.0)))
+    out, dt = read_sequence(tmp_path / "out"), 1.0 / FPS
+    shift = 0.5 * push * dt * dt if follow else np.zeros(3)
+    checked = 0
+    for a, b in zip(list(out)[:-1], list(out)[1:], strict=True):
+        fa, fb = a["kind"] == ParticleKind.SPLASH, b["kind"] == ParticleKind.SPLASH
+        common, ia, ib = np.intersect1d(a["id"][fa], b["id"][fb], return_indices=True)
+        if len(common) == 0:
+            continue
+        xa, va = a.position[fa][ia].astype(np.float64), a.velocity[fa][ia].astype(np.float64)
+        xb, vb = b.position[fb][ib].astype(np.float64), b.velocity[fb][ib].astype(np.float64)
+        free_x, free_v = xa + va * dt + 0.5 * G * dt * dt, va + G * dt
+        assert np.abs(xb - free_x - shift).max() <= 1e-5
+        assert np.abs(vb - free_v - (push * dt if follow else 0.0)).max() <= 1e-4
+        checked += 1
+    assert checked >= 5
+    # the same fine particles at their spawn and at their last frame: how far their centroid
+    # moved from the parent's path (the blue-noise offsets' mean is not zero at spawn)
+    flying = [f for f in out if np.any(f["kind"] == ParticleKind.SPLASH)]
+    first, last = flying[0], flying[-1]
+    assert last.time - first.time >= 5 * dt
+
+    def off_parent(f, ids):
+        sel = np.isin(f["id"], ids)
+        t = f.time
+        return f.position[sel].astype(np.float64).mean(0) - (x0 + v0 * t + 0.5 * (G + push) * t * t)
+
+    ids = last["id"][last["kind"] == ParticleKind.SPLASH]
+    drift = np.linalg.norm(off_parent(last, ids) - off_parent(first, ids))
+    free = 0.5 * np.linalg.norm(push) * (last.time - first.time) ** 2
+    assert drift <= 1e-5 if follow else drift == pytest.approx(free, rel=1e-3)
