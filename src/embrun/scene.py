@@ -177,7 +177,7 @@ def _shown(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
+def format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scene"]
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
@@ -283,7 +283,7 @@ def scene_from_dict(data: dict[str, Any], source: str = "scene", check_geometry:
     except SceneLimitError as e:
         raise SceneError(f"{source}: {e}") from None
     except ValidationError as e:
-        raise SceneError(_format_validation_error(e, source)) from None
+        raise SceneError(format_validation_error(e, source)) from None
     if check_geometry:
         from embrun.geometry.checks import check_scene_geometry
 

@@ -13,6 +13,8 @@ from typing import Any
 from embrun.batch.samples import Sample
 from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
+from embrun.io.lock import LOCK_FILE
+from embrun.scene import Scene
 
 INDEX_JSON = "wedge.json"
 INDEX_CSV = "wedge.csv"
@@ -20,15 +22,20 @@ CONTACT_SHEET = "contact_sheet.png"
 FORMAT = "embrun-wedge/1"
 
 
-def scene_hash(sample: Sample) -> str:
-    """A hash of the sample's whole scene: a resumed wedge must run the scenes it started."""
-    text = json.dumps(sample.scene.model_dump(mode="json"), sort_keys=True)
+def scene_hash(scene: Scene) -> str:
+    """A hash of a whole scene: a resumed job must run the scenes it started."""
+    text = json.dumps(scene.model_dump(mode="json"), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def has_content(out: Path) -> bool:
+    """Whether ``out`` holds anything but a run lock (a job there needs resume)."""
+    return out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir())
 
 
 def new_record(sample: Sample) -> dict[str, Any]:
     return {"sample": sample.name, "index": sample.index, "parameters": sample.parameters,
-            "scene_hash": scene_hash(sample), "status": "pending", "wall_time": None, "error": None,
+            "scene_hash": scene_hash(sample.scene), "status": "pending", "wall_time": None, "error": None,
             "resumed_from_frame": None}
 
 

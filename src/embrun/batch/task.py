@@ -29,7 +29,7 @@ def is_complete(path: Path, scene: Scene) -> bool:
     return len(Sequence(path)) == int(math.floor(out.end_time * out.fps + 1e-9)) + 1
 
 
-def _error_text(e: BaseException) -> str:
+def error_text(e: BaseException) -> str:
     return f"{type(e).__name__}: {e.render() if isinstance(e, EmbrunError) else e}"
 
 
@@ -55,5 +55,5 @@ def run_sample(scene: dict[str, Any], out_dir: str, cpus: int, device: str) -> d
         resumed = summary.resumed_from_frame
         status, error = "ok", None
     except Exception as e:  # a failed sample is recorded, the others go on
-        status, error = "failed", _error_text(e)
+        status, error = "failed", error_text(e)
     return {"status": status, "wall_time": time.perf_counter() - t0, "error": error, "resumed_from_frame": resumed}

@@ -1,6 +1,7 @@
 """The `embrun` command. Each sub-module registers its commands on the shared app."""
 
 from embrun.cli import (  # noqa: F401  (each registers its commands)
+    dataset,
     export,
     importer,
     info,
