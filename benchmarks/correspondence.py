@@ -1,13 +1,21 @@
 """Benchmark: the correspondence between a paired LR/HR dam break (embrun.upres).
 
 Runs the shipped dam break for ``--end-time`` seconds at particle radius 2r (LR) and r (HR),
-then ``embrun.upres.correspond`` on them, and reports per frame the symmetric Chamfer distance
-between the LR particles and the HR ones and the mean distance from each LR particle to the
-nearest HR one, before and after the target displacement, the
-forward-backward consistency, and the time the correspondence takes per frame against the
-time of simulating one HR frame. Results: benchmarks/results/correspondence.json.
+then ``embrun.upres.correspond`` on them, and reports per frame, before and after the LR
+particles are moved by their target displacement:
 
-    uv run python benchmarks/correspondence.py [--radius 0.01] [--end-time 1.0] [--cells 64]
+- the symmetric Chamfer distance between the LR particles and the HR ones, and the mean
+  distance from each LR particle to the nearest HR one (both bounded below by the sampling:
+  HR particles lie between the sparse LR ones even where the two liquids agree);
+- the mean distance of the LR particles outside the HR liquid (its SDF on a grid of
+  ``--measure-cells``; 0 inside: no sampling floor), and the fraction of them outside it;
+- the level mismatch |phi_HR(x + d) - phi_LR(x)| (what the flow matches: a particle at a
+  depth under the LR surface should land at that depth under the HR one);
+
+the forward-backward consistency, and the time the correspondence takes per frame against
+the time of simulating one HR frame. Results: benchmarks/results/correspondence[_TAG].json.
+
+    uv run python benchmarks/correspondence.py [--radius 0.01] [--end-time 1.0] [--cells 64] [--tag long]
 """
 
 from __future__ import annotations
@@ -25,11 +33,12 @@ sys.path[:0] = [str(ROOT)]
 
 from benchmarks.common import scratch, write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
-from embrun.metrics import chamfer, nearest_distances  # noqa: E402
 from embrun.scene import load_scene  # noqa: E402
 from embrun.simulation import simulate  # noqa: E402
 from embrun.upres import correspond  # noqa: E402
 from embrun.upres.correspondence import PairParams  # noqa: E402
+from embrun.upres.grid import common_grid  # noqa: E402
+from embrun.upres.measures import MEASURES, mean_measures, pair_measures  # noqa: E402
 
 
 def run(radius: float, end_time: float, out: Path) -> tuple[Path, float]:
@@ -45,11 +54,13 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=0.01, help="HR particle radius (LR: twice it)")
     ap.add_argument("--end-time", type=float, default=1.0)
     ap.add_argument("--cells", type=int, default=64)
+    ap.add_argument("--measure-cells", type=int, default=128, help="cells of the SDF grid of the measures")
+    ap.add_argument("--no-align", action="store_true", help="pair frame i with frame i")
+    ap.add_argument("--tag", default="", help="results/correspondence_TAG.json")
     ap.add_argument("--lr", type=Path, help="an LR run to use instead of simulating one")
     ap.add_argument("--hr", type=Path, help="an HR run to use instead of simulating one")
     args = ap.parse_args()
-    tmp = scratch("correspondence")
-    hr_frame_s = None
+    tmp = scratch("correspondence" + (f"_{args.tag}" if args.tag else ""))
     if args.lr is None or args.hr is None:
         lr_path, _ = run(2 * args.radius, args.end_time, tmp / "lr")
         hr_path, hr_frame_s = run(args.radius, args.end_time, tmp / "hr")
@@ -59,31 +70,33 @@ def main() -> None:
         hr_frame_s = float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
     lr, hr = read_sequence(lr_path), read_sequence(hr_path)
     t = time.perf_counter()
-    out = correspond(lr, hr, tmp / "corr", PairParams(cells=args.cells))
+    out = correspond(lr, hr, tmp / "corr", PairParams(cells=args.cells, align=not args.no_align))
     per_frame = (time.perf_counter() - t) / len(lr)
     pairs = out.derived_from["params"]["paired_frames"]
+    grid = common_grid(lr, hr, args.measure_cells)
     rows = []
     for i in range(len(out)):
-        f, h = out[i], hr[pairs[i]].position
-        moved = f.position + f["target_displacement"]
-        before, after = chamfer(f.position, h), chamfer(moved, h)
-        rows.append({"frame": i, "hr_frame": pairs[i], "chamfer_before": before, "chamfer_after": after,
-                     "to_hr_before": float(nearest_distances(f.position, h).mean()),
-                     "to_hr_after": float(nearest_distances(moved, h).mean()),
+        f = out[i]
+        rows.append({"frame": i, "hr_frame": pairs[i],
+                     **pair_measures(lr, hr, grid, f.position, f["target_displacement"], hr[pairs[i]].position),
                      "consistency_mean": float(np.mean(f["target_consistency"]))})
-    before = float(np.mean([r["chamfer_before"] for r in rows]))
-    after = float(np.mean([r["chamfer_after"] for r in rows]))
-    to_before = float(np.mean([r["to_hr_before"] for r in rows]))
-    to_after = float(np.mean([r["to_hr_after"] for r in rows]))
-    result = {"lr_particles": len(lr[0]), "hr_particles": len(hr[0]), "cells": args.cells,
-              "chamfer_before_mean": before, "chamfer_after_mean": after, "reduction": 1 - after / before,
-              "to_hr_before_mean": to_before, "to_hr_after_mean": to_after, "to_hr_reduction": 1 - to_after / to_before,
-              "correspondence_s_per_frame": per_frame, "hr_simulation_s_per_frame": hr_frame_s,
-              "ratio_to_hr_frame": per_frame / hr_frame_s if hr_frame_s else None, "frames": rows}
-    path = write_result("correspondence", result)
-    print(f"Chamfer LR/HR {before:.4f} m, displaced {after:.4f} m ({100 * (1 - after / before):.0f} % lower); "
-          f"LR to HR {to_before:.4f} m, displaced {to_after:.4f} m ({100 * (1 - to_after / to_before):.0f} % lower); "
-          f"correspondence {per_frame:.2f} s/frame, HR simulation {hr_frame_s:.2f} s/frame; {path}")
+    result = {"lr_particles": len(lr[0]), "hr_particles": len(hr[0]), "end_time": args.end_time,
+              "cells": args.cells, "measure_cells": args.measure_cells, "align": not args.no_align}
+    whole, late = mean_measures(rows), mean_measures(rows[len(rows) // 2:])
+    lines = []
+
+    def pct(x):
+        return "-" if x is None else f"{100 * x:.0f} %"
+
+    for m in MEASURES:
+        result[m] = {**whole[m], "second_half": late[m]}
+        lines.append(f"{m}: {whole[m]['before']:.4f} -> {whole[m]['after']:.4f} m ({pct(whole[m]['reduction'])} "
+                     f"lower; second half of the run {pct(late[m]['reduction'])})")
+    result.update({"correspondence_s_per_frame": per_frame, "hr_simulation_s_per_frame": hr_frame_s,
+                   "ratio_to_hr_frame": per_frame / hr_frame_s if hr_frame_s else None, "frames": rows})
+    path = write_result("correspondence" + (f"_{args.tag}" if args.tag else ""), result)
+    print("\n".join(lines))
+    print(f"correspondence {per_frame:.2f} s/frame, HR simulation {hr_frame_s:.2f} s/frame; {path}")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,8 @@ from embrun.upres import correspond, interpolate
 from embrun.upres.align import align
 from embrun.upres.correspondence import PairParams
 from embrun.upres.flow import sdf_flow
-from embrun.upres.grid import CellGrid3, sample_field
+from embrun.upres.grid import CellGrid3, common_grid, sample_field
+from embrun.upres.measures import pair_measures
 from embrun.upres.sdf import liquid_sdf, redistance
 
 N = 40  # cells of the flow tests' grid along each side
@@ -179,7 +180,8 @@ def test_interpolate_blends_two_runs(tmp_path):
 def test_correspondence_moves_lr_particles_onto_hr(tmp_path):
     """A synthetic LR/HR pair (HR: half the radius, its ball moved and deformed by a smooth
     field): the LR particles displaced by target_displacement have a Chamfer distance to the
-    HR particles at least 40 % lower than the LR particles' own, and the displacement is
+    HR particles at least 40 % lower than the LR particles' own, so are their mean distance
+    outside the HR liquid (its SDF) and their level mismatch, and the displacement is
     smooth (neighbouring LR particles' displacements differ by less than their spacing, and on
     average by no more than half as much again as the deformation's own)."""
     r = 0.01
@@ -202,6 +204,10 @@ def test_correspondence_moves_lr_particles_onto_hr(tmp_path):
     print(f"correspondence: Chamfer LR->HR {before:.4f} m, displaced {after:.4f} m "
           f"({100 * (1 - after / before):.0f} % lower), consistency mean {f['target_consistency'].mean():.4f} m")
     assert after <= 0.6 * before
+    m = pair_measures(lr, hr, common_grid(lr, hr, 80), lr_pts, d, hr[0].position)
+    print("SDF measures: outside {outside_before:.4f} -> {outside_after:.4f} m, "
+          "level {level_before:.4f} -> {level_after:.4f} m".format(**m))
+    assert m["outside_after"] <= 0.6 * m["outside_before"] and m["level_after"] <= 0.6 * m["level_before"]
     # neighbours on the lattice: one spacing apart
     dist = np.linalg.norm(lr_pts[:, None] - lr_pts[None], axis=-1)
     i, j = np.nonzero((dist > 0) & (dist < 1.01 * 2 * r))

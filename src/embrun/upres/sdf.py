@@ -29,7 +29,7 @@ from embrun.grid.levelset import (
 )
 from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
-from embrun.upres.grid import CellGrid3, cell_of, flat_index
+from embrun.upres.grid import CellGrid3, cell_of, flat_index, sample_field
 
 #: |phi| of the cells to redistance before their first update, in cells
 FAR = 1.0e6
@@ -205,3 +205,11 @@ def liquid_sdf(positions: np.ndarray, particle_radius: float, grid: CellGrid3, r
            [cells.info, sorted_pos, wp.vec3(*grid.origin), float(grid.h), wp.vec3i(*grid.dims), float(radius),
             float(SURFACE_OFFSET * spacing), phi], device, gather=True)
     return redistance(phi.numpy().reshape(grid.shape), grid, reach, device)
+
+
+def distance_outside(points: np.ndarray, phi: np.ndarray, grid: CellGrid3, device: str = "cpu") -> np.ndarray:
+    """How far each point lies outside the liquid of the SDF ``phi`` on ``grid`` (m; 0 inside
+    it): phi sampled trilinearly there, negative values set to 0. Unlike a distance to the
+    nearest particle it has no sampling floor: a point inside the liquid is at 0 however
+    sparse the particles that made it."""
+    return np.maximum(sample_field(phi, grid, points, device).astype(np.float64), 0.0)
