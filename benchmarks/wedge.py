@@ -1,11 +1,15 @@
 """Benchmark: a wedge of 8 small dam breaks on a local Ray of 2 workers (1 CPU thread each)
-against the same 8 runs one after the other in one process on the same cores (2 threads).
+against the same 8 runs one after the other in one process on the same cores (2 threads);
+then a paired dataset (``embrun.batch.dataset``) of ``--dataset-samples`` samples on the same
+2 workers.
 
 Reported: the wall time of each way, the speed-up, Ray's start-up, the round trip of an empty
 task, and Ray's overhead per sample (the wedge's wall time times the workers, less the time the
-runs themselves took, per sample). Writes benchmarks/results/wedge.json with the machine load.
+runs themselves took, per sample); for the dataset the wall time per sample, each sample's LR
+run, HR run and correspondence times, and the correspondence's time per frame against the time
+of simulating one HR frame. Writes benchmarks/results/wedge.json with the machine load.
 
-    uv run --all-extras python benchmarks/wedge.py [--end-time 0.3]
+    uv run --all-extras python benchmarks/wedge.py [--end-time 0.3] [--dataset-samples 4]
 """
 
 from __future__ import annotations
@@ -31,11 +35,51 @@ SCENE = {
 }
 VARY = {"solver.particle_radius": [0.012, 0.015], "fluids.0.max.1": [0.15, 0.2, 0.25, 0.3]}
 WORKERS = 2
+#: the dataset: the shipped small spec's dam break against an obstacle, fewer samples, shorter
+DATASET_SPEC = """
+name = "bench"
+seed = 1
+samples = {samples}
+end_time = {end_time}
+held_out = 0.25
+[resolution]
+radius = 0.01
+[correspondence]
+cells = 64
+[[scenes]]
+path = "{scene}"
+[scenes.vary]
+"fluids.0.max.1" = {{ uniform = [0.2, 0.4] }}
+"obstacles.0.center.0" = {{ uniform = [0.45, 0.65] }}
+"""
+
+
+def dataset_timing(tmp: Path, samples: int, end_time: float) -> dict:
+    """Make a paired dataset on the running Ray; its timings."""
+    from embrun.batch.dataset import make_dataset
+    from embrun.io.sequence import Sequence
+
+    scene = Path(__file__).resolve().parents[1] / "datasets" / "scenes" / "dam_obstacle.json"
+    spec = tmp / "dataset.toml"
+    spec.write_text(DATASET_SPEC.format(samples=samples, end_time=end_time, scene=scene))
+    t0 = time.perf_counter()
+    result = make_dataset(spec, tmp / "dataset", workers=WORKERS, cpus_per_run=1)
+    wall = time.perf_counter() - t0
+    walls = [r["wall_s"] for r in result.records if r["status"] == "done"]
+    frames = len(Sequence(tmp / "dataset" / result.records[0]["lr"]))
+    corr = sum(w["correspondence"] for w in walls) / (len(walls) * frames)
+    hr = sum(w["hr"] for w in walls) / (len(walls) * frames)
+    return {"samples": samples, "end_time": end_time, "frames": frames, "failed": len(result.failed),
+            "wall_s": wall, "wall_s_per_sample": wall / samples,
+            "sample_in_task_s": [{k: round(v, 3) for k, v in w.items()} for w in walls],
+            "correspondence_s_per_frame": corr, "hr_simulation_s_per_frame": hr,
+            "correspondence_to_hr_frame": corr / hr}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--end-time", type=float, default=0.3)
+    ap.add_argument("--dataset-samples", type=int, default=4)
     args = ap.parse_args()
     os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
     from embrun import launch, simulate
@@ -72,6 +116,7 @@ def main() -> None:
         t0 = time.perf_counter()
         result = wedge(tmp / "s.json", VARY, tmp / "wedge", workers=WORKERS, cpus_per_run=1)
         wedge_wall = time.perf_counter() - t0
+        dataset = dataset_timing(tmp, args.dataset_samples, args.end_time)
         ray.shutdown()
     load_after = os.getloadavg()
 
@@ -91,6 +136,7 @@ def main() -> None:
         "ray_empty_task_round_trip_s": round_trip,
         "ray_overhead_per_sample_s": overhead,
         "failed": len(result.failed),
+        "dataset": dataset,
     }
     path = write_result("wedge", out)
     print(json.dumps(out, indent=2))

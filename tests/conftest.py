@@ -1,4 +1,4 @@
-"""Shared test fixtures: CUDA skip marker, small scenes."""
+"""Shared test fixtures: CUDA skip marker, small scenes, a local Ray."""
 
 from __future__ import annotations
 
@@ -26,3 +26,14 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "cuda" in item.keywords and not HAS_CUDA:
             item.add_marker(pytest.mark.skip(reason="needs a CUDA device"))
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """A local Ray of 2 CPUs for the tests of one module (the batch commands use it as is)."""
+    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield ray
+    ray.shutdown()

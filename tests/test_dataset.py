@@ -4,7 +4,6 @@ correspondence, on a local Ray of 2 CPUs (one Ray session for the module)."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 
 import numpy as np
@@ -48,16 +47,6 @@ path = "tiny.json"
 "obstacles.0.center.0" = {{ uniform = [0.25, 0.33] }}
 {extra}
 """
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    yield ray
-    ray.shutdown()
 
 
 def _spec(folder, seed=5, samples=2, extra=""):

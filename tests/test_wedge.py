@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 
 import numpy as np
@@ -26,16 +25,6 @@ SCENE = {
     "output": {"fps": 30, "end_time": 0.1, "checkpoint_every": 1},
 }
 VARY = ["solver.particle_radius=0.02,0.025", "fluids.0.max.1=0.2,0.15"]
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    yield ray
-    ray.shutdown()
 
 
 @pytest.fixture(scope="module")

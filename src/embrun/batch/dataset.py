@@ -20,15 +20,14 @@ failed sample is recorded with its error and the others go on.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from embrun.batch.dataset_spec import DatasetSpec, draw_params, held_out_names, read_spec, sample_names
-from embrun.batch.index import has_content, scene_hash
+from embrun.batch.index import has_content, read_index, scene_hash
 from embrun.batch.pair_task import correspondence_complete, pair_sample
-from embrun.batch.ray_jobs import Job, check_counts, default_workers, import_ray, remote, run_jobs
+from embrun.batch.ray_jobs import Job, JobResult, Progress, check_counts, default_workers, import_ray, remote, run_jobs
 from embrun.batch.samples import override_text
 from embrun.batch.task import is_complete, run_sample
 from embrun.errors import OutputExistsError, SceneError, SequenceError
@@ -40,9 +39,6 @@ INDEX = "dataset.json"
 FORMAT, VERSION = "embrun-dataset", 1
 #: the statuses of the index; a sample running or interrupted is written "pending"
 DONE, FAILED, PENDING = "done", "failed", "pending"
-
-#: called with every sample's record at the start and after each sample ends
-Progress = Callable[[list[dict[str, Any]]], None]
 
 
 @dataclass(frozen=True)
@@ -106,20 +102,6 @@ def _plan_key(records: list[dict[str, Any]]) -> list[tuple]:
              r.get("hr_scene_hash")) for r in records]
 
 
-def read_index(out: Path, param: str | None = None) -> dict[str, Any]:
-    """DIR/dataset.json; SequenceError when it is missing or not an embrun dataset."""
-    path = out / INDEX
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise SequenceError(f"'{path}' cannot be read as a dataset index: {e}", param=param) from None
-    if (not isinstance(data, dict) or data.get("format") != FORMAT or data.get("version") != VERSION
-            or not isinstance(data.get("samples"), list)):
-        raise SequenceError(f"'{path}' is not an embrun dataset index (format {FORMAT}, version {VERSION})",
-                            param=param)
-    return data
-
-
 def write_index(out: Path, spec: DatasetSpec, records: list[dict[str, Any]]) -> None:
     def shown(r: dict[str, Any]) -> dict[str, Any]:
         return r if r["status"] in (DONE, FAILED, PENDING) else {**r, "status": PENDING}
@@ -131,18 +113,8 @@ def write_index(out: Path, spec: DatasetSpec, records: list[dict[str, Any]]) -> 
                                     "failed": sum(r["status"] == FAILED for r in rows), "samples": rows})
 
 
-@dataclass
-class DatasetResult:
-    """What ``make_dataset`` did: every sample's record, and which ran in this call."""
-
-    out: Path
-    records: list[dict[str, Any]]
-    ran: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
-
-    @property
-    def failed(self) -> list[dict[str, Any]]:
-        return [r for r in self.records if r["status"] == FAILED]
+#: what ``make_dataset`` did: every sample's record, and which ran in this call
+DatasetResult = JobResult
 
 
 def _spec_and_base(spec: str | Path | DatasetSpec) -> tuple[DatasetSpec, Path, str]:
@@ -185,7 +157,7 @@ def make_dataset(
         if not resume:
             raise OutputExistsError(f"output '{out}' already exists and is not empty",
                                     switches={"resume": "continue it"})
-        stored = read_index(out, param="resume")
+        stored = read_index(out / INDEX, FORMAT, "dataset", VERSION)
         if stored.get("spec_hash") != spec.hash() or _plan_key(stored["samples"]) != _plan_key(records):
             raise SequenceError(f"'{out / INDEX}' holds another dataset (other spec or scenes); "
                                 "give another output folder", param="resume")
@@ -279,7 +251,7 @@ class Dataset:
 def load_dataset(path: str | Path) -> Dataset:
     """The dataset in folder ``path`` (its dataset.json); SequenceError when it is not one."""
     p = Path(path)
-    return Dataset(p.resolve(), read_index(p))
+    return Dataset(p.resolve(), read_index(p / INDEX, FORMAT, "dataset", VERSION, param=None))
 
 
 __all__ = ["Dataset", "DatasetResult", "DatasetSample", "load_dataset", "make_dataset"]

@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from embrun.errors import DeviceError, MissingExtraError
+
+#: called with every record at the start of a job and after each of its jobs ends
+Progress = Callable[[list[dict[str, Any]]], None]
 
 #: how long an interrupted job waits for its cancelled tasks' workers to end
 _CANCEL_WAIT_S = 60.0
@@ -32,6 +36,20 @@ class Job:
 
     index: int
     submit: Callable[[], list[Any]]
+
+
+@dataclass
+class JobResult:
+    """What a batch command did: every record, and which ran in this call or were kept."""
+
+    out: Path
+    records: list[dict[str, Any]]
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r["status"] == "failed"]
 
 
 def import_ray():

@@ -6,36 +6,34 @@ or the Ray already initialised in this process).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from embrun.batch.index import CONTACT_SHEET, check_same_plan, has_content, new_record, read_index, write_index
-from embrun.batch.ray_jobs import Job, check_counts, default_workers, import_ray, remote, run_jobs
+from embrun.batch.index import (
+    CONTACT_SHEET,
+    FORMAT,
+    INDEX_JSON,
+    check_same_plan,
+    has_content,
+    new_record,
+    read_index,
+    write_index,
+)
+from embrun.batch.ray_jobs import Job, JobResult, Progress, check_counts, default_workers, import_ray, remote, run_jobs
 from embrun.batch.samples import Sample, build_samples, parse_vary, short_labels, value_text
 from embrun.batch.task import is_complete, run_sample
 from embrun.errors import OutputExistsError
 from embrun.io.lock import run_lock
 from embrun.io.sequence import Sequence as RunSequence
 
-#: called with every sample's record at the start and after each sample ends
-Progress = Callable[[list[dict[str, Any]]], None]
-
 
 @dataclass
-class WedgeResult:
-    """What a wedge did: every sample's record, and which samples ran in this call."""
+class WedgeResult(JobResult):
+    """What a wedge did: every sample's record, which samples ran in this call, the sheet."""
 
-    out: Path
-    records: list[dict[str, Any]]
-    ran: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
     contact_sheet: Path | None = None
-
-    @property
-    def failed(self) -> list[dict[str, Any]]:
-        return [r for r in self.records if r["status"] == "failed"]
 
 
 def _contact_sheet(out: Path, samples: list[Sample], records: list[dict[str, Any]]) -> Path:
@@ -84,7 +82,7 @@ def wedge(
         if not resume:
             raise OutputExistsError(f"output '{out}' already exists and is not empty",
                                     switches={"resume": "continue it"})
-        stored = read_index(out)
+        stored = read_index(out / INDEX_JSON, FORMAT, "wedge")
         check_same_plan(stored, records, out)
         records = [{**new, **{k: old[k] for k in ("wall_time", "resumed_from_frame")}}
                    for new, old in zip(records, stored["samples"], strict=True)]

@@ -7,9 +7,8 @@ from typing import Annotated
 
 import typer
 
-from embrun.cli.common import app, console, err_console, handles_bad_input
-from embrun.cli.job_bar import job_bar
-from embrun.cli.wedge import EXIT_SAMPLES_FAILED
+from embrun.cli.common import app, handles_bad_input
+from embrun.cli.job_bar import job_bar, report
 
 
 @app.command()
@@ -33,11 +32,4 @@ def dataset(
     with job_bar("dataset", "name", "done", progress) as bar:
         result = make_dataset(spec, output, address=address, workers=workers, cpus_per_run=cpus_per_run,
                               resume=resume, device=device, progress=bar)
-    n, failed = len(result.records), len(result.failed)
-    kept = f", {len(result.skipped)} kept from before" if result.skipped else ""
-    console.print(f"{n - failed} of {n} samples done{kept}; index: {output / 'dataset.json'}",
-                  highlight=False, soft_wrap=True)
-    if failed:
-        err_console.print(f"[bold red]{failed} of {n} samples failed:[/] "
-                          + ", ".join(r["name"] for r in result.failed), soft_wrap=True)
-        raise typer.Exit(EXIT_SAMPLES_FAILED)
+    report(result, "done", "name", f"index: {output / 'dataset.json'}")

@@ -5,9 +5,13 @@ from __future__ import annotations
 from contextlib import contextmanager
 from typing import Any
 
+import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from embrun.cli.common import err_console
+from embrun.cli.common import console, err_console
+
+#: exit code of a job where one or more samples failed (the others finished; see its index)
+EXIT_SAMPLES_FAILED = 1
 
 _MARK = {"failed": "[red]failed[/]", "interrupted": "[yellow]interrupted[/]"}
 
@@ -52,3 +56,15 @@ def job_bar(label: str, name_key: str, ok: str, enabled: bool):
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=err_console, transient=False, disable=not enabled) as bar:
         yield JobBar(bar, label, name_key, ok)
+
+
+def report(result: Any, ok: str, name_key: str, where: str) -> None:
+    """The job's last lines: how many samples are ``ok`` (and kept from before), ``where``
+    its outputs are; the failed ones named, exit code EXIT_SAMPLES_FAILED."""
+    n, failed = len(result.records), len(result.failed)
+    kept = f", {len(result.skipped)} kept from before" if result.skipped else ""
+    console.print(f"{n - failed} of {n} samples {ok}{kept}; {where}", highlight=False, soft_wrap=True)
+    if failed:
+        err_console.print(f"[bold red]{failed} of {n} samples failed:[/] "
+                          + ", ".join(r[name_key] for r in result.failed), soft_wrap=True)
+        raise typer.Exit(EXIT_SAMPLES_FAILED)

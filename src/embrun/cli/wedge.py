@@ -7,11 +7,8 @@ from typing import Annotated
 
 import typer
 
-from embrun.cli.common import app, console, err_console, handles_bad_input
-from embrun.cli.job_bar import job_bar
-
-#: exit code of a wedge where one or more samples failed (the others finished; see wedge.json)
-EXIT_SAMPLES_FAILED = 1
+from embrun.cli.common import app, handles_bad_input
+from embrun.cli.job_bar import job_bar, report
 
 
 @app.command()
@@ -36,11 +33,4 @@ def wedge(
     with job_bar("wedge", "sample", "ok", progress) as bar:
         result = run_wedge(scene, vary, output, zip_values=zip_values, address=address, workers=workers,
                            cpus_per_run=cpus_per_run, resume=resume, device=device, progress=bar)
-    n, failed = len(result.records), len(result.failed)
-    kept = f", {len(result.skipped)} kept from before" if result.skipped else ""
-    console.print(f"{n - failed} of {n} samples ok{kept}; index: {output / 'wedge.json'}, "
-                  f"contact sheet: {result.contact_sheet}", highlight=False, soft_wrap=True)
-    if failed:
-        err_console.print(f"[bold red]{failed} of {n} samples failed:[/] "
-                          + ", ".join(r["sample"] for r in result.failed), soft_wrap=True)
-        raise typer.Exit(EXIT_SAMPLES_FAILED)
+    report(result, "ok", "sample", f"index: {output / 'wedge.json'}, contact sheet: {result.contact_sheet}")
