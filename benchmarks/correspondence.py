@@ -90,7 +90,8 @@ def main() -> None:
 
     for m in MEASURES:
         result[m] = {**whole[m], "second_half": late[m]}
-        lines.append(f"{m}: {whole[m]['before']:.4f} -> {whole[m]['after']:.4f} m ({pct(whole[m]['reduction'])} "
+        unit = "" if m == "outside_fraction" else " m"
+        lines.append(f"{m}: {whole[m]['before']:.4f} -> {whole[m]['after']:.4f}{unit} ({pct(whole[m]['reduction'])} "
                      f"lower; second half of the run {pct(late[m]['reduction'])})")
     # the Chamfer of the first frame, where both runs hold the same box of liquid: the sampling
     # floor, roughly (it moves as the liquid's shape changes); what is above it can be removed

@@ -135,3 +135,32 @@ def test_failed_sample_is_recorded_and_the_others_finish(ray_session, scene_file
     assert records[0.2]["status"] == "failed" and "no particle" in records[0.2]["error"]
     assert len(read_sequence(out / records[0.02]["sample"])) == 4
     assert "1 of 2 samples failed" in r.output
+
+
+def test_sample_killed_before_its_metadata_starts_afresh(tmp_path):
+    """A task killed after claiming its files but before writing sequence.json leaves only
+    embrun's bookkeeping (manifest, a temporary, the lock): the sample runs again from the
+    start instead of being refused as "not an embrun run"; a stranger's file there is kept
+    and the sample fails naming the folder."""
+    from embrun.batch.task import run_sample
+    from embrun.io.atomic import temp_name
+    from embrun.io.owned_outputs import claim_outputs
+    from embrun.scene import scene_from_dict
+
+    scene = scene_from_dict(SCENE).model_dump(mode="json")
+    out = tmp_path / "s"
+    (out / "frames").mkdir(parents=True)
+    claim_outputs(out, [out / "sequence.json", out / "frames" / "frame_00000.npz"])
+    (out / "frames" / temp_name("frame_00000.npz")).write_bytes(b"part")
+    (out / ".embrun.lock").write_text("")
+    r = run_sample(scene, str(out), 1, "cpu")
+    assert r["status"] == "ok", r["error"]
+    assert len(read_sequence(out)) == 4
+
+    other = tmp_path / "t"
+    other.mkdir()
+    claim_outputs(other, [other / "sequence.json"])
+    (other / "notes.txt").write_text("mine")
+    r = run_sample(scene, str(other), 1, "cpu")
+    assert r["status"] == "failed" and "not an embrun run" in r["error"]
+    assert (other / "notes.txt").read_text() == "mine"

@@ -14,7 +14,9 @@ from typing import Any
 
 from embrun import launch
 from embrun.errors import EmbrunError, SequenceError
-from embrun.io.lock import RunLockedError
+from embrun.io.atomic import TEMP_PREFIX
+from embrun.io.lock import LOCK_FILE, RunLockedError
+from embrun.io.owned_outputs import plan_removal
 from embrun.io.sequence import Sequence, sequence_problem
 from embrun.scene import Scene, scene_from_dict
 from embrun.simulation import simulate
@@ -31,6 +33,25 @@ def is_complete(path: Path, scene: Scene) -> bool:
 
 def error_text(e: BaseException) -> str:
     return f"{type(e).__name__}: {e.render() if isinstance(e, EmbrunError) else e}"
+
+
+def clear_unstarted(out: Path) -> None:
+    """Remove what a run killed before it wrote its metadata left in ``out``: when every file
+    there is embrun's bookkeeping (its outputs manifest, the files that lists, temporaries;
+    the lock aside), they go with the folders they leave empty, so the run starts afresh.
+    Anything else is kept (and ``simulate`` refuses the folder, naming it)."""
+    if not out.is_dir() or sequence_problem(out) is None:
+        return
+    plan = plan_removal(out)
+    own = {*plan.remove, *plan.manifests}
+    files = [p for p in out.rglob("*") if p.is_file() and p.name != LOCK_FILE]
+    if not all(p in own or p.name.startswith(TEMP_PREFIX) for p in files):
+        return
+    for p in files:
+        p.unlink()
+    for d in sorted((p for p in out.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
+        if not any(d.iterdir()):
+            d.rmdir()
 
 
 def run_sample(scene: dict[str, Any], out_dir: str, cpus: int, device: str) -> dict[str, Any]:
@@ -51,6 +72,7 @@ def run_sample(scene: dict[str, Any], out_dir: str, cpus: int, device: str) -> d
             except SequenceError:  # no usable checkpoint: the part run is replaced
                 summary = None
         if summary is None:
+            clear_unstarted(out)
             summary = simulate(sc, out, device=device, force=out.exists())
         resumed = summary.resumed_from_frame
         status, error = "ok", None
