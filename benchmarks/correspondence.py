@@ -93,15 +93,9 @@ def main() -> None:
         unit = "" if m == "outside_fraction" else " m"
         lines.append(f"{m}: {whole[m]['before']:.4f} -> {whole[m]['after']:.4f}{unit} ({pct(whole[m]['reduction'])} "
                      f"lower; second half of the run {pct(late[m]['reduction'])})")
-    # the Chamfer of the first frame, where both runs hold the same box of liquid: the sampling
-    # floor, roughly (it moves as the liquid's shape changes); what is above it can be removed
-    floor = rows[0]["chamfer_before"]
-    excess = [(r["chamfer_before"] - floor, r["chamfer_after"] - floor) for r in rows[len(rows) // 2:]]
-    eb, ea = float(np.mean([b for b, _ in excess])), float(np.mean([a for _, a in excess]))
-    result["chamfer_excess_over_frame0_second_half"] = {"floor": floor, "before": eb, "after": ea,
-                                                        "reduction": 1 - ea / eb if eb > 0 else None}
-    lines.append(f"Chamfer above its frame-0 floor {floor:.4f} m, second half: {eb:.4f} -> {ea:.4f} m "
-                 f"({pct(1 - ea / eb if eb > 0 else None)} lower)")
+    # the first frame holds the same box of liquid at both resolutions: its Chamfer is the
+    # sampling floor there (only roughly elsewhere: it changes with the liquid's shape)
+    result["chamfer_frame0"] = rows[0]["chamfer_before"]
     result.update({"correspondence_s_per_frame": per_frame, "hr_simulation_s_per_frame": hr_frame_s,
                    "ratio_to_hr_frame": per_frame / hr_frame_s if hr_frame_s else None, "frames": rows})
     path = write_result("correspondence" + (f"_{args.tag}" if args.tag else ""), result)

@@ -157,3 +157,23 @@ def test_dataset_layout_correspondence_and_resume(ray_session, tmp_path):
 
     r = runner.invoke(app, ["dataset", str(spec), "-o", str(out), "--no-progress"])
     assert r.exit_code == 2 and "--resume" in r.output
+
+
+def test_failed_sample_is_recorded_and_the_others_finish(ray_session, tmp_path):
+    """Two base scenes in turn, the second's liquid thinner than a particle (valid, but the
+    runs find no particle when their solver is built): its sample is recorded as failed with
+    the run's error and without a correspondence, the other sample is done; exit 1 naming it;
+    load_dataset returns the done one only."""
+    thin = dict(SCENE, fluids=[{"shape": "box", "min": [0, 0, 0], "max": [0.12, 0.004, 0.1]}])
+    spec = _spec(tmp_path, extra='[[scenes]]\npath = "thin.json"')
+    (tmp_path / "thin.json").write_text(json.dumps(thin))
+    spec.write_text(spec.read_text().replace("end_time = 0.1", "end_time = 0.034"))
+    out = tmp_path / "ds"
+    r = runner.invoke(app, ["dataset", str(spec), "-o", str(out), "--workers", "2", "--no-progress"])
+    assert r.exit_code == 1, r.output
+    assert "1 of 2 samples failed: s0001" in r.output
+    good, bad = json.loads((out / "dataset.json").read_text())["samples"]
+    assert good["status"] == "done" and len(read_sequence(out / good["correspondence"])) == 2
+    assert bad["status"] == "failed" and bad["error"].startswith("lr run: ") and "no particle" in bad["error"]
+    assert not (out / bad["correspondence"]).exists()
+    assert [s.name for s in load_dataset(out).samples()] == ["s0000"]
