@@ -81,9 +81,9 @@ def main() -> None:
     ap.add_argument("--end-time", type=float, default=0.3)
     ap.add_argument("--dataset-samples", type=int, default=4)
     args = ap.parse_args()
-    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
     from embrun import launch, simulate
     from embrun.batch import build_samples, wedge
+    from embrun.batch.ray_jobs import import_ray
 
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,8 +103,7 @@ def main() -> None:
             serial.append(time.perf_counter() - t)
         serial_wall = time.perf_counter() - t0
 
-        import ray
-
+        ray = import_ray()  # its workers at this process's priority, as the serial runs
         t0 = time.perf_counter()
         ray.init(num_cpus=WORKERS, include_dashboard=False, log_to_driver=False, configure_logging=False)
         ray_start = time.perf_counter() - t0

@@ -31,9 +31,9 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="module")
 def ray_session():
     """A local Ray of 2 CPUs for the tests of one module (the batch commands use it as is)."""
-    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
-    import ray
+    from embrun.batch.ray_jobs import import_ray
 
+    ray = import_ray()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()

@@ -57,6 +57,10 @@ def import_ray():
     # workers run this process's Python: Ray's `uv run` hook would instead package the working
     # folder and build an environment for every worker
     os.environ.setdefault("RAY_ENABLE_UV_RUN_RUNTIME_ENV", "0")
+    # a Ray started here runs its workers at this process's priority (Ray's default puts them 15
+    # nicer, so on a machine shared with other work they get a sliver of the CPU); nice the
+    # command to make a job yield
+    os.environ.setdefault("RAY_worker_niceness", "0")
     try:
         import ray
     except ImportError:
