@@ -160,11 +160,12 @@ def test_dataset_layout_correspondence_and_resume(ray_session, tmp_path):
 
 
 def test_failed_sample_is_recorded_and_the_others_finish(ray_session, tmp_path):
-    """Two base scenes in turn, the second's liquid thinner than a particle (valid, but the
-    runs find no particle when their solver is built): its sample is recorded as failed with
+    """Two base scenes in turn, the second's domain thinner than an LR particle (valid, but
+    the LR run finds no particle when its solver is built): its sample is recorded as failed with
     the run's error and without a correspondence, the other sample is done; exit 1 naming it;
     load_dataset returns the done one only."""
-    thin = dict(SCENE, fluids=[{"shape": "box", "min": [0, 0, 0], "max": [0.12, 0.004, 0.1]}])
+    thin = dict(SCENE, domain={"min": [0, 0, 0], "max": [0.4, 0.3, 0.04]}, obstacles=[],
+                fluids=[{"shape": "box", "min": [0, 0, 0], "max": [0.12, 0.2, 0.04]}])
     spec = _spec(tmp_path, extra='[[scenes]]\npath = "thin.json"')
     (tmp_path / "thin.json").write_text(json.dumps(thin))
     spec.write_text(spec.read_text().replace("end_time = 0.1", "end_time = 0.034"))
