@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Discriminator, Field, Tag, ValidationError, field_validator, model_validator
 
 from embrun.errors import SceneError
 from embrun.scene import format_validation_error
@@ -54,11 +54,12 @@ class Uniform(SchemaModel):
 
     uniform: Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
-    @model_validator(mode="after")
-    def _ordered(self) -> Uniform:
-        if self.uniform[0] > self.uniform[1]:
-            raise ValueError(f"uniform = [low, high] needs low <= high, got {list(self.uniform)}")
-        return self
+    @field_validator("uniform")
+    @classmethod
+    def _ordered(cls, value: list[float]) -> list[float]:
+        if value[0] > value[1]:
+            raise ValueError(f"[low, high] needs low <= high, got {value}")
+        return value
 
     def draw(self, rng: np.random.Generator) -> float:
         return float(f"{rng.uniform(*self.uniform):.{DIGITS}g}")
@@ -73,7 +74,16 @@ class Choice(SchemaModel):
         return self.choice[int(rng.integers(len(self.choice)))]
 
 
-Range = Uniform | Choice
+def _range_kind(value: Any) -> str | None:
+    """Which range a table is: by its one key (``uniform`` or ``choice``)."""
+    if isinstance(value, dict):
+        return next((k for k in ("uniform", "choice") if k in value), None)
+    return next((k for k in ("uniform", "choice") if hasattr(value, k)), None)
+
+
+Range = Annotated[Annotated[Uniform, Tag("uniform")] | Annotated[Choice, Tag("choice")],
+                  Discriminator(_range_kind, custom_error_type="range",
+                                custom_error_message="expected { uniform = [low, high] } or { choice = [...] }")]
 Ranges = dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*$")], Range]
 
 
