@@ -13,6 +13,8 @@ from typing import Any
 from embrun.batch.samples import Sample
 from embrun.errors import SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
+from embrun.io.lock import LOCK_FILE
+from embrun.scene import Scene
 
 INDEX_JSON = "wedge.json"
 INDEX_CSV = "wedge.csv"
@@ -20,26 +22,35 @@ CONTACT_SHEET = "contact_sheet.png"
 FORMAT = "embrun-wedge/1"
 
 
-def scene_hash(sample: Sample) -> str:
-    """A hash of the sample's whole scene: a resumed wedge must run the scenes it started."""
-    text = json.dumps(sample.scene.model_dump(mode="json"), sort_keys=True)
+def scene_hash(scene: Scene) -> str:
+    """A hash of a whole scene: a resumed job must run the scenes it started."""
+    text = json.dumps(scene.model_dump(mode="json"), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def has_content(out: Path) -> bool:
+    """Whether ``out`` holds anything but a run lock (a job there needs resume)."""
+    return out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir())
 
 
 def new_record(sample: Sample) -> dict[str, Any]:
     return {"sample": sample.name, "index": sample.index, "parameters": sample.parameters,
-            "scene_hash": scene_hash(sample), "status": "pending", "wall_time": None, "error": None,
+            "scene_hash": scene_hash(sample.scene), "status": "pending", "wall_time": None, "error": None,
             "resumed_from_frame": None}
 
 
-def read_index(out: Path) -> dict[str, Any]:
-    path = out / INDEX_JSON
+def read_index(path: Path, fmt: str, what: str, version: int | None = None,
+               param: str | None = "resume") -> dict[str, Any]:
+    """The index at ``path`` of format ``fmt`` (and ``version``, when given) with its list of
+    samples; SequenceError naming it as a ``what`` index when it is missing or another."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
-        raise SequenceError(f"'{path}' cannot be read as a wedge index: {e}", param="resume") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("samples"), list):
-        raise SequenceError(f"'{path}' is not an embrun wedge index", param="resume")
+        raise SequenceError(f"'{path}' cannot be read as a {what} index: {e}", param=param) from None
+    if (not isinstance(data, dict) or data.get("format") != fmt or not isinstance(data.get("samples"), list)
+            or (version is not None and data.get("version") != version)):
+        shown = fmt if version is None else f"{fmt}, version {version}"
+        raise SequenceError(f"'{path}' is not an embrun {what} index ({shown})", param=param)
     return data
 
 
