@@ -87,6 +87,10 @@ class SolverError(EmbrunError, RuntimeError):
     """A solver cannot go on (e.g. a setup that produces no particles)."""
 
 
+class ModelError(EmbrunError, ValueError):
+    """A trained model file that cannot be used: missing, not a model, another format or version."""
+
+
 class MissingExtraError(EmbrunError, RuntimeError):
     """A feature needs an optional extra (``pip install 'embrun[batch]'``) that is not installed."""
 

@@ -18,13 +18,14 @@ from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index
 
 @wp.kernel
 def _nearest(start: int, queries: wp.array(dtype=wp.vec3), cells: GridInfo, points: wp.array(dtype=wp.vec3),
-             max_ring: int, out: wp.array(dtype=float)):
+             max_ring: int, out: wp.array(dtype=float), nearest: wp.array(dtype=int)):
     # nearest target point by shells of cells around the query's cell
     i = wp.tid() + start
     x = queries[i]
     c = cell_coord(x, cells)
     cell = 1.0 / cells.inv_cell_size
     best = wp.float32(1.0e30)
+    slot = wp.int32(-1)
     ring = wp.int32(0)
     while ring <= max_ring:
         # every point outside the shells searched so far is at least (ring - 1) cells away
@@ -42,19 +43,25 @@ def _nearest(start: int, queries: wp.array(dtype=wp.vec3), cells: GridInfo, poin
                         t = cell_index(cc, cells)
                         for k in range(cells.cell_start[t], cells.cell_end[t]):
                             d = points[k] - x
-                            best = wp.min(best, wp.dot(d, d))
+                            dd = wp.dot(d, d)
+                            if dd < best:
+                                best = dd
+                                slot = k
         ring += 1
     out[i] = wp.sqrt(best)
+    nearest[i] = slot
 
 
-def nearest_distances(queries: np.ndarray, points: np.ndarray, device: str = "cpu") -> np.ndarray:
-    """For each query point, the distance to the nearest of ``points`` (float64)."""
+def nearest(queries: np.ndarray, points: np.ndarray, device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    """For each query point, the distance to the nearest of ``points`` (float64) and that
+    point's index (int64; -1 when ``points`` is empty). Of equally near points, the first in
+    cell order."""
     q = np.ascontiguousarray(queries, dtype=np.float32).reshape(-1, 3)
     p = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
     if len(q) == 0:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
     if len(p) == 0:
-        return np.full(len(q), np.inf)
+        return np.full(len(q), np.inf), np.full(len(q), -1, dtype=np.int64)
     lo, hi = p.min(0), p.max(0)
     extent = float(np.max(hi - lo))
     # cells of about 2 points each on average over the box of the targets
@@ -65,9 +72,16 @@ def nearest_distances(queries: np.ndarray, points: np.ndarray, device: str = "cp
     ordered = wp.empty_like(src)
     grid.reorder(src, into=[ordered])
     out = wp.empty(len(q), dtype=float, device=device)
+    slots = wp.empty(len(q), dtype=int, device=device)
     launch(_nearest, len(q), [wp.array(q, dtype=wp.vec3, device=device), grid.info, ordered, int(max(grid.dims)) + 1,
-                             out], device, gather=True)
-    return out.numpy().astype(np.float64)
+                             out, slots], device, gather=True)
+    order = grid.order.numpy()[: len(p)].astype(np.int64)
+    return out.numpy().astype(np.float64), order[slots.numpy()]
+
+
+def nearest_distances(queries: np.ndarray, points: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """For each query point, the distance to the nearest of ``points`` (float64)."""
+    return nearest(queries, points, device)[0]
 
 
 def chamfer(a: np.ndarray, b: np.ndarray, device: str = "cpu") -> float:

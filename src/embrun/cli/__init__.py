@@ -9,6 +9,8 @@ from embrun.cli import (  # noqa: F401  (each registers its commands)
     run,
     splash,
     surface,
+    train,
+    upres,
     wedge,
 )
 from embrun.cli.common import app

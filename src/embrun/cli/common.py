@@ -14,6 +14,7 @@ from embrun.errors import (
     DeviceError,
     EmbrunError,
     MissingExtraError,
+    ModelError,
     OutputError,
     OutputExistsError,
     SceneError,
@@ -42,7 +43,7 @@ class UsageError(ValueError):
 
 
 BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsError, OutputError, SolverError,
-             MissingExtraError)
+             MissingExtraError, ModelError)
 
 
 #: library parameters whose option is not ``--`` and the parameter with dashes

@@ -1,0 +1,125 @@
+"""The network's layers: continuous convolution (Ummenhofer et al. 2020), FlowNet3D's flow
+embedding, per-particle MLPs. Message passing is ``torch.sparse`` / ``index_add_`` /
+``scatter_reduce`` over the edges of :class:`~embrun.neural.graph.Graph`.
+
+Continuous convolution: a particle's output is a sum over its neighbours j within radius R of
+``window(|x_ij| / R) * K(x_ij / R) f_j``, normalised by the sum of the windows. The filter K is a
+grid of ``size^3`` weight matrices over the cube [-1, 1]^3, interpolated trilinearly at
+x_ij / R (Ummenhofer et al. map the ball onto the cube first; here the offsets are used as
+they are). The window is the poly6 SPH kernel's shape (1 - q^2)^3 (Ummenhofer et al.'s Eq. 8).
+Per graph the interpolation and window weights form one sparse matrix of (targets x size^3,
+sources), built once (:class:`ConvBasis`) and shared by every convolution over that graph:
+``(S @ f)`` gathers the neighbours' features into the filter cells, and one dense matmul
+applies the filters.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import nn
+
+from embrun.neural.graph import Graph
+
+
+def poly6_window(q: torch.Tensor) -> torch.Tensor:
+    """(1 - q^2)^3 for q < 1, else 0: the poly6 SPH kernel's shape."""
+    return torch.clamp(1.0 - q * q, min=0.0) ** 3
+
+
+# CSR sparse matmul is what the convolutions need, and PyTorch marks it beta
+warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta", category=UserWarning)
+
+
+class ConvBasis:
+    """The sparse (targets * size^3, sources) matrix of window x trilinear weights of a graph."""
+
+    def __init__(self, graph: Graph, size: int = 3) -> None:
+        self.size, self.n_targets = size, graph.n_targets
+        u = graph.offset / graph.radius                      # in [-1, 1]^3
+        window = poly6_window(torch.linalg.vector_norm(u, dim=1))
+        g = (u.clamp(-1.0, 1.0) + 1.0) * (0.5 * (size - 1))  # filter grid coordinates
+        base = torch.clamp(torch.floor(g), max=size - 2).to(torch.int64)
+        frac = g - base
+        rows, vals = [], []
+        for corner in range(8):
+            bits = torch.tensor([(corner >> a) & 1 for a in range(3)])
+            w = torch.prod(torch.where(bits.bool(), frac, 1.0 - frac), dim=1) * window
+            c = base + bits
+            cell = c[:, 0] + size * (c[:, 1] + size * c[:, 2])
+            rows.append(graph.target * size**3 + cell)
+            vals.append(w)
+        norm = torch.zeros(graph.n_targets).index_add_(0, graph.target, window)
+        #: per target, the sum of its neighbours' windows (how full its neighbourhood is)
+        self.window_sum = norm
+        row = torch.cat(rows)
+        val = torch.cat(vals) / norm.clamp(min=1e-12)[row // size**3]
+        col = graph.source.repeat(8)
+        shape = (graph.n_targets * size**3, graph.n_sources)
+        coo = torch.sparse_coo_tensor(torch.stack([row, col]), val, shape, check_invariants=False).coalesce()
+        self.matrix = coo.to_sparse_csr()
+        #: the transpose, for the gradient (a CSR matrix transposed per backward pass is slow)
+        self.transposed = coo.t().coalesce().to_sparse_csr()
+
+    def to(self, device: torch.device) -> ConvBasis:
+        self.matrix, self.transposed = self.matrix.to(device), self.transposed.to(device)
+        self.window_sum = self.window_sum.to(device)
+        return self
+
+    def gather(self, features: torch.Tensor) -> torch.Tensor:
+        """(targets, size^3 * channels): the neighbours' features in each filter cell."""
+        return _Gather.apply(features, self.matrix, self.transposed).reshape(self.n_targets, -1)
+
+
+class _Gather(torch.autograd.Function):
+    """S @ f with the gradient S^T @ g from a stored transpose (no gradient for S)."""
+
+    @staticmethod
+    def forward(ctx, features, matrix, transposed):  # type: ignore[override]
+        ctx.transposed = transposed
+        return matrix @ features
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        return ctx.transposed @ grad, None, None
+
+
+class ContinuousConv(nn.Module):
+    """Continuous convolution over a :class:`ConvBasis` (see the module's notes)."""
+
+    def __init__(self, c_in: int, c_out: int, size: int = 3) -> None:
+        super().__init__()
+        self.size = size
+        self.filters = nn.Linear(size**3 * c_in, c_out)
+
+    def forward(self, features: torch.Tensor, basis: ConvBasis) -> torch.Tensor:
+        return self.filters(basis.gather(features))
+
+
+def mlp(*widths: int, last_relu: bool = False) -> nn.Sequential:
+    """Per-particle MLP: Linear + ReLU between the widths (and after the last with ``last_relu``)."""
+    layers: list[nn.Module] = []
+    for k in range(len(widths) - 1):
+        layers.append(nn.Linear(widths[k], widths[k + 1]))
+        if k < len(widths) - 2 or last_relu:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class FlowEmbedding(nn.Module):
+    """FlowNet3D's flow embedding: for each particle i at t, max over its neighbours j at t - 1
+    of ``MLP(f_i, g_j, (x_j - x_i) / R)``: the features correlated across the two frames."""
+
+    def __init__(self, channels: int, c_out: int) -> None:
+        super().__init__()
+        self.net = mlp(2 * channels + 3, c_out, c_out, last_relu=True)
+        self.c_out = c_out
+
+    def forward(self, now: torch.Tensor, before: torch.Tensor, cross: Graph) -> torch.Tensor:
+        edge = torch.cat([now[cross.target], before[cross.source], cross.offset / cross.radius], dim=1)
+        h = self.net(edge)
+        # ReLU outputs are >= 0, so a zero start is the max's identity (and a particle with no
+        # neighbour at t - 1 gets zeros)
+        out = torch.zeros(cross.n_targets, self.c_out, dtype=h.dtype)
+        return out.scatter_reduce(0, cross.target[:, None].expand_as(h), h, reduce="amax", include_self=True)
