@@ -23,12 +23,16 @@ def train(
     force: Annotated[bool, typer.Option(help="Replace an existing model file and its training folder.")] = False,
     learning_rate: Annotated[float, typer.Option(help="Adam's learning rate.")] = 1e-3,
     seed: Annotated[int, typer.Option(help="Seed of the weights and the order of the items.")] = 0,
+    stride: Annotated[int, typer.Option(help="Train on every STRIDE-th frame of each sample.")] = 1,
+    displacement_weight: Annotated[float, typer.Option(
+        help="Weight of the displacement term against the Chamfer term (1).")] = 0.25,
     hidden: Annotated[int, typer.Option(help="Channels of the encoder (the trunk has twice as many).")] = 16,
     threads: Annotated[int | None, typer.Option(help="CPU threads (default: all cores)")] = None,
 ) -> None:
     """Train the scene-flow network on DATASET's training split into the model file OUTPUT, with
     checkpoints, metrics.csv and loss.png in OUTPUT.train/ (multi-GPU: run it under torchrun)."""
     require_torch("embrun train")
+    from embrun.neural.loss import LossWeights
     from embrun.neural.model import ModelConfig
     from embrun.neural.train import TrainParams, train_folder
     from embrun.neural.train import train as run_training
@@ -44,7 +48,8 @@ def train(
 
         output.unlink(missing_ok=True)
         shutil.rmtree(folder, ignore_errors=True)
-    params = TrainParams(epochs=epochs, learning_rate=learning_rate, seed=seed, config=ModelConfig(hidden=hidden))
+    params = TrainParams(epochs=epochs, learning_rate=learning_rate, seed=seed, stride=stride,
+                         config=ModelConfig(hidden=hidden), weights=LossWeights(displacement=displacement_weight))
     with frame_progress("train", unit="steps") as update:
         result = run_training(dataset, output, params, device=device, resume=resume, threads=threads,
                               progress=update)

@@ -36,7 +36,7 @@ class ConvBasis:
     """The sparse (targets * size^3, sources) matrix of window x trilinear weights of a graph."""
 
     def __init__(self, graph: Graph, size: int = 3) -> None:
-        self.size, self.n_targets = size, graph.n_targets
+        self.size, self.n_targets, self.graph = size, graph.n_targets, graph
         u = graph.offset / graph.radius                      # in [-1, 1]^3
         window = poly6_window(torch.linalg.vector_norm(u, dim=1))
         g = (u.clamp(-1.0, 1.0) + 1.0) * (0.5 * (size - 1))  # filter grid coordinates

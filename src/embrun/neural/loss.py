@@ -26,7 +26,7 @@ from embrun.neural.model import Prepared
 
 @dataclass
 class LossWeights:
-    displacement: float = 1.0
+    displacement: float = 0.25
     emphasis: float = 2.0      # how much more the largest target displacements weigh
     smoothness: float = 0.1
     chamfer: float = 1.0

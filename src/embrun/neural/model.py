@@ -115,17 +115,22 @@ class UpresNet(nn.Module):
         fill = (basis.window_sum / self.full)[:, None]
         return torch.cat([torch.from_numpy(feats), fill], dim=1)
 
-    def prepare(self, item: Item) -> Prepared:
-        reach = self.config.support * item.radius
-        g_now = radius_graph(item.position, item.position, reach)
-        g_before = radius_graph(item.prev_position, item.prev_position, reach)
-        cross = radius_graph(item.position, item.prev_position, reach)
-        b_now, b_before = ConvBasis(g_now, self.config.filter_size), ConvBasis(g_before, self.config.filter_size)
-        now = self._features(item.position, item.velocity, item.density, b_now, item)
-        before = self._features(item.prev_position, item.prev_velocity, item.prev_density, b_before, item)
+    def frame_inputs(self, x: np.ndarray, v: np.ndarray, rho: np.ndarray, item: Item) -> tuple[torch.Tensor, ConvBasis]:
+        """One frame's input features and the convolution basis of its graph."""
+        basis = ConvBasis(radius_graph(x, x, self.config.support * item.radius), self.config.filter_size)
+        return self._features(x, v, rho, basis, item), basis
+
+    def prepare(self, item: Item, before: tuple[torch.Tensor, ConvBasis] | None = None) -> Prepared:
+        """The item's tensors and graphs; ``before``: frame t - 1's :meth:`frame_inputs`, when
+        known (inference keeps the previous frame's)."""
+        now, b_now = self.frame_inputs(item.position, item.velocity, item.density, item)
+        if before is None:
+            before = self.frame_inputs(item.prev_position, item.prev_velocity, item.prev_density, item)
+        cross = radius_graph(item.position, item.prev_position, self.config.support * item.radius)
         lattice = torch.from_numpy(sub_lattice(self.config.children))
-        return Prepared(torch.from_numpy(np.ascontiguousarray(item.position, dtype=np.float32)), now, before,
-                        b_now, b_before, cross, g_now, item.radius, lattice)
+        graph = b_now.graph
+        return Prepared(torch.from_numpy(np.ascontiguousarray(item.position, dtype=np.float32)), now, before[0],
+                        b_now, before[1], cross, graph, item.radius, lattice)
 
     # -- the network
 

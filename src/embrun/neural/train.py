@@ -51,12 +51,15 @@ class TrainParams:
     epochs: int = 30
     learning_rate: float = 1e-3
     seed: int = 0
+    stride: int = 1            # every stride-th frame of each sample (consecutive frames are alike)
     config: ModelConfig = field(default_factory=ModelConfig)
     weights: LossWeights = field(default_factory=LossWeights)
 
     def check(self) -> None:
         if self.epochs < 1:
             raise SequenceError(f"must be >= 1, got {self.epochs}", param="epochs")
+        if self.stride < 1:
+            raise SequenceError(f"must be >= 1, got {self.stride}", param="stride")
         if not self.learning_rate > 0:
             raise SequenceError(f"must be > 0, got {self.learning_rate}", param="learning_rate")
         self.config.check()
@@ -76,10 +79,10 @@ def train_folder(model_path: Path) -> Path:
     return model_path.with_name(model_path.stem + ".train")
 
 
-def load_items(dataset: str | Path) -> tuple[list[Item], list[Item]]:
-    """(training items, held-out items) of a dataset folder."""
-    train_items = [it for s in read_dataset(dataset, "train") for it in pairs_of(s)]
-    test_items = [it for s in read_dataset(dataset, "test") for it in pairs_of(s)]
+def load_items(dataset: str | Path, stride: int = 1) -> tuple[list[Item], list[Item]]:
+    """(training items, held-out items) of a dataset folder, every ``stride``-th frame."""
+    train_items = [it for s in read_dataset(dataset, "train") for it in pairs_of(s)[::stride]]
+    test_items = [it for s in read_dataset(dataset, "test") for it in pairs_of(s)[::stride]]
     if not train_items:
         raise SequenceError(f"'{dataset}' has no finished training samples", param="dataset")
     return train_items, test_items
@@ -153,7 +156,7 @@ def train(dataset: str | Path | tuple[list[Item], list[Item]], model_path: str |
     use_cpu_threads(threads)
     model_path = Path(model_path)
     folder = train_folder(model_path)
-    train_items, test_items = load_items(dataset) if not isinstance(dataset, tuple) else dataset
+    train_items, test_items = load_items(dataset, params.stride) if not isinstance(dataset, tuple) else dataset
     record = _params_record(params, len(train_items))
     torch.manual_seed(params.seed)
     model = UpresNet(params.config, Normalisation.of(train_items)).to(dev)

@@ -83,6 +83,7 @@ class NeuralUpres(SequencePostProcess):
         self.lo, self.hi = (np.asarray(b, dtype=np.float32) for b in seq.bounds)
         self.before: tuple[float, np.ndarray, tuple[np.ndarray, ...]] | None = None
         self.children: dict[int, np.ndarray] = {}
+        self.inputs = None
 
     def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         for name in ("id", "velocity"):
@@ -95,11 +96,14 @@ class NeuralUpres(SequencePostProcess):
         return ids, frame_inputs(frame, self.rest)
 
     def predict(self, now: tuple[np.ndarray, ...], before: tuple[np.ndarray, ...], radius: float) -> np.ndarray:
-        """(N, k, 3) float64: the network's children of this frame's particles."""
+        """(N, k, 3) float64: the network's children of this frame's particles (the previous
+        frame's inputs, when it had these, are reused)."""
         zero = np.zeros((len(now[0]), 3), np.float32)
         item = Item(*now, *before, zero, zero, radius, self.lo, self.hi, self.rest)
         with torch.no_grad():
-            _, children = self.model(self.model.prepare(item))
+            p = self.model.prepare(item, self.inputs if before is not now else None)
+            self.inputs = (p.now, p.basis_now)
+            _, children = self.model(p)
         return children.numpy().astype(np.float64)
 
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
