@@ -76,7 +76,7 @@ class JitteryUpres(NeuralUpres):
     """A model whose predictions jitter from frame to frame (noise of 0.3 LR radii)."""
 
     def predict(self, now, before, radius):
-        rng = np.random.default_rng(len(self.children) + int(1e6 * float(now[0][0, 0])))
+        rng = np.random.default_rng(int(1e6 * float(now[0][0, 0])))
         pred = super().predict(now, before, radius)
         return pred + rng.normal(0.0, 0.3 * radius, size=pred.shape)
 
@@ -151,3 +151,17 @@ def test_the_simulation_path_does_not_import_torch(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_the_shipped_model_is_small_has_a_card_and_is_the_default(lr_run, tmp_path):
+    """The model in the package: under 10 MB, a model card beside it, and what `upres` uses
+    without a model (its output carries its name)."""
+    from embrun.neural.upres import DEFAULT_MODEL, upres
+
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 10 * 2**20
+    card = (DEFAULT_MODEL.parent / "README.md").read_text()
+    assert DEFAULT_MODEL.name in card and "Chamfer" in card
+    upres(embrun.read_sequence(lr_run), tmp_path / "up")
+    up = embrun.read_sequence(tmp_path / "up")
+    assert up.derived_from["params"]["model"] == str(DEFAULT_MODEL)
+    assert len(up[0]) == 8 * len(embrun.read_sequence(lr_run)[0])

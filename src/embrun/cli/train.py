@@ -53,6 +53,8 @@ def train(
     with frame_progress("train", unit="steps") as update:
         result = run_training(dataset, output, params, device=device, resume=resume, threads=threads,
                               progress=update)
+    if result.rank != 0:
+        return
     last = result.metrics[-1]
     console.print(f"trained {len(result.epochs_run)} epoch(s) on {result.items} items in {result.wall_s:.0f} s: "
                   f"loss {last['loss']:.4g}, held-out Chamfer {last['test_chamfer_m']:.4g} m -> {result.model}",

@@ -73,6 +73,7 @@ class TrainResult:
     metrics: list[dict[str, float]]
     items: int
     wall_s: float
+    rank: int = 0
 
 
 def train_folder(model_path: Path) -> Path:
@@ -191,6 +192,13 @@ def train(dataset: str | Path | tuple[list[Item], list[Item]], model_path: str |
                 sums[name] = sums.get(name, 0.0) + float(value.detach())
             if progress is not None and rank == 0:
                 progress((epoch - first) * steps + k + 1, (params.epochs - first) * steps, epoch)
+        if world > 1:  # the epoch's means over every process's share
+            import torch.distributed as dist
+
+            names = sorted(sums)
+            both = torch.tensor([sums[n] for n in names], dtype=torch.float64, device=dev)
+            dist.all_reduce(both)
+            sums = {n: float(v) / world for n, v in zip(names, both.tolist(), strict=True)}
         model.eval()
         row = {"epoch": epoch + 1, "loss": sums["total"] / steps, "displacement": sums["displacement"] / steps,
                "smoothness": sums["smoothness"] / steps, "chamfer": sums["chamfer"] / steps,
@@ -203,7 +211,7 @@ def train(dataset: str | Path | tuple[list[Item], list[Item]], model_path: str |
         plot_metrics(metrics, folder / "loss.png")
         save_model(model, model_path, {"epochs": params.epochs, "train_items": len(train_items),
                                        "test_items": len(test_items), "final": metrics[-1] if metrics else {}})
-    return TrainResult(model_path, folder, ran, metrics, len(train_items), time.perf_counter() - started)
+    return TrainResult(model_path, folder, ran, metrics, len(train_items), time.perf_counter() - started, rank)
 
 
 def _checkpoint(folder: Path, record: dict[str, Any], model: UpresNet, optimiser: torch.optim.Optimizer,

@@ -82,7 +82,7 @@ class NeuralUpres(SequencePostProcess):
         self.rest = rest_density(seq)
         self.lo, self.hi = (np.asarray(b, dtype=np.float32) for b in seq.bounds)
         self.before: tuple[float, np.ndarray, tuple[np.ndarray, ...]] | None = None
-        self.children: dict[int, np.ndarray] = {}
+        self.children = np.zeros((0, self.k, 3))   # the previous frame's output, per particle
         self.inputs = None
 
     def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
@@ -112,17 +112,16 @@ class NeuralUpres(SequencePostProcess):
         before = self.before[2] if self.before is not None else now
         pred = self.predict(now, before, seq.particle_radius) if len(x) else np.zeros((0, self.k, 3))
         out = pred.copy()
-        if self.before is not None:
-            t0, ids0, (_, v0, _) = self.before[0], self.before[1], self.before[2]
-            dt = frame.time - t0
-            v_before = dict(zip(ids0.tolist(), v0, strict=True))
-            for n, pid in enumerate(ids.tolist()):
-                kids = self.children.get(pid)
-                if kids is not None:
-                    advected = kids + dt * 0.5 * (v_before[pid] + v[n])[None, :]
-                    out[n] = advected + self.params.blend * (pred[n] - advected)
+        if self.before is not None and len(self.before[1]) and len(ids):
+            t0, ids0, (_, v0, _) = self.before
+            order = np.argsort(ids0, kind="stable")
+            j = order[np.minimum(np.searchsorted(ids0[order], ids), len(ids0) - 1)]
+            known = ids0[j] == ids          # particles that were in the previous frame
+            j = j[known]
+            advected = self.children[j] + (frame.time - t0) * 0.5 * (v0[j] + v[known])[:, None, :]
+            out[known] = advected + self.params.blend * (pred[known] - advected)
         out = np.clip(out, self.lo, self.hi)
-        self.children = dict(zip(ids.tolist(), out, strict=True))
+        self.children = out
         self.before = (frame.time, ids, now)
         attrs = {"position": out.reshape(-1, 3).astype(np.float32),
                  "velocity": np.repeat(v, self.k, axis=0).astype(np.float32),
