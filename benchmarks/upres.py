@@ -8,7 +8,8 @@ Chamfer distance to the paired HR frame of
 - the sub-lattice: k children on the octant centres of each LR particle's cube, carried with it;
 - SPH-interpolated advection: children starting on the sub-lattice, each frame moved by the LR
   velocity field interpolated at them (Shepard-normalised poly6 window, radius 4 LR radii);
-- the model (``embrun.neural.upres``, the shipped one by default).
+- the model (``embrun.neural.upres``, the shipped one by default), and its raw predictions
+  without the temporal blend (``model_blend1``).
 
 Also: the time ``upres`` takes per frame (network + I/O, and the network alone) against the HR
 run's simulation time per frame; the flicker (mean frame-to-frame acceleration of the output
@@ -42,7 +43,7 @@ from embrun.neural.data import read_dataset  # noqa: E402
 from embrun.neural.graph import radius_graph  # noqa: E402
 from embrun.neural.layers import poly6_window  # noqa: E402
 from embrun.neural.train import use_cpu_threads  # noqa: E402
-from embrun.neural.upres import DEFAULT_MODEL, NeuralUpres  # noqa: E402
+from embrun.neural.upres import DEFAULT_MODEL, NeuralUpres, UpresParams  # noqa: E402
 
 K = 8
 
@@ -112,9 +113,12 @@ def bench_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
     upres_s = (time.perf_counter() - t) / len(lr)
     network_s = proc.network_s / len(lr)
     up = read_sequence(up_dir)
+    # the network's own predictions, without the temporal blend (blend 1)
+    TimedUpres(model, UpresParams(blend=1.0)).run(lr, work / (lr_path.parent.name + "_blend1"))
+    raw = read_sequence(work / (lr_path.parent.name + "_blend1"))
     rng = np.random.default_rng(0)
     advected = sph_advected(lr)
-    rows = {name: [] for name in ("lr", "naive", "sub_lattice", "sph_advected", "model")}
+    rows = {name: [] for name in ("lr", "naive", "sub_lattice", "sph_advected", "model", "model_blend1")}
     for i in range(len(lr)):
         f, h = lr[i], hr[paired[i]].position
         r = lr.particle_radius
@@ -123,6 +127,7 @@ def bench_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
         rows["sub_lattice"].append(chamfer(lattice_children(f.position, r, K), h))
         rows["sph_advected"].append(chamfer(advected[i], h))
         rows["model"].append(chamfer(up[i].position, h))
+        rows["model_blend1"].append(chamfer(raw[i].position, h))
     summary = json.loads((hr_path / "summary.json").read_text())
     hr_frame_s = float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
     lr_frames = list(range(len(lr)))
@@ -135,7 +140,8 @@ def bench_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
                          "lr": flicker(by_id(lr, lr_frames), lr.times()),
                          "sub_lattice": flicker(lattice_frames, lr.times()),
                          "sph_advected": flicker(advected, lr.times()),
-                         "model": flicker(by_id(up, lr_frames), up.times())},
+                         "model": flicker(by_id(up, lr_frames), up.times()),
+                         "model_blend1": flicker(by_id(raw, lr_frames), raw.times())},
         "upres_s_per_frame": upres_s, "network_s_per_frame": network_s, "hr_sim_s_per_frame": hr_frame_s,
         "speedup_vs_hr": hr_frame_s / upres_s, "speedup_network_vs_hr": hr_frame_s / network_s,
         "up_dir": str(up_dir),

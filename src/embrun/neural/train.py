@@ -243,5 +243,6 @@ def _resume(folder: Path, record: dict[str, Any], model: UpresNet,
     model.load_state_dict(ck["model"])
     optimiser.load_state_dict(ck["optimiser"])
     with open(folder / METRICS, newline="") as f:
-        metrics = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)][: ck["epoch"]]
+        metrics = [{k: int(v) if k == "epoch" else float(v) for k, v in row.items()}
+                   for row in csv.DictReader(f)][: ck["epoch"]]
     return int(ck["epoch"]), metrics
