@@ -1,21 +1,20 @@
 """The network's layers: continuous convolution (Ummenhofer et al. 2020), FlowNet3D's flow
-embedding, per-particle MLPs. Message passing is ``torch.sparse`` / ``index_add_`` /
-``scatter_reduce`` over the edges of :class:`~embrun.neural.graph.Graph`.
+embedding, per-particle MLPs. Message passing is ``index_add_`` / ``scatter_reduce`` over the
+edges of :class:`~embrun.neural.graph.Graph`.
 
 Continuous convolution: a particle's output is a sum over its neighbours j within radius R of
 ``window(|x_ij| / R) * K(x_ij / R) f_j``, normalised by the sum of the windows. The filter K is a
 grid of ``size^3`` weight matrices over the cube [-1, 1]^3, interpolated trilinearly at
 x_ij / R (Ummenhofer et al. map the ball onto the cube first; here the offsets are used as
 they are). The window is the poly6 SPH kernel's shape (1 - q^2)^3 (Ummenhofer et al.'s Eq. 8).
-Per graph the interpolation and window weights form one sparse matrix of (targets x size^3,
-sources), built once (:class:`ConvBasis`) and shared by every convolution over that graph:
-``(S @ f)`` gathers the neighbours' features into the filter cells, and one dense matmul
-applies the filters.
+Per graph the interpolation and window weights of every (edge, filter corner) are built once
+(:class:`ConvBasis`) and shared by every convolution over that graph: one ``index_add_`` gathers
+the neighbours' weighted features into the filter cells of each target, one dense matmul applies
+the filters (a sparse (targets x size^3, sources) matrix would do the same, but building it,
+a sort, costs more than the convolutions on the CPU).
 """
 
 from __future__ import annotations
-
-import warnings
 
 import torch
 from torch import nn
@@ -28,12 +27,9 @@ def poly6_window(q: torch.Tensor) -> torch.Tensor:
     return torch.clamp(1.0 - q * q, min=0.0) ** 3
 
 
-# CSR sparse matmul is what the convolutions need, and PyTorch marks it beta
-warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta", category=UserWarning)
-
-
 class ConvBasis:
-    """The sparse (targets * size^3, sources) matrix of window x trilinear weights of a graph."""
+    """Per (edge, filter corner): the target's filter cell, the source, window x trilinear weight
+    normalised by the target's window sum."""
 
     def __init__(self, graph: Graph, size: int = 3) -> None:
         self.size, self.n_targets, self.graph = size, graph.n_targets, graph
@@ -42,47 +38,32 @@ class ConvBasis:
         g = (u.clamp(-1.0, 1.0) + 1.0) * (0.5 * (size - 1))  # filter grid coordinates
         base = torch.clamp(torch.floor(g), max=size - 2).to(torch.int64)
         frac = g - base
+        near_far = torch.stack([1.0 - frac, frac])          # per axis, the weights of the two corners
         rows, vals = [], []
         for corner in range(8):
-            bits = torch.tensor([(corner >> a) & 1 for a in range(3)])
-            w = torch.prod(torch.where(bits.bool(), frac, 1.0 - frac), dim=1) * window
-            c = base + bits
-            cell = c[:, 0] + size * (c[:, 1] + size * c[:, 2])
+            bx, by, bz = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
+            w = near_far[bx, :, 0] * near_far[by, :, 1] * near_far[bz, :, 2] * window
+            cell = (base[:, 0] + bx) + size * ((base[:, 1] + by) + size * (base[:, 2] + bz))
             rows.append(graph.target * size**3 + cell)
             vals.append(w)
         norm = torch.zeros(graph.n_targets).index_add_(0, graph.target, window)
         #: per target, the sum of its neighbours' windows (how full its neighbourhood is)
         self.window_sum = norm
-        row = torch.cat(rows)
-        val = torch.cat(vals) / norm.clamp(min=1e-12)[row // size**3]
-        col = graph.source.repeat(8)
-        shape = (graph.n_targets * size**3, graph.n_sources)
-        coo = torch.sparse_coo_tensor(torch.stack([row, col]), val, shape, check_invariants=False).coalesce()
-        self.matrix = coo.to_sparse_csr()
-        #: the transpose, for the gradient (a CSR matrix transposed per backward pass is slow)
-        self.transposed = coo.t().coalesce().to_sparse_csr()
+        self.row = torch.cat(rows)
+        self.value = (torch.cat(vals) / norm.clamp(min=1e-12)[self.row // size**3])[:, None]
+        self.col = graph.source.repeat(8)
 
     def to(self, device: torch.device) -> ConvBasis:
-        self.matrix, self.transposed = self.matrix.to(device), self.transposed.to(device)
+        self.row, self.col, self.value = self.row.to(device), self.col.to(device), self.value.to(device)
         self.window_sum = self.window_sum.to(device)
         return self
 
     def gather(self, features: torch.Tensor) -> torch.Tensor:
         """(targets, size^3 * channels): the neighbours' features in each filter cell."""
-        return _Gather.apply(features, self.matrix, self.transposed).reshape(self.n_targets, -1)
-
-
-class _Gather(torch.autograd.Function):
-    """S @ f with the gradient S^T @ g from a stored transpose (no gradient for S)."""
-
-    @staticmethod
-    def forward(ctx, features, matrix, transposed):  # type: ignore[override]
-        ctx.transposed = transposed
-        return matrix @ features
-
-    @staticmethod
-    def backward(ctx, grad):  # type: ignore[override]
-        return ctx.transposed @ grad, None, None
+        out = features.new_zeros(self.n_targets * self.size**3, features.shape[1])
+        # index_select (not features[col]): its gradient is an index_add_, deterministic on the CPU
+        picked = torch.index_select(features, 0, self.col) * self.value
+        return out.index_add_(0, self.row, picked).reshape(self.n_targets, -1)
 
 
 class ContinuousConv(nn.Module):
