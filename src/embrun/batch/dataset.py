@@ -25,20 +25,29 @@ from pathlib import Path
 from typing import Any
 
 from embrun.batch.dataset_spec import DatasetSpec, draw_params, held_out_names, read_spec, sample_names
-from embrun.batch.index import has_content, read_index, scene_hash
+from embrun.batch.index import has_content, scene_hash
 from embrun.batch.pair_task import correspondence_complete, pair_sample
 from embrun.batch.ray_jobs import Job, JobResult, Progress, check_counts, default_workers, import_ray, remote, run_jobs
 from embrun.batch.samples import override_text
 from embrun.batch.task import is_complete, run_sample
 from embrun.errors import OutputExistsError, SceneError, SequenceError
 from embrun.io.atomic import write_json_atomic
+from embrun.io.job_index import (
+    DONE,
+    FAILED,
+    FORMAT,
+    INDEX,
+    PENDING,
+    VERSION,
+    Dataset,
+    DatasetSample,
+    load_dataset,
+    read_index,
+)
 from embrun.io.lock import run_lock
 from embrun.scene import Scene, apply_overrides, read_scene_dict, resolve_mesh_paths, scene_from_dict
 
-INDEX = "dataset.json"
-FORMAT, VERSION = "embrun-dataset", 1
 #: the statuses of the index; a sample running or interrupted is written "pending"
-DONE, FAILED, PENDING = "done", "failed", "pending"
 
 
 @dataclass(frozen=True)
@@ -211,47 +220,6 @@ def make_dataset(
         return result
 
 
-@dataclass(frozen=True)
-class DatasetSample:
-    """A done sample of a dataset: its runs and correspondence as absolute paths."""
-
-    name: str
-    split: str
-    params: dict[str, Any]
-    lr: Path
-    hr: Path
-    correspondence: Path
-
-
-class Dataset:
-    """A paired dataset on disk (``load_dataset``)."""
-
-    def __init__(self, path: Path, index: dict[str, Any]) -> None:
-        self.path = path
-        self.index = index
-        self.spec: dict[str, Any] = index.get("spec") or {}
-        self.records: list[dict[str, Any]] = index["samples"]
-
-    def samples(self, split: str | None = None) -> list[DatasetSample]:
-        """The done samples (of ``split``, "train" or "test", when given), in index order."""
-        if split not in (None, "train", "test"):
-            raise SceneError(f"must be 'train', 'test' or None, got {split!r}", param="split")
-        out = []
-        for r in self.records:
-            if r.get("status") != DONE or (split is not None and r.get("split") != split):
-                continue
-            out.append(DatasetSample(r["name"], r["split"], dict(r["params"]), self.path / r["lr"],
-                                     self.path / r["hr"], self.path / r["correspondence"]))
-        return out
-
-    def __len__(self) -> int:
-        return len(self.samples())
-
-
-def load_dataset(path: str | Path) -> Dataset:
-    """The dataset in folder ``path`` (its dataset.json); SequenceError when it is not one."""
-    p = Path(path)
-    return Dataset(p.resolve(), read_index(p / INDEX, FORMAT, "dataset", VERSION, param=None))
 
 
 __all__ = ["Dataset", "DatasetResult", "DatasetSample", "load_dataset", "make_dataset"]

@@ -39,21 +39,6 @@ def new_record(sample: Sample) -> dict[str, Any]:
             "resumed_from_frame": None}
 
 
-def read_index(path: Path, fmt: str, what: str, version: int | None = None,
-               param: str | None = "resume") -> dict[str, Any]:
-    """The index at ``path`` of format ``fmt`` (and ``version``, when given) with its list of
-    samples; SequenceError naming it as a ``what`` index when it is missing or another."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise SequenceError(f"'{path}' cannot be read as a {what} index: {e}", param=param) from None
-    if (not isinstance(data, dict) or data.get("format") != fmt or not isinstance(data.get("samples"), list)
-            or (version is not None and data.get("version") != version)):
-        shown = fmt if version is None else f"{fmt}, version {version}"
-        raise SequenceError(f"'{path}' is not an embrun {what} index ({shown})", param=param)
-    return data
-
-
 def check_same_plan(stored: dict[str, Any], records: list[dict[str, Any]], out: Path) -> None:
     """SequenceError unless the stored index plans the same samples with the same scenes."""
     def plan(rs: list[dict[str, Any]]) -> list[tuple]:

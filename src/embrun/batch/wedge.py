@@ -18,13 +18,13 @@ from embrun.batch.index import (
     check_same_plan,
     has_content,
     new_record,
-    read_index,
     write_index,
 )
 from embrun.batch.ray_jobs import Job, JobResult, Progress, check_counts, default_workers, import_ray, remote, run_jobs
 from embrun.batch.samples import Sample, build_samples, parse_vary, short_labels, value_text
 from embrun.batch.task import is_complete, run_sample
 from embrun.errors import OutputExistsError
+from embrun.io.job_index import read_index
 from embrun.io.lock import run_lock
 from embrun.io.sequence import Sequence as RunSequence
 

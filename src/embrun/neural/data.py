@@ -3,8 +3,8 @@
 A sample is one LR run's correspondence Sequence (``embrun.upres.correspond(lr, hr)``: every LR
 attribute plus ``target_displacement``) and its HR run; the correspondence's parameters name
 the HR frame paired with each LR frame (``paired_frames``). :func:`read_dataset` reads the
-dataset layout of ``embrun dataset`` (``dataset.json`` with its samples, paths relative to the
-folder; only samples with status "done"); :func:`pairs_of` reads one sample into items.
+dataset layout of ``embrun dataset`` (``embrun.io.job_index.load_dataset``: only samples with
+status "done"); :func:`pairs_of` reads one sample into items.
 
 :class:`Normalisation`: the scales of the network's inputs (velocity, density deviation),
 measured on the training items and stored with the model.
@@ -12,13 +12,13 @@ measured on the training items and stored with the model.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from embrun.errors import SequenceError
+from embrun.io.job_index import DatasetSample, load_dataset
 from embrun.io.sequence import Frame, Sequence, read_sequence
 
 
@@ -41,32 +41,9 @@ class Item:
     name: str = ""
 
 
-@dataclass
-class SampleSource:
-    """Where one paired sample lies (absolute paths)."""
-
-    name: str
-    split: str
-    correspondence: Path
-    hr: Path
-
-
-def read_dataset(folder: str | Path, split: str | None = None) -> list[SampleSource]:
+def read_dataset(folder: str | Path, split: str | None = None) -> list[DatasetSample]:
     """The finished samples of a dataset folder (``dataset.json``), of ``split`` when given."""
-    folder = Path(folder)
-    index = folder / "dataset.json"
-    if not index.is_file():
-        raise SequenceError(f"'{folder}' is not a dataset: it has no dataset.json", param="dataset")
-    try:
-        data = json.loads(index.read_text(encoding="utf-8"))
-        samples = data["samples"]
-        if data.get("format") != "embrun-dataset":
-            raise KeyError("format")
-        out = [SampleSource(s["name"], s["split"], folder / s["correspondence"], folder / s["hr"])
-               for s in samples if s.get("status") == "done" and (split is None or s["split"] == split)]
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
-        raise SequenceError(f"'{index}' is not an embrun dataset index ({e})", param="dataset") from None
-    return out
+    return load_dataset(folder).samples(split)
 
 
 def rest_density(seq: Sequence) -> float:
@@ -82,7 +59,7 @@ def frame_inputs(frame: Frame, rest: float) -> tuple[np.ndarray, np.ndarray, np.
     return x, v, rho
 
 
-def pairs_of(source: SampleSource) -> list[Item]:
+def pairs_of(source: DatasetSample) -> list[Item]:
     """Every frame of one sample as an :class:`Item`."""
     corr, hr = read_sequence(source.correspondence), read_sequence(source.hr)
     derived = corr.derived_from or {}
