@@ -17,6 +17,7 @@ from typing import Annotated, Any
 from pydantic import Field
 
 from embrun.grid.config import FLIPSolver
+from embrun.hybrid.config import HybridSolver
 from embrun.schema import SolverSettings
 from embrun.sph.config import DFSPHSolver, WCSPHSolver
 
@@ -40,6 +41,7 @@ SOLVERS: tuple[Registered, ...] = (
     Registered(WCSPHSolver, "embrun.sph.wcsph:WCSPH"),
     Registered(DFSPHSolver, "embrun.sph.dfsph:DFSPH"),
     Registered(FLIPSolver, "embrun.grid.flip:FLIPLiquid"),
+    Registered(HybridSolver, "embrun.hybrid.solver:HybridLiquid"),
 )
 
 #: the section of a scene that names no solver

@@ -45,8 +45,10 @@ class WCSPHSolver(SPHSettings):
     exponent: Annotated[float, Field(ge=1, le=10)] = 7.0
 
 
-class DFSPHSolver(SPHSettings):
-    type: Literal["dfsph"] = "dfsph"
+class DFSPHSettings(SPHSettings):
+    """The DFSPH solves' tolerances and iteration bounds (shared by ``dfsph`` and the
+    hybrid solver's particle band)."""
+
     #: average density error tolerance of the constant-density solve (0.05 %)
     max_density_error: PositiveFloat = 0.0005
     #: divergence error tolerance of the divergence-free solve (0.1 %), per second
@@ -54,3 +56,7 @@ class DFSPHSolver(SPHSettings):
     min_iterations: Annotated[int, Field(ge=0)] = 2
     max_iterations: Annotated[int, Field(ge=1)] = 100
     divergence_solve: bool = True
+
+
+class DFSPHSolver(DFSPHSettings):
+    type: Literal["dfsph"] = "dfsph"

@@ -1,0 +1,104 @@
+"""Band maintenance: which particles are band, which are absorbed, where to seed, and where
+the fictitious particles go.
+
+Depth of a point = distance to the nearest *surface* band particle + r (a band particle is
+at the surface where its density, fluid + walls + fictitious, is below SURFACE_DENSITY of
+rest: on the rest lattice only the top layer is). Per step, on the band and on the lattice
+points (spacing d, cell centres of the domain's lattice) of the coarse cells near the band:
+
+- absorbed: band particles deeper than W + d/2, into the floor (into the grid: their momentum is on it from
+  this step's P2G);
+- seeded: lattice points inside the liquid, at depth H .. W, with no band particle within
+  COVER_SEED x d (a hole in the band): new band particles with the grid's velocity, on the rest
+  lattice;
+- fictitious: a floor at depth W .. W + H below the surface, within the pair support of a band
+  particle. Fictitious particles persist and move with the grid's velocity (moving
+  boundaries); they leave the floor's region, and lattice points fill its gaps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: below this share of the rest density a band particle is at the surface (top layer of the
+#: rest lattice: 0.85 with the cubic spline at support 4 r; the second layer 1.0)
+SURFACE_DENSITY = 0.97
+#: a lattice point with a band particle within COVER_SEED x d is no hole in the band (a
+#: disordered band leaves lattice points up to about 0.7 d from its particles)
+COVER_SEED = 1.3
+#: a band particle deeper than W + ABSORB_DEPTH x d has gone into the fictitious floor: the grid
+#: takes it (at W + H, the issue's rule, it would overlap the floor's particles first)
+ABSORB_DEPTH = 0.5
+#: no new fictitious particle closer than GAP x d to a band or fictitious particle
+GAP = 0.9
+#: a low-density band particle is at the surface only within this share of W of the last
+#: step's surface (so one at the band's inner edge that lost a fictitious neighbour is not)
+SURFACE_REACH = 0.6
+
+
+@dataclass
+class Depths:
+    """Per-point distance to the band's surface particles and to the nearest band particle."""
+
+    surface: np.ndarray
+    band: np.ndarray
+
+
+def surface_mask(rho: np.ndarray, rho0: float, phi: np.ndarray | None = None, W: float = 0.0) -> np.ndarray:
+    """Band particles at the surface: density below SURFACE_DENSITY of rest and, given the
+    last step's level set at them, within SURFACE_REACH W of its surface."""
+    low = rho < SURFACE_DENSITY * rho0
+    return low if phi is None else low & (phi > -SURFACE_REACH * W)
+
+
+def lattice_points(grid, spacing: float, phi_lo: float, phi_hi: float) -> np.ndarray:
+    """The lattice points lo + (k + 1/2) d inside the coarse cells whose level set lies in
+    phi_lo .. phi_hi (the band's region)."""
+    cells = (grid.phi >= phi_lo) & (grid.phi <= phi_hi)
+    if not cells.any():
+        return np.zeros((0, 3))
+    n = [max(1, int(round((grid.hi[a] - grid.lo[a]) / spacing))) for a in range(3)]
+    coords = [grid.lo[a] + spacing * (0.5 + np.arange(n[a])) for a in range(3)]
+    cell_of = [np.minimum(((c - grid.lo[a]) / grid.dx).astype(np.int64), grid.dims[a] - 1)
+               for a, c in enumerate(coords)]
+    mask = cells[np.ix_(*cell_of)]
+    ix, iy, iz = np.nonzero(mask)
+    return np.stack([coords[0][ix], coords[1][iy], coords[2][iz]], axis=1)
+
+
+@dataclass
+class Maintenance:
+    """The band's geometry in metres: radius r, spacing d, support H, width W, pair reach."""
+
+    r: float
+    d: float
+    H: float
+    W: float
+    reach: float
+
+    def absorbed(self, depth: np.ndarray) -> np.ndarray:
+        """Band particles pushed into the fictitious floor by more than ABSORB_DEPTH d."""
+        return depth > self.W + ABSORB_DEPTH * self.d
+
+    def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
+                 phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(seed, new fictitious) masks of lattice points: holes in the band, and gaps in the
+        fictitious floor W .. W + H below the surface (no new one closer than GAP d to a band or
+        fictitious particle: the floor never jumps into the band)."""
+        inside = phi < 0.0
+        seed = inside & (nearest_band >= COVER_SEED * self.d) & (depth >= self.H) & (depth < self.W)
+        fict = (inside & ~seed & (depth >= self.W) & (depth < self.W + self.H) & (nearest_band < self.reach)
+                & (nearest_band >= GAP * self.d) & (nearest_fictitious >= GAP * self.d))
+        return seed, fict
+
+    def fictitious_kept(self, depth: np.ndarray, nearest_band: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Fictitious particles that stay: inside, not above the floor (band territory), not
+        below it by more than a diameter, and within reach of the band."""
+        return ((phi < 0.0) & (depth >= self.W - 0.5 * self.d) & (depth < self.W + self.H + self.d)
+                & (nearest_band < self.reach + self.d))
+
+    def blend_weight(self, depth: np.ndarray) -> np.ndarray:
+        """Share of the grid velocity in a band particle's: 0 above W, 1 at W + H."""
+        return np.clip((depth - self.W) / self.H, 0.0, 1.0)

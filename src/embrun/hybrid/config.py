@@ -1,0 +1,49 @@
+"""The scene section of the hybrid narrow-band solver: a pydantic model, no Warp.
+
+Registered in :mod:`embrun.solvers`; the solver is :mod:`embrun.hybrid.solver`. Lengths
+given in particle diameters (``band_width``) or as a factor of it (``coarse_factor``).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from embrun.schema import PositiveFloat
+from embrun.sph.config import DFSPHSettings
+
+
+class HybridSolver(DFSPHSettings):
+    type: Literal["hybrid"] = "hybrid"
+    #: the band's width W in particle diameters: particles within W of the surface are SPH
+    #: particles; at least the kernel support plus one diameter
+    band_width: PositiveFloat = 4.0
+    #: the coarse grid's cell size in particle diameters (at least 2)
+    coarse_factor: Annotated[float, Field(ge=2, le=16)] = 4.0
+    #: pressure tolerance of the coarse grid's projection (relative residual)
+    grid_tolerance: PositiveFloat = 1e-4
+    #: correct the total liquid volume (band + grid) back to its start value
+    volume_correction: bool = True
+    #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
+    write_fictitious: bool = False
+    divergence_solve: bool = False
+
+    @model_validator(mode="after")
+    def _band_holds_support(self) -> HybridSolver:
+        support = 0.5 * self.support_factor  # in diameters
+        if self.band_width < support + 1.0:
+            raise ValueError(
+                f"band_width {self.band_width:g} diameters is narrower than the kernel support "
+                f"({support:g} diameters) plus one diameter: give at least {support + 1.0:g}")
+        if self.divergence_solve:
+            raise ValueError("divergence_solve: the hybrid band runs the constant-density solve only")
+        return self
+
+    def band_depth(self) -> float:
+        """W in metres."""
+        return self.band_width * 2.0 * self.particle_radius
+
+    def coarse_cell(self) -> float:
+        """The coarse grid's cell size in metres."""
+        return self.coarse_factor * 2.0 * self.particle_radius

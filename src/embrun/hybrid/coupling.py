@@ -1,0 +1,328 @@
+"""The coarse MAC grid of the hybrid solver and its transfers with the particles.
+
+A small grid (cells of ``coarse_factor`` particle diameters) on the host, in NumPy: face
+velocities (staggered, Bridson's layout), the liquid level set at the cell centres, and
+
+- semi-Lagrangian advection (RK2 back-trace) of both, which carries the bulk where no
+  particle is;
+- P2G: trilinear weights of the band and fictitious particles onto the faces, combined
+  with the advected velocity (which alone holds the deep interior);
+- the pressure projection with the free surface (ghost fluid, Gibou et al. 2002) and a
+  uniform divergence source (the volume correction, :mod:`embrun.hybrid.volume`), solved
+  by Jacobi-preconditioned conjugate gradients;
+- velocity extrapolation into the air and trilinear G2P sampling.
+
+Solid faces: the domain's six walls (free slip).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: ghost-fluid fraction floor (Gibou et al.: a free surface closer to the cell centre is clamped)
+THETA_MIN = 0.05
+#: weight of the advected velocity against the particles' P2G weights on a face
+ADVECTED_WEIGHT = 1.0
+#: extrapolation layers into the air
+EXTRAPOLATION_LAYERS = 3
+
+
+class CoarseGrid:
+    """Cubic cells of ``dx`` from ``lo`` covering ``lo..hi``; ``u[a]`` the a-faces."""
+
+    def __init__(self, lo, hi, dx: float) -> None:
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.hi = np.asarray(hi, dtype=np.float64)
+        self.dx = float(dx)
+        extent = self.hi - self.lo
+        self.dims = tuple(int(max(2, math.ceil(e / dx - 1e-6))) for e in extent)
+        self.u = [np.zeros(self._face_shape(a)) for a in range(3)]
+        self.phi = np.full(self.dims, self.dx)
+        #: the last projection's scaled pressure p dt / rho (cells)
+        self.pressure = np.zeros(self.dims)
+        self.iterations = 0
+
+    @property
+    def num_cells(self) -> int:
+        return self.dims[0] * self.dims[1] * self.dims[2]
+
+    def _face_shape(self, a: int) -> tuple[int, int, int]:
+        s = list(self.dims)
+        s[a] += 1
+        return tuple(s)
+
+    def centres(self) -> np.ndarray:
+        """(nx ny nz, 3) cell centre positions, x fastest last (C order of the arrays)."""
+        axes = [self.lo[a] + self.dx * (0.5 + np.arange(self.dims[a])) for a in range(3)]
+        g = np.meshgrid(*axes, indexing="ij")
+        return np.stack([c.reshape(-1) for c in g], axis=1)
+
+    def face_positions(self, a: int) -> np.ndarray:
+        axes = [self.lo[b] + self.dx * (np.arange(self.dims[b] + (1 if b == a else 0)) + (0.0 if b == a else 0.5))
+                for b in range(3)]
+        g = np.meshgrid(*axes, indexing="ij")
+        return np.stack([c.reshape(-1) for c in g], axis=1)
+
+    # -- interpolation ---------------------------------------------------------------
+    def _stencil(self, points: np.ndarray, shape: tuple[int, ...], offset: np.ndarray):
+        """Corner indices and trilinear weights of ``points`` on an array of ``shape`` whose
+        entry (0,0,0) sits at lo + offset dx."""
+        g = (np.asarray(points, np.float64) - self.lo) / self.dx - offset
+        n = np.asarray(shape)
+        g = np.clip(g, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(g).astype(np.int64), np.maximum(n - 2, 0))
+        f = g - i0
+        return i0, f
+
+    def _offset(self, a: int | None) -> np.ndarray:
+        off = np.full(3, 0.5)
+        if a is not None:
+            off[a] = 0.0
+        return off
+
+    def sample_array(self, arr: np.ndarray, points: np.ndarray, a: int | None) -> np.ndarray:
+        """Trilinear value of ``arr`` (cells: a None; faces of axis a) at ``points``."""
+        i0, f = self._stencil(points, arr.shape, self._offset(a))
+        out = np.zeros(len(i0))
+        for corner in range(8):
+            o = np.array([(corner >> k) & 1 for k in range(3)])
+            w = np.prod(np.where(o, f, 1.0 - f), axis=1)
+            idx = np.minimum(i0 + o, np.asarray(arr.shape) - 1)
+            out += w * arr[idx[:, 0], idx[:, 1], idx[:, 2]]
+        return out
+
+    def sample_velocity(self, points: np.ndarray) -> np.ndarray:
+        """Grid velocity at ``points`` ((n, 3))."""
+        if len(points) == 0:
+            return np.zeros((0, 3))
+        return np.stack([self.sample_array(self.u[a], points, a) for a in range(3)], axis=1)
+
+    def sample_phi(self, points: np.ndarray) -> np.ndarray:
+        return self.sample_array(self.phi, points, None) if len(points) else np.zeros(0)
+
+    def splat(self, points: np.ndarray, values: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
+        """P2G onto the a-faces: (sum w, sum w value) per face."""
+        shape = self._face_shape(a)
+        size = int(np.prod(shape))
+        sw = np.zeros(size)
+        swv = np.zeros(size)
+        if len(points) == 0:
+            return sw.reshape(shape), swv.reshape(shape)
+        i0, f = self._stencil(points, shape, self._offset(a))
+        for corner in range(8):
+            o = np.array([(corner >> k) & 1 for k in range(3)])
+            w = np.prod(np.where(o, f, 1.0 - f), axis=1)
+            idx = np.minimum(i0 + o, np.asarray(shape) - 1)
+            flat = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)
+            sw += np.bincount(flat, weights=w, minlength=size)
+            swv += np.bincount(flat, weights=w * values, minlength=size)
+        return sw.reshape(shape), swv.reshape(shape)
+
+    # -- the grid step ---------------------------------------------------------------
+    def advect(self, dt: float) -> None:
+        """Semi-Lagrangian RK2 advection of the face velocities and the level set."""
+        old = [u.copy() for u in self.u]
+        grid_old = _Frozen(self, old)
+        for a in range(3):
+            self.u[a] = self.sample_array(old[a], _back_trace(grid_old, self.face_positions(a), dt), a).reshape(
+                self.u[a].shape)
+        self.phi = self.sample_array(self.phi, _back_trace(grid_old, self.centres(), dt), None).reshape(self.dims)
+
+    def transfer(self, points: np.ndarray, velocities: np.ndarray) -> None:
+        """P2G: each face's velocity becomes the weighted mean of the particles' and its own
+        (advected) value, weighted ADVECTED_WEIGHT."""
+        for a in range(3):
+            sw, swv = self.splat(points, velocities[:, a], a)
+            self.u[a] = (swv + ADVECTED_WEIGHT * self.u[a]) / (sw + ADVECTED_WEIGHT)
+
+    def add_gravity(self, gravity, dt: float) -> None:
+        for a in range(3):
+            self.u[a] += dt * float(gravity[a])
+        self.enforce_walls()
+
+    def enforce_walls(self) -> None:
+        for a in range(3):
+            _face_slice(self.u[a], a, 0)[...] = 0.0
+            _face_slice(self.u[a], a, -1)[...] = 0.0
+
+    def project(self, dt: float, source: float, tol: float, max_iterations: int = 1000) -> None:
+        """Make the liquid's velocity divergence equal ``source`` (1/s) with p = 0 at the
+        free surface (ghost fluid), walls free slip."""
+        liquid = self.phi < 0.0
+        if not liquid.any():
+            self.pressure = np.zeros(self.dims)
+            return
+        op = _Operator(self.phi, liquid)
+        div = np.zeros(self.dims)
+        for a in range(3):
+            div += np.diff(self.u[a], axis=a) / self.dx
+        b = np.where(liquid, (source - div) * self.dx * self.dx, 0.0)
+        p, self.iterations = _pcg(op, b, liquid, tol, max_iterations)
+        self.pressure = p
+        for a in range(3):
+            ghost = op.ghost_pressure(p, a)  # pressures either side of the interior a-faces
+            if ghost is None:
+                continue
+            pi, pj, wet = ghost
+            inner = _interior(self.u[a], a)
+            inner -= np.where(wet, (pj - pi) / self.dx, 0.0)
+        self.enforce_walls()
+
+    def extrapolate(self) -> None:
+        """Velocities of faces with no liquid cell beside them: the mean of valid neighbours,
+        EXTRAPOLATION_LAYERS layers deep."""
+        liquid = self.phi < 0.0
+        for a in range(3):
+            valid = np.zeros(self._face_shape(a), dtype=bool)
+            _interior(valid, a)[...] = np.take(liquid, range(0, self.dims[a] - 1), axis=a) | np.take(
+                liquid, range(1, self.dims[a]), axis=a)
+            u = self.u[a]
+            for _ in range(EXTRAPOLATION_LAYERS):
+                total = np.zeros_like(u)
+                count = np.zeros_like(u)
+                for b in range(3):
+                    for shift in (-1, 1):
+                        vs = np.roll(valid, shift, axis=b)
+                        us = np.roll(u, shift, axis=b)
+                        edge = [slice(None)] * 3
+                        edge[b] = 0 if shift == 1 else -1
+                        vs[tuple(edge)] = False
+                        total += np.where(vs, us, 0.0)
+                        count += vs
+                grow = ~valid & (count > 0)
+                u[grow] = total[grow] / count[grow]
+                valid |= grow
+            self.u[a] = u
+        self.enforce_walls()
+
+    def liquid_volume_below(self, depth: float) -> float:
+        """Volume (m^3) of the liquid deeper than ``depth`` (phi < -depth), cell fractions
+        from the level set."""
+        frac = np.clip(0.5 - (self.phi + depth) / self.dx, 0.0, 1.0)
+        return float(frac.sum()) * self.dx**3
+
+    def max_speed(self) -> float:
+        liquid = self.phi < 0.0
+        best = 0.0
+        for a in range(3):
+            near = np.zeros(self._face_shape(a), dtype=bool)
+            _interior(near, a)[...] = np.take(liquid, range(0, self.dims[a] - 1), axis=a) | np.take(
+                liquid, range(1, self.dims[a]), axis=a)
+            if near.any():
+                best = max(best, float(np.max(np.abs(self.u[a][near]))))
+        return best
+
+
+class _Frozen:
+    """The velocity field of the step's start, for the back-trace."""
+
+    def __init__(self, grid: CoarseGrid, u: list[np.ndarray]) -> None:
+        self.grid, self.u = grid, u
+
+    def velocity(self, points: np.ndarray) -> np.ndarray:
+        return np.stack([self.grid.sample_array(self.u[a], points, a) for a in range(3)], axis=1)
+
+
+def _back_trace(field: _Frozen, points: np.ndarray, dt: float) -> np.ndarray:
+    mid = points - 0.5 * dt * field.velocity(points)
+    return points - dt * field.velocity(mid)
+
+
+def _face_slice(u: np.ndarray, a: int, k: int) -> np.ndarray:
+    idx = [slice(None)] * 3
+    idx[a] = k
+    return u[tuple(idx)]
+
+
+def _interior(u: np.ndarray, a: int) -> np.ndarray:
+    """The interior a-faces (between two cells) as a view."""
+    idx = [slice(None)] * 3
+    idx[a] = slice(1, -1)
+    return u[tuple(idx)]
+
+
+class _Operator:
+    """The pressure operator A (positive definite on the liquid cells): per interior face
+    between liquid cells i, j: (p_i - p_j); liquid i beside air j: p_i / theta (ghost fluid)."""
+
+    def __init__(self, phi: np.ndarray, liquid: np.ndarray) -> None:
+        self.liquid = liquid
+        self.faces = []
+        diag = np.zeros(phi.shape)
+        for a in range(3):
+            n = phi.shape[a]
+            if n < 2:
+                self.faces.append(None)
+                continue
+            li, lj = np.take(liquid, range(0, n - 1), axis=a), np.take(liquid, range(1, n), axis=a)
+            fi, fj = np.take(phi, range(0, n - 1), axis=a), np.take(phi, range(1, n), axis=a)
+            both = li & lj
+            # ghost coefficients 1 / theta, theta = phi_liquid / (phi_liquid - phi_air)
+            gi = np.where(li & ~lj, 1.0 / np.maximum(fi / np.minimum(fi - fj, -1e-30), THETA_MIN), 0.0)
+            gj = np.where(lj & ~li, 1.0 / np.maximum(fj / np.minimum(fj - fi, -1e-30), THETA_MIN), 0.0)
+            self.faces.append((both.astype(float), gi, gj))
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[a], hi[a] = slice(0, n - 1), slice(1, n)
+            diag[tuple(lo)] += both + gi
+            diag[tuple(hi)] += both + gj
+        self.diag = np.where(liquid, np.maximum(diag, 1e-12), 1.0)
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(p)
+        for a, f in enumerate(self.faces):
+            if f is None:
+                continue
+            both, gi, gj = f
+            n = p.shape[a]
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[a], hi[a] = slice(0, n - 1), slice(1, n)
+            pi, pj = p[tuple(lo)], p[tuple(hi)]
+            flux = both * (pi - pj)
+            out[tuple(lo)] += flux + gi * pi
+            out[tuple(hi)] += -flux + gj * pj
+        return np.where(self.liquid, out, 0.0)
+
+    def ghost_pressure(self, p: np.ndarray, a: int):
+        """(p_i, p_j, wet) on the interior a-faces: the pressures either side, the air side
+        replaced by the ghost pressure -p (1 - theta) / theta; wet: a liquid cell beside."""
+        f = self.faces[a]
+        if f is None:
+            return None
+        both, gi, gj = f
+        n = p.shape[a]
+        li, lj = np.take(self.liquid, range(0, n - 1), axis=a), np.take(self.liquid, range(1, n), axis=a)
+        pi, pj = np.take(p, range(0, n - 1), axis=a), np.take(p, range(1, n), axis=a)
+        # ghost: p_air such that p_liquid - p_air = p_liquid / theta
+        pj = np.where(li & ~lj, pi - gi * pi, pj)
+        pi = np.where(lj & ~li, pj - gj * pj, pi)
+        return pi, pj, li | lj
+
+
+def _pcg(op: _Operator, b: np.ndarray, mask: np.ndarray, tol: float, max_iterations: int):
+    """Jacobi-preconditioned conjugate gradients, relative residual ``tol``."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    norm_b = float(np.sqrt(np.sum(b * b)))
+    if norm_b == 0.0:
+        return x, 0
+    z = r / op.diag
+    d = z.copy()
+    rz = float(np.sum(r * z))
+    it = 0
+    while it < max_iterations:
+        ad = op.apply(d)
+        alpha = rz / max(float(np.sum(d * ad)), 1e-300)
+        x += alpha * d
+        r -= alpha * ad
+        it += 1
+        if float(np.sqrt(np.sum(r * r))) <= tol * norm_b:
+            break
+        z = r / op.diag
+        rz_new = float(np.sum(r * z))
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    return np.where(mask, x, 0.0), it

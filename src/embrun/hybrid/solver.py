@@ -1,0 +1,396 @@
+"""The hybrid narrow-band solver (``solver.type = "hybrid"``): DFSPH particles in a band of
+width W at the liquid's surface, a coarse MAC grid holding the whole liquid, and fictitious
+particles between them.
+
+One step:
+  1. band: neighbour search, density with the walls (Akinci 2012) and the fictitious
+     particles (two-scale sums, :mod:`embrun.hybrid.two_scale`), alpha factors,
+     non-pressure forces (gravity, viscosity, surface tension), the constant-density DFSPH
+     solve over the band with the fictitious particles as moving boundaries (their motion
+     over the step folded into the predicted density), positions;
+  2. maintenance (:mod:`embrun.hybrid.band`): surface particles, depths; the level set of
+     the whole liquid on the coarse grid: the band's near its particles (colour field and
+     distance to the surface particles), the grid's advected one where no particle is;
+  3. grid (:mod:`embrun.hybrid.coupling`): semi-Lagrangian advection, P2G from the band
+     and fictitious particles, gravity, the pressure projection with the free surface and
+     the volume correction's source (:mod:`embrun.hybrid.volume`), extrapolation;
+  4. G2P: the band's deepest support blends its velocity towards the grid's; band particles
+     deeper than W + H are absorbed, holes in the band are seeded on the rest lattice with
+     the grid's velocity; the fictitious layer is sampled for the next step with the grid's
+     velocity.
+The grid is small (cells of ``coarse_factor`` diameters) and lives on the host (NumPy);
+the band's SPH runs on the Warp device.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from embrun.errors import SceneError, SolverError
+from embrun.geometry.sampling import sample_fluids, sample_solid_shells
+from embrun.hybrid.band import Maintenance, lattice_points, surface_mask
+from embrun.hybrid.config import HybridSolver as HybridConfig
+from embrun.hybrid.coupling import CoarseGrid
+from embrun.hybrid.fictitious import FictitiousLayer
+from embrun.hybrid.queries import PointSet
+from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
+from embrun.hybrid.volume import correction_source, total_volume
+from embrun.neighbors import CellGrid
+from embrun.particles import ParticleKind, ParticleSet
+from embrun.scene import Scene
+from embrun.solver import PhaseTimer, Solver
+from embrun.sph.boundary import Boundary
+from embrun.sph.dfsph import DFSPHScratch, SolveSettings, alpha_factor, dfsph_solve
+from embrun.sph.fluid_neighbours import FluidNeighbours
+from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
+from embrun.sph.memory_estimate import check_sph_scene
+from embrun.sph.particles import neighbour_capacity
+from embrun.sph.steps import (
+    Span,
+    SPHFields,
+    SPHParams,
+    add_boundary,
+    compute_non_pressure,
+    drift_step,
+    find_neighbours,
+    kick_step,
+)
+from embrun.sph.surface_tension import add_adhesion, add_surface_tension
+
+#: ids of the fictitious particles in frames (they are re-sampled every step: no lasting id)
+FICTITIOUS_ID_BASE = 2**30
+#: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
+OMEGA = 0.5
+WARM = 0.5
+
+
+class HybridLiquid(Solver):
+    def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
+        super().__init__(scene, device, timer)
+        cfg = scene.solver
+        if not isinstance(cfg, HybridConfig):
+            raise SceneError(f"solver.type: the hybrid solver needs a hybrid solver section, got '{cfg.type}'")
+        if scene.obstacles:
+            raise SceneError("obstacles: the hybrid solver runs liquid in the domain box only (no obstacles yet)")
+        check_sph_scene(scene, device)
+        self.cfg = cfg
+        self.r = float(cfg.particle_radius)
+        self.d = 2.0 * self.r
+        self.H = float(cfg.support_factor) * self.r
+        self.kind_id = KERNEL_IDS[cfg.kernel]
+        self.rho0 = float(scene.material.rest_density)
+        self.surface_tension = float(scene.material.surface_tension)
+        self.adhesion = float(scene.material.adhesion)
+        self.nu = float(scene.material.viscosity)
+        self.nu_boundary = float(scene.material.boundary_viscosity)
+        self.gravity = np.asarray(scene.gravity, dtype=np.float64)
+        self.time = 0.0
+        self.steps = 0
+        #: the mutation switch: False leaves the fictitious layer empty (the band then has a
+        #: free surface at its inner edge and sinks)
+        self.fictitious_enabled = True
+
+        pos, vel = sample_fluids(scene, self.d)
+        if len(pos) == 0:
+            raise SolverError(f"the fluids of scene '{scene.name}' hold no particle at particle_radius {self.r}")
+        self.lo_np = np.asarray(scene.domain.min, dtype=np.float64)
+        self.hi_np = np.asarray(scene.domain.max, dtype=np.float64)
+        self.lo, self.hi = wp.vec3(*self.lo_np), wp.vec3(*self.hi_np)
+        self.grid_lo, self.grid_hi = self.lo_np - self.H, self.hi_np + self.H
+        self.particle_mass = self.rho0 / lattice_density_sum(self.d, self.H, cfg.kernel)
+        self.particle_volume = self.d**3
+        walls, volumes = sample_solid_shells(scene, self.d, self.H)
+        self.walls = Boundary(walls, volumes, self.grid_lo, self.grid_hi, self.H, self.kind_id,
+                              self.particle_mass / self.d**3, device)
+        self.params = SPHParams(H=self.H, kind=self.kind_id, rho0=self.rho0, nu=self.nu, nu_b=self.nu_boundary,
+                                gravity=wp.vec3(*self.gravity))
+        self.W = cfg.band_depth()
+        self.geometry = Maintenance(r=self.r, d=self.d, H=self.H, W=self.W, reach=self.H)
+        #: distance to the surface searched for depths; deeper points are "deep"
+        self.depth_reach = self.W + 2.0 * self.H + self.d
+        self.grid = CoarseGrid(self.lo_np, self.hi_np, cfg.coarse_cell())
+        # light fictitious particles: the band's spacing, mass and support
+        self.layer = FictitiousLayer(self.lo_np, self.hi_np, self.d, self.particle_mass, self.H, self.H, device)
+
+        # the band: the sampled liquid within W of its surface; the rest is the grid's
+        rho = self._lattice_density(pos)
+        surface = PointSet(pos[surface_mask(rho, self.rho0)], self.grid_lo, self.grid_hi, self.depth_reach, device)
+        depth = surface.nearest(pos) + self.r
+        band = depth < self.W
+        self.particles = ParticleSet(0, device, radius=self.r, mass=self.particle_mass, per_particle_mass=True,
+                                     kind=ParticleKind.BAND)
+        self.kappa = self.particles.register("kappa", float)
+        self._allocate(int(2 * band.sum()) + 1024)
+        self.particles.load(pos[band], vel[band])
+        self.rho_out = np.full(self.particles.n, self.rho0, dtype=np.float32)
+        everything = PointSet(pos, self.grid_lo, self.grid_hi, self.H, device)
+        self.grid.phi = self._level_set(everything, surface, None)
+        self.grid.transfer(pos, vel)
+        self.grid.extrapolate()
+        self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
+        #: the liquid volume to keep (band + grid)
+        self.target_volume = self.liquid_volume()
+        self.step_stats = {}
+
+    # -- set-up ----------------------------------------------------------------------
+    def _allocate(self, capacity: int) -> None:
+        """Room for ``capacity`` band particles: the set and every per-particle array."""
+        dev = self.device
+        self.particles.reserve(capacity)
+        self.kappa = self.particles.kappa
+        self.fields = SPHFields.allocate(capacity, dev)
+        self.scratch = DFSPHScratch.allocate(capacity, dev)
+        self.src = wp.zeros(capacity, dtype=float, device=dev)
+        self.nbrs = FluidNeighbours(capacity, neighbour_capacity(self.H, self.d), dev)
+        self.cells = CellGrid(self.grid_lo, self.grid_hi, self.H, capacity, dev)
+        self.normals = wp.zeros(capacity, dtype=wp.vec3, device=dev) if self.surface_tension > 0 else None
+
+    def _ensure_capacity(self, n: int) -> None:
+        if n > self.particles.capacity:
+            self._allocate(int(1.5 * n) + 1024)
+
+    def _lattice_density(self, pos: np.ndarray) -> np.ndarray:
+        """Density of the sampled liquid (fluid and walls) at its own particles."""
+        pts = PointSet(pos, self.grid_lo, self.grid_hi, self.H, self.device)
+        frac = pts.volume_fraction(pos, self.particle_mass / self.rho0, self.H, self.kind_id)
+        n = len(pos)
+        rho = wp.array(frac * self.rho0, dtype=float, device=self.device)
+        gb = wp.zeros(n, dtype=wp.vec3, device=self.device)
+        count = wp.zeros(n, dtype=wp.int32, device=self.device)
+        self.walls.add_sums(wp.array(pos, dtype=wp.vec3, device=self.device), n, rho, gb, count)
+        return rho.numpy()
+
+    # -- the liquid's level set --------------------------------------------------------
+    def _level_set(self, band: PointSet, surface: PointSet, advected: np.ndarray | None) -> np.ndarray:
+        """phi at the coarse cell centres (negative inside, metres): near band (and
+        fictitious) particles from their colour field c (phi = (1/2 - c) H near the surface)
+        and the distance to the surface particles (deeper); elsewhere the advected grid
+        level set, as liquid only where it is deeper than the band (any shallower liquid
+        would have band particles)."""
+        nodes = self.grid.centres()
+        volume = self.particle_mass / self.rho0
+        c = band.volume_fraction(nodes, volume, self.H, self.kind_id)
+        cf = np.zeros_like(c)
+        if self.layer.n:
+            xf, _ = self.layer.host()
+            cf = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device).volume_fraction(
+                nodes, volume, self.H, self.kind_id)
+        c = c + cf
+        depth = np.minimum(surface.nearest(nodes) + self.r, self.depth_reach)
+        # inside: the colour field says so, or the node is W or more from the surface particles
+        # at the fictitious floor (the band's inner edge) or in the grid's own liquid
+        far = c <= 0.0
+        floor = (cf > 0.0) & (depth >= self.W)
+        grid_liquid = far & (depth >= self.W)
+        if advected is not None:
+            grid_liquid &= advected.reshape(-1) < 0.0
+        else:
+            grid_liquid[:] = False
+        inside = (c >= 0.5) | floor | grid_liquid
+        deep = inside & (floor | grid_liquid | (depth > 0.5 * self.H))
+        outside = np.maximum(band.nearest(nodes) - self.r, 0.5 * self.H)
+        phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
+        phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
+        return phi.reshape(self.grid.dims)
+
+    # -- Solver interface ----------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return self.particles.n
+
+    def density_settings(self) -> SolveSettings:
+        cfg = self.cfg
+        return SolveSettings(1, cfg.max_density_error, 0, cfg.min_iterations, cfg.max_iterations, WARM, OMEGA)
+
+    def step(self, dt: float) -> None:
+        ps, t, dev = self.particles, self.timer, self.device
+        stats: dict[str, float] = {}
+        span = Span.all(ps.n)
+        with t.phase("neighbour search"):
+            find_neighbours(ps, self.cells, self.nbrs, self.params, self.fields)
+        with t.phase("density & alpha"):
+            add_boundary(ps, self.walls, self.nbrs, self.fields)
+            add_fictitious_sums(ps.x, ps.n, self.layer, self.H, self.kind_id, self.fields.rho, self.fields.gb,
+                                self.nbrs.total, self.src, dev)
+            alpha_factor(span, self.nbrs, self.fields, self.scratch, dev)
+            self.rho_out = self.fields.rho.numpy()[: ps.n].copy()
+        with t.phase("non-pressure forces"):
+            compute_non_pressure(ps, span, self.nbrs, self.walls, self.params, self.fields, dev)
+            if self.surface_tension > 0:
+                add_surface_tension(ps, span, self.nbrs, self.params, self.fields, self.surface_tension,
+                                    self.normals, dev)
+            if self.adhesion > 0:
+                add_adhesion(ps, span, self.walls, self.params, self.fields, self.adhesion, dev)
+            kick_step(ps, span, self.fields, dt, dev)
+        with t.phase("pressure solve"):
+            fold_moving_boundary(self.fields.rho, self.src, ps.n, dt, self.fields.rho, dev)
+            result = dfsph_solve(ps, span, self.nbrs, self.walls, self.params, self.fields, self.scratch,
+                                 self.kappa, dt, self.density_settings(), dev)
+            stats["pressure_iterations"] = result.iterations
+            stats["density_error"] = result.error
+        with t.phase("integration"):
+            drift_step(ps, span, dt, self.lo, self.hi, dev)
+        self._couple(dt, stats)
+        self.time += float(dt)
+        self.steps += 1
+        self.step_stats = stats
+
+    def _couple(self, dt: float, stats: dict[str, float]) -> None:
+        """Steps 2-4 of the module notes."""
+        ps, g, geo = self.particles, self.grid, self.geometry
+        with self.timer.phase("band maintenance"):
+            x = ps.x.numpy()[: ps.n].astype(np.float64)
+            v = ps.v.numpy()[: ps.n].astype(np.float64)
+            at_surface = surface_mask(self.rho_out, self.rho0, g.sample_phi(x), self.W)
+            surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
+            band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
+            depth = surface.nearest(x) + self.r
+            g.advect(dt)
+            g.phi = self._level_set(band, surface, g.phi)
+        with self.timer.phase("grid"):
+            xf, vf = self.layer.host()
+            g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
+            g.add_gravity(self.gravity, dt)
+            volume = self.liquid_volume()
+            source = 0.0
+            if self.cfg.volume_correction:
+                grid_liquid = float(np.sum(g.phi < 0.0)) * g.dx**3
+                source = correction_source(volume, self.target_volume, grid_liquid, dt)
+            g.project(dt, source, self.cfg.grid_tolerance)
+            g.extrapolate()
+            stats["grid_iterations"] = float(g.iterations)
+            stats["volume_error"] = volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
+        with self.timer.phase("band maintenance"):
+            beta = geo.blend_weight(depth)
+            blend = beta > 0.0
+            if blend.any():
+                v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
+                ps.v.assign(_padded(v, ps.capacity))
+            absorbed = geo.absorbed(depth)
+            if absorbed.any():
+                ps.compact((~absorbed).astype(np.int32))
+                self.rho_out = self.rho_out[~absorbed]
+                x = x[~absorbed]
+            kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
+            seeds = self._sample_fictitious(x, surface, kept, dt)
+            if len(seeds):
+                self._ensure_capacity(ps.n + len(seeds))
+                ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
+                self.rho_out = np.concatenate([self.rho_out, np.full(len(seeds), self.rho0, np.float32)])
+            stats["absorbed"] = float(absorbed.sum())
+            stats["seeded"] = float(len(seeds))
+            stats["band_particles"] = float(ps.n)
+            stats["fictitious_particles"] = float(self.layer.n)
+
+    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+        """Move the fictitious layer with the grid's velocity over dt, drop those off the floor,
+        fill its gaps from the lattice, give all the grid's velocity; return the lattice points
+        to seed as band particles (holes in the band)."""
+        geo, g = self.geometry, self.grid
+        xf, _ = self.layer.host()
+        xf = xf.astype(np.float64)
+        if len(xf):
+            xf = np.clip(xf + dt * g.sample_velocity(xf), self.lo_np, self.hi_np)
+            keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
+            xf = xf[keep & self.fictitious_enabled]
+        cand = lattice_points(g, self.d, -(self.W + self.H + g.dx), g.dx)
+        seeds = cand[:0]
+        if len(cand):
+            depth = surface.nearest(cand) + self.r
+            layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
+            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), g.sample_phi(cand))
+            seeds = cand[seed]
+            if self.fictitious_enabled:
+                xf = np.concatenate([xf, cand[new]])
+        self.layer.set(xf, g.sample_velocity(xf))
+        return seeds
+
+    def liquid_volume(self) -> float:
+        """Band + grid liquid volume (m^3), :mod:`embrun.hybrid.volume`."""
+        return total_volume(self.particles.n, self.particle_volume, self.grid.liquid_volume_below(self.W))
+
+    def max_stable_dt(self) -> float:
+        cfg = self.cfg
+        dt = float(cfg.max_dt)
+        vmax = max(self.max_speed(), self.grid.max_speed())
+        if vmax > 0.0:
+            dt = min(dt, cfg.cfl * self.d / vmax)
+        nu = max(self.nu, self.nu_boundary)
+        if nu > 0:
+            dt = min(dt, 0.125 * (0.5 * self.H) ** 2 / nu)
+        return max(dt, float(cfg.min_dt))
+
+    @property
+    def blowup_distance(self) -> float:
+        return 5.0 * self.d
+
+    def num_particles(self) -> int:
+        return self.particles.n
+
+    def max_speed(self) -> float:
+        if self.particles.n == 0:
+            return 0.0
+        v = self.particles.v.numpy()[: self.particles.n]
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v))))
+
+    def state(self) -> dict[str, np.ndarray]:
+        n = self.particles.n
+        rho = self.rho_out[:n].astype(np.float32)
+        pressure = (self.kappa.numpy()[:n] * rho * rho).astype(np.float32)
+        out = self.particles.frame_attributes(arrays={"density": rho, "pressure": pressure})
+        if not self.cfg.write_fictitious:
+            out.pop("kind")
+            return out
+        xf, vf = self.layer.host()
+        k = len(xf)
+        extra = {"position": xf.astype(np.float32), "velocity": vf.astype(np.float32),
+                 "id": (FICTITIOUS_ID_BASE + np.arange(k)).astype(np.int32),
+                 "mass": self.layer.mass.numpy()[:k].astype(np.float32),
+                 "kind": np.full(k, int(ParticleKind.FICTITIOUS), np.int32),
+                 "density": np.full(k, self.rho0, np.float32), "pressure": np.zeros(k, np.float32)}
+        return {name: np.concatenate([out[name], extra[name]]) for name in out}
+
+    def frame_fields(self) -> dict[str, np.ndarray]:
+        """The whole liquid's coarse level set (contract B: grid_phi, its cell (0,0,0)
+        centre, its cell size)."""
+        g = self.grid
+        return {"grid_phi": g.phi.astype(np.float16),
+                "grid_phi_origin": (g.lo + 0.5 * g.dx).astype(np.float64),
+                "grid_phi_dx": np.array(g.dx, dtype=np.float64)}
+
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        data = self.particles.checkpoint(prefix="band_")
+        g = self.grid
+        for a in range(3):
+            data[f"grid_u{a}"] = g.u[a].copy()
+        data["grid_phi"] = g.phi.copy()
+        xf, vf = self.layer.host()
+        data["fictitious_x"], data["fictitious_v"] = xf, vf
+        data["band_density"] = self.rho_out.copy()
+        data["time"] = np.array([self.time], dtype=np.float64)
+        data["steps"] = np.array([self.steps], dtype=np.int64)
+        data["target_volume"] = np.array([self.target_volume], dtype=np.float64)
+        return data
+
+    def restore(self, data: dict[str, np.ndarray]) -> None:
+        for key in ("band_x", "grid_phi", "fictitious_x", "steps", "target_volume"):
+            if key not in data:
+                raise SolverError(f"checkpoint lacks '{key}', needed by solver '{self.name}'")
+        self._ensure_capacity(int(np.shape(data["band_x"])[0]))
+        self.particles.restore(data, prefix="band_")
+        g = self.grid
+        for a in range(3):
+            g.u[a] = np.asarray(data[f"grid_u{a}"], dtype=np.float64).copy()
+        g.phi = np.asarray(data["grid_phi"], dtype=np.float64).copy()
+        self.layer.set(np.asarray(data["fictitious_x"]), np.asarray(data["fictitious_v"]))
+        self.rho_out = np.asarray(data["band_density"], dtype=np.float32).copy()
+        self.time = float(np.asarray(data["time"])[0])
+        self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
+        self.target_volume = float(np.asarray(data["target_volume"])[0])
+
+
+def _padded(a: np.ndarray, capacity: int) -> np.ndarray:
+    out = np.zeros((capacity, 3), dtype=np.float32)
+    out[: len(a)] = a
+    return out
