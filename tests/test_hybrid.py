@@ -75,30 +75,43 @@ def test_band_and_floor_at_start():
     assert (g.phi[:, : int(0.3 / g.dx)] < 0).all() and (g.phi[:, -1] > 0).all()
 
 
-def _band_bottom_after(enabled: bool, t_end: float) -> tuple[float, float]:
-    s = make_solver(_pool(volume_correction=False), "cpu")
+def _settle(enabled: bool, t_end: float):
+    s = make_solver(_pool(), "cpu")
     s.fictitious_enabled = enabled
     if not enabled:
         s.layer.set(np.zeros((0, 3)), np.zeros((0, 3)))
-    _run_until(s, t_end)
+    errors, medians, volumes = [], [], []
+    while s.time < t_end:
+        s.step(s.max_stable_dt())
+        errors.append(s.step_stats["density_error"])
+        medians.append(float(np.median(np.linalg.norm(s.particles.v.numpy()[: s.n], axis=1))))
+        volumes.append(s.liquid_volume() / s.target_volume - 1.0)
+    return s, errors, medians, volumes
+
+
+def test_deep_pool_rests_on_its_fictitious_floor():
+    """A pool 24 diameters deep, its top 4 in the band, over 0.5 s: the band keeps its level
+    (median height within half a diameter), its mean density error stays at the DFSPH
+    tolerance, its inner edge at rest density within 1 %, no band particle crosses the floor
+    (none deeper than W + 1 diameter), the residual motion is that of a full DFSPH tank of
+    this size (median speed below 0.05 m/s, as tests/test_sph.py's tank: 0.03) and the volume
+    (band + grid) stays within 1 %."""
+    s, errors, medians, volumes = _settle(True, 0.5)
     x = s.particles.x.numpy()[: s.n]
+    assert abs(float(np.median(x[:, 1])) - (0.48 - 2.0 * D)) < 0.5 * D
+    assert np.mean(errors) <= 0.0005 * 1.01
     inner = x[:, 1] < 0.48 - 2.5 * D  # the band's bottom layer
-    return float(np.median(x[:, 1])), float(np.mean(s.rho_out[inner]) / s.rho0) if inner.any() else 0.0
-
-
-def test_band_rests_on_its_fictitious_floor():
-    """With the fictitious particles the band keeps its level (median height within half a
-    diameter) and its inner edge is at rest density within 1 % after 0.15 s."""
-    median, inner_density = _band_bottom_after(True, 0.15)
-    assert abs(median - (0.48 - 2.0 * D)) < 0.5 * D
-    assert inner_density == pytest.approx(1.0, abs=0.01)
+    assert np.mean(s.rho_out[inner]) / s.rho0 == pytest.approx(1.0, abs=0.01)
+    assert 0.48 - x[:, 1].min() < s.W + D
+    assert np.mean(medians) < 0.05
+    assert np.max(np.abs(volumes)) < 0.01
 
 
 def test_band_sinks_without_fictitious_particles():
     """Mutation check: with the fictitious layer disabled the band has a free surface at its
     inner edge and falls into the grid's region (more than 2 diameters in 0.15 s)."""
-    median, _ = _band_bottom_after(False, 0.15)
-    assert median < 0.48 - 2.0 * D - 2.0 * D
+    s, _, _, _ = _settle(False, 0.15)
+    assert float(np.median(s.particles.x.numpy()[: s.n, 1])) < 0.48 - 2.0 * D - 2.0 * D
 
 
 def test_frames_and_fields():

@@ -3,10 +3,10 @@ the fictitious particles go.
 
 Depth of a point = distance to the nearest *surface* band particle + r (a band particle is
 at the surface where its density, fluid + walls + fictitious, is below SURFACE_DENSITY of
-rest: on the rest lattice only the top layer is). Per step, on the band and on the lattice
+rest, with no fictitious neighbour: on the rest lattice only the top layer is). Per step, on the band and on the lattice
 points (spacing d, cell centres of the domain's lattice) of the coarse cells near the band:
 
-- absorbed: band particles deeper than W + d/2, into the floor (into the grid: their momentum is on it from
+- absorbed: band particles deeper than W + H (into the grid: their momentum is on it from
   this step's P2G);
 - seeded: lattice points inside the liquid, at depth H .. W, with no band particle within
   COVER_SEED x d (a hole in the band): new band particles with the grid's velocity, on the rest
@@ -27,15 +27,11 @@ import numpy as np
 SURFACE_DENSITY = 0.97
 #: a lattice point with a band particle within COVER_SEED x d is no hole in the band (a
 #: disordered band leaves lattice points up to about 0.7 d from its particles)
-COVER_SEED = 1.3
-#: a band particle deeper than W + ABSORB_DEPTH x d has gone into the fictitious floor: the grid
-#: takes it (at W + H, the issue's rule, it would overlap the floor's particles first)
-ABSORB_DEPTH = 0.5
+COVER_SEED = 1.6
+#: a fictitious particle with a band particle closer than OVERRUN x d is dropped
+OVERRUN = 0.3
 #: no new fictitious particle closer than GAP x d to a band or fictitious particle
 GAP = 0.9
-#: a low-density band particle is at the surface only within this share of W of the last
-#: step's surface (so one at the band's inner edge that lost a fictitious neighbour is not)
-SURFACE_REACH = 0.6
 
 
 @dataclass
@@ -46,11 +42,11 @@ class Depths:
     band: np.ndarray
 
 
-def surface_mask(rho: np.ndarray, rho0: float, phi: np.ndarray | None = None, W: float = 0.0) -> np.ndarray:
-    """Band particles at the surface: density below SURFACE_DENSITY of rest and, given the
-    last step's level set at them, within SURFACE_REACH W of its surface."""
+def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None) -> np.ndarray:
+    """Band particles at the surface: density below SURFACE_DENSITY of rest and no fictitious
+    neighbour (one at the band's inner edge that lost part of the floor is not)."""
     low = rho < SURFACE_DENSITY * rho0
-    return low if phi is None else low & (phi > -SURFACE_REACH * W)
+    return low if fictitious_neighbours is None else low & (fictitious_neighbours == 0)
 
 
 def lattice_points(grid, spacing: float, phi_lo: float, phi_hi: float) -> np.ndarray:
@@ -78,9 +74,11 @@ class Maintenance:
     W: float
     reach: float
 
-    def absorbed(self, depth: np.ndarray) -> np.ndarray:
-        """Band particles pushed into the fictitious floor by more than ABSORB_DEPTH d."""
-        return depth > self.W + ABSORB_DEPTH * self.d
+    def absorbed(self, depth: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Band particles deeper than W + H, where the grid's level set agrees that they are
+        deeper than W (a surface particle missed by the density test must not empty the band
+        around it)."""
+        return (depth > self.W + self.H) & (phi < -self.W)
 
     def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
                  phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,16 +86,18 @@ class Maintenance:
         fictitious floor W .. W + H below the surface (no new one closer than GAP d to a band or
         fictitious particle: the floor never jumps into the band)."""
         inside = phi < 0.0
-        seed = inside & (nearest_band >= COVER_SEED * self.d) & (depth >= self.H) & (depth < self.W)
+        seed = ((phi < -0.5 * self.H) & (phi > -(self.W + self.d)) & (nearest_band >= COVER_SEED * self.d)
+                & (nearest_fictitious >= GAP * self.d) & (depth >= self.H) & (depth < self.W))
         fict = (inside & ~seed & (depth >= self.W) & (depth < self.W + self.H) & (nearest_band < self.reach)
                 & (nearest_band >= GAP * self.d) & (nearest_fictitious >= GAP * self.d))
         return seed, fict
 
     def fictitious_kept(self, depth: np.ndarray, nearest_band: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """Fictitious particles that stay: inside, not above the floor (band territory), not
-        below it by more than a diameter, and within reach of the band."""
-        return ((phi < 0.0) & (depth >= self.W - 0.5 * self.d) & (depth < self.W + self.H + self.d)
-                & (nearest_band < self.reach + self.d))
+        """Fictitious particles that stay: inside the liquid, more than a support from the
+        surface, within reach of the band and not overrun by a band particle (closer than
+        OVERRUN d). The floor moves with the grid; the surface's own noise does not move it."""
+        return ((phi < 0.0) & (depth >= self.H) & (nearest_band < self.reach + self.d)
+                & (nearest_band >= OVERRUN * self.d))
 
     def blend_weight(self, depth: np.ndarray) -> np.ndarray:
         """Share of the grid velocity in a band particle's: 0 above W, 1 at W + H."""

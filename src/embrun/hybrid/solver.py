@@ -142,6 +142,7 @@ class HybridLiquid(Solver):
         self.fields = SPHFields.allocate(capacity, dev)
         self.scratch = DFSPHScratch.allocate(capacity, dev)
         self.src = wp.zeros(capacity, dtype=float, device=dev)
+        self.fictitious_count = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.nbrs = FluidNeighbours(capacity, neighbour_capacity(self.H, self.d), dev)
         self.cells = CellGrid(self.grid_lo, self.grid_hi, self.H, capacity, dev)
         self.normals = wp.zeros(capacity, dtype=wp.vec3, device=dev) if self.surface_tension > 0 else None
@@ -212,7 +213,7 @@ class HybridLiquid(Solver):
         with t.phase("density & alpha"):
             add_boundary(ps, self.walls, self.nbrs, self.fields)
             add_fictitious_sums(ps.x, ps.n, self.layer, self.H, self.kind_id, self.fields.rho, self.fields.gb,
-                                self.nbrs.total, self.src, dev)
+                                self.nbrs.total, self.src, self.fictitious_count, dev)
             alpha_factor(span, self.nbrs, self.fields, self.scratch, dev)
             self.rho_out = self.fields.rho.numpy()[: ps.n].copy()
         with t.phase("non-pressure forces"):
@@ -242,7 +243,7 @@ class HybridLiquid(Solver):
         with self.timer.phase("band maintenance"):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
-            at_surface = surface_mask(self.rho_out, self.rho0, g.sample_phi(x), self.W)
+            at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n])
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = surface.nearest(x) + self.r
@@ -267,7 +268,7 @@ class HybridLiquid(Solver):
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
                 ps.v.assign(_padded(v, ps.capacity))
-            absorbed = geo.absorbed(depth)
+            absorbed = geo.absorbed(depth, g.sample_phi(x))
             if absorbed.any():
                 ps.compact((~absorbed).astype(np.int32))
                 self.rho_out = self.rho_out[~absorbed]

@@ -38,6 +38,7 @@ def _fictitious_sums(
     gb: wp.array(dtype=wp.vec3),
     total: wp.array(dtype=wp.int32),
     src: wp.array(dtype=float),
+    count: wp.array(dtype=wp.int32),
 ):
     # two-scale density, gradient and moving-boundary sums with h_if = (H + h_f) / 2
     i = wp.tid() + start
@@ -66,6 +67,7 @@ def _fictitious_sums(
     gb[i] = gb[i] + g
     total[i] = total[i] + nb
     src[i] = s
+    count[i] = nb
 
 
 @wp.kernel
@@ -77,16 +79,17 @@ def _fold(start: int, rho: wp.array(dtype=float), src: wp.array(dtype=float), dt
 
 
 def add_fictitious_sums(x: wp.array, n: int, layer, H: float, kind: int, rho: wp.array, gb: wp.array,
-                        total: wp.array, src: wp.array, device: str) -> None:
+                        total: wp.array, src: wp.array, count: wp.array, device: str) -> None:
     """Add the fictitious particles of ``layer`` (a :class:`~embrun.hybrid.fictitious.FictitiousLayer`,
     sorted in its cell grid) to the band's density, gradient sum and neighbour count; the
-    moving-boundary sum into ``src``."""
+    moving-boundary sum into ``src``, the number of fictitious neighbours into ``count``."""
     if layer.n == 0:
         src.zero_()
+        count.zero_()
         return
     launch(_fictitious_sums, n,
            [x, layer.cells.info, layer.x, layer.v, layer.mass, layer.h, float(H), layer.reach(H), int(kind),
-            rho, gb, total, src], device, gather=True)
+            rho, gb, total, src, count], device, gather=True)
 
 
 def fold_moving_boundary(rho: wp.array, src: wp.array, n: int, dt: float, out: wp.array, device: str) -> None:

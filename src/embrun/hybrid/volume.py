@@ -12,7 +12,7 @@ takes a share RATE of the error out per step.
 from __future__ import annotations
 
 #: share of the volume error corrected per step
-RATE = 0.2
+RATE = 0.02
 
 
 def total_volume(num_band: int, particle_volume: float, grid_volume_below_band: float) -> float:
