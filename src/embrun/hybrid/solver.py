@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from embrun.errors import SceneError, SolverError
-from embrun.geometry.sampling import sample_fluids, sample_solid_shells
+from embrun.geometry.sampling import sample_solid_shells
 from embrun.hybrid.band import Maintenance, lattice_points, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
 from embrun.hybrid.coupling import CoarseGrid
@@ -43,9 +43,9 @@ from embrun.solver import PhaseTimer, Solver
 from embrun.sph.boundary import Boundary
 from embrun.sph.dfsph import DFSPHScratch, SolveSettings, alpha_factor, dfsph_solve
 from embrun.sph.fluid_neighbours import FluidNeighbours
-from embrun.sph.kernels import KERNEL_IDS, lattice_density_sum
+from embrun.sph.kernels import lattice_density_sum
 from embrun.sph.memory_estimate import check_sph_scene
-from embrun.sph.particles import neighbour_capacity
+from embrun.sph.particles import SPHConstants, neighbour_capacity, sample_fluid_particles
 from embrun.sph.steps import (
     Span,
     SPHFields,
@@ -75,15 +75,11 @@ class HybridLiquid(Solver):
             raise SceneError("obstacles: the hybrid solver runs liquid in the domain box only (no obstacles yet)")
         check_sph_scene(scene, device)
         self.cfg = cfg
-        self.r = float(cfg.particle_radius)
+        c = SPHConstants.of(scene)
+        self.r, self.H, self.kind_id, self.rho0 = c.r, c.H, c.kind, c.rho0
         self.d = 2.0 * self.r
-        self.H = float(cfg.support_factor) * self.r
-        self.kind_id = KERNEL_IDS[cfg.kernel]
-        self.rho0 = float(scene.material.rest_density)
-        self.surface_tension = float(scene.material.surface_tension)
-        self.adhesion = float(scene.material.adhesion)
-        self.nu = float(scene.material.viscosity)
-        self.nu_boundary = float(scene.material.boundary_viscosity)
+        self.surface_tension, self.adhesion = c.surface_tension, c.adhesion
+        self.nu, self.nu_boundary = c.nu, c.nu_boundary
         self.gravity = np.asarray(scene.gravity, dtype=np.float64)
         self.time = 0.0
         self.steps = 0
@@ -91,9 +87,7 @@ class HybridLiquid(Solver):
         #: free surface at its inner edge and sinks)
         self.fictitious_enabled = True
 
-        pos, vel = sample_fluids(scene, self.d)
-        if len(pos) == 0:
-            raise SolverError(f"the fluids of scene '{scene.name}' hold no particle at particle_radius {self.r}")
+        pos, vel = sample_fluid_particles(scene, self.d)
         self.lo_np = np.asarray(scene.domain.min, dtype=np.float64)
         self.hi_np = np.asarray(scene.domain.max, dtype=np.float64)
         self.lo, self.hi = wp.vec3(*self.lo_np), wp.vec3(*self.hi_np)

@@ -14,6 +14,7 @@ registered on the set.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
@@ -51,6 +52,40 @@ def neighbour_capacity(support: float, spacing: float) -> int:
     return int(1.25 * 4.0 / 3.0 * math.pi * (support / spacing) ** 3) + 1
 
 
+@dataclass(frozen=True)
+class SPHConstants:
+    """A scene's SPH constants: particle radius r, support H, kernel id, rest density, fluid
+    and boundary viscosity, Akinci's surface tension and adhesion coefficients."""
+
+    r: float
+    H: float
+    kind: int
+    rho0: float
+    nu: float
+    nu_boundary: float
+    surface_tension: float
+    adhesion: float
+
+    @classmethod
+    def of(cls, scene: Scene) -> SPHConstants:
+        cfg, mat = scene.solver, scene.material
+        r = float(cfg.particle_radius)
+        return cls(r=r, H=float(cfg.support_factor) * r, kind=KERNEL_IDS[cfg.kernel],
+                   rho0=float(mat.rest_density), nu=float(mat.viscosity),
+                   nu_boundary=float(mat.boundary_viscosity), surface_tension=float(mat.surface_tension),
+                   adhesion=float(mat.adhesion))
+
+
+def sample_fluid_particles(scene: Scene, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's fluid lattice at ``spacing``; refuses a scene that gives no particle."""
+    pos, vel = sample_fluids(scene, spacing)
+    if len(pos) == 0:
+        raise SolverError(
+            f"the fluids of scene '{scene.name}' hold no particle at particle_radius {0.5 * spacing:g}"
+        )
+    return pos, vel
+
+
 @wp.kernel
 def _relative_density_excess(
     start: int, rho: wp.array(dtype=float), rho0: float, out: wp.array(dtype=float)
@@ -66,26 +101,19 @@ class SPHSolverBase(Solver):
         super().__init__(scene, device, timer)
         check_sph_scene(scene, device)  # memory and sampling work, before any sampling
         cfg = scene.solver
-        self.r = float(cfg.particle_radius)
+        c = SPHConstants.of(scene)
+        self.r, self.H, self.kind, self.rho0 = c.r, c.H, c.kind, c.rho0
         self.spacing = 2.0 * self.r
-        self.H = float(cfg.support_factor) * self.r
-        self.kind = KERNEL_IDS[cfg.kernel]
-        self.rho0 = float(scene.material.rest_density)
-        self.nu = float(scene.material.viscosity)
-        self.nu_boundary = float(scene.material.boundary_viscosity)
+        self.nu, self.nu_boundary = c.nu, c.nu_boundary
         #: Akinci's surface tension coefficient gamma (0: off, and no pass of its own)
-        self.surface_tension = float(scene.material.surface_tension)
+        self.surface_tension = c.surface_tension
         #: Akinci's adhesion coefficient beta (0: off)
-        self.adhesion = float(scene.material.adhesion)
+        self.adhesion = c.adhesion
         self.gravity = wp.vec3(*scene.gravity)
         self.time = 0.0
 
-        pos, vel = sample_fluids(scene, self.spacing)
+        pos, vel = sample_fluid_particles(scene, self.spacing)
         n = len(pos)
-        if n == 0:
-            raise SolverError(
-                f"the fluids of scene '{scene.name}' hold no particle at particle_radius {self.r}"
-            )
         lo = np.asarray(scene.domain.min, dtype=np.float64)
         hi = np.asarray(scene.domain.max, dtype=np.float64)
         self.lo = wp.vec3(*lo)
