@@ -64,6 +64,12 @@ CASES = {
     "surface tension with flip": (
         json.dumps(with_(solver={"type": "flip", "resolution": 16}, material={"surface_tension": 0.5})), ".json", (),
         "material.surface_tension: the flip solver has no surface tension or adhesion"),
+    "hybrid band narrower than the support": (
+        json.dumps(with_(solver={"type": "hybrid", "band_width": 2})), ".json", (),
+        "band_width 2 diameters is narrower than the kernel support"),
+    "hybrid coarse factor below 2": (
+        json.dumps(with_(solver={"type": "hybrid", "coarse_factor": 1})), ".json", (),
+        "solver.hybrid.coarse_factor"),
     "negative stop time": (json.dumps(with_(obstacles=[dict(PADDLE, stop_time=-1)])), ".json", (),
                            "obstacles.0.box.stop_time"),
 }
