@@ -12,8 +12,9 @@ points (spacing d, cell centres of the domain's lattice) of the coarse cells nea
   COVER_SEED x d (a hole in the band): new band particles with the grid's velocity, on the rest
   lattice;
 - fictitious: a floor at depth W .. W + H below the surface, within the pair support of a band
-  particle. Fictitious particles persist and move with the grid's velocity (moving
-  boundaries); they leave the floor's region, and lattice points fill its gaps.
+  particle, on the rest lattice. Fictitious particles persist with the grid's velocity
+  (moving boundaries); they are dropped where they leave the floor's region, and lattice
+  points fill its gaps.
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ class Maintenance:
     def fictitious_kept(self, depth: np.ndarray, nearest_band: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Fictitious particles that stay: inside the liquid, more than a support from the
         surface, within reach of the band and not overrun by a band particle (closer than
-        OVERRUN d). The floor moves with the grid; the surface's own noise does not move it."""
+        OVERRUN d). The surface's own noise does not move the floor."""
         return ((phi < 0.0) & (depth >= self.H) & (nearest_band < self.reach + self.d)
                 & (nearest_band >= OVERRUN * self.d))
 

@@ -23,8 +23,9 @@ class HybridSolver(DFSPHSettings):
     coarse_factor: Annotated[float, Field(ge=2, le=16)] = 4.0
     #: pressure tolerance of the coarse grid's projection (relative residual)
     grid_tolerance: PositiveFloat = 1e-4
-    #: correct the total liquid volume (band + grid) back to its start value
-    volume_correction: bool = True
+    #: correct the total liquid volume (band + grid) back to its start value (off by default:
+    #: the volume measure is too noisy yet for the feedback, see embrun.hybrid.volume)
+    volume_correction: bool = False
     #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
     write_fictitious: bool = False
     divergence_solve: bool = False

@@ -1,10 +1,10 @@
-"""The fictitious particles: a layer under the band, sampled from the coarse grid each step.
+"""The fictitious particles: a floor under the band, kept from the coarse grid each step.
 
-They are the lattice points (spacing ``spacing``) inside the grid's liquid just below the
-band: not covered by a band particle, within reach of one (so they take part in its sums)
-and at least about W deep. Mass = their lattice volume x rest density, support ``h``; their
-velocity is the grid's (G2P) and is held fixed through the band's solve: to the band they
-are moving boundaries. At ``spacing`` = the band's spacing they are as light as band
+They are lattice points (spacing ``spacing``) inside the liquid W .. W + H below the surface,
+within reach of a band particle (so they take part in its sums); see
+:mod:`embrun.hybrid.band` for how the floor is kept. Mass = their lattice volume x rest
+density, support ``h``; their velocity is the grid's (G2P) and is held fixed through the
+band's solve: to the band they are moving boundaries. At ``spacing`` = the band's spacing they are as light as band
 particles; at the coarse spacing heavy ones (two-scale sums, :mod:`embrun.hybrid.two_scale`).
 """
 

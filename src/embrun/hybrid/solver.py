@@ -16,8 +16,8 @@ One step:
      the volume correction's source (:mod:`embrun.hybrid.volume`), extrapolation;
   4. G2P: the band's deepest support blends its velocity towards the grid's; band particles
      deeper than W + H are absorbed, holes in the band are seeded on the rest lattice with
-     the grid's velocity; the fictitious layer is sampled for the next step with the grid's
-     velocity.
+     the grid's velocity; the fictitious floor (on the rest lattice, W .. W + H deep) drops
+     and fills to follow the surface and takes the grid's velocity.
 The grid is small (cells of ``coarse_factor`` diameters) and lives on the host (NumPy);
 the band's SPH runs on the Warp device.
 """
@@ -60,6 +60,9 @@ from embrun.sph.surface_tension import add_adhesion, add_surface_tension
 
 #: ids of the fictitious particles in frames (they are re-sampled every step: no lasting id)
 FICTITIOUS_ID_BASE = 2**30
+#: below this volume fraction a lattice point in the band is a hole to seed (one missing
+#: particle in a full neighbourhood leaves 0.68 with the cubic spline at support 4 r)
+HOLE_COLOUR = 0.6
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -148,13 +151,8 @@ class HybridLiquid(Solver):
     def _lattice_density(self, pos: np.ndarray) -> np.ndarray:
         """Density of the sampled liquid (fluid and walls) at its own particles."""
         pts = PointSet(pos, self.grid_lo, self.grid_hi, self.H, self.device)
-        frac = pts.volume_fraction(pos, self.particle_mass / self.rho0, self.H, self.kind_id)
-        n = len(pos)
-        rho = wp.array(frac * self.rho0, dtype=float, device=self.device)
-        gb = wp.zeros(n, dtype=wp.vec3, device=self.device)
-        count = wp.zeros(n, dtype=wp.int32, device=self.device)
-        self.walls.add_sums(wp.array(pos, dtype=wp.vec3, device=self.device), n, rho, gb, count)
-        return rho.numpy()
+        none = PointSet(np.zeros((0, 3)), self.grid_lo, self.grid_hi, self.H, self.device)
+        return self._colour(pos, pts, none) * self.rho0
 
     # -- the liquid's level set --------------------------------------------------------
     def _level_set(self, band: PointSet, surface: PointSet, advected: np.ndarray | None) -> np.ndarray:
@@ -268,7 +266,7 @@ class HybridLiquid(Solver):
                 self.rho_out = self.rho_out[~absorbed]
                 x = x[~absorbed]
             kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            seeds = self._sample_fictitious(x, surface, kept, dt)
+            seeds = self._sample_fictitious(x, surface, kept)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
@@ -278,15 +276,17 @@ class HybridLiquid(Solver):
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
 
-    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
-        """Move the fictitious layer with the grid's velocity over dt, drop those off the floor,
-        fill its gaps from the lattice, give all the grid's velocity; return the lattice points
-        to seed as band particles (holes in the band)."""
+    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet) -> np.ndarray:
+        """Update the fictitious floor: drop those off it, fill its gaps from the lattice, give
+        all the grid's velocity; return the lattice points to seed as band particles (holes in
+        the band). The floor's particles stay on the rest lattice (moving them with the coarse
+        grid's velocity fed the grid's own noise back into the band: the resting pool went
+        unstable after 0.45 s); the floor follows the liquid by dropping and filling, and its
+        velocity enters the band's solve as the moving-boundary term."""
         geo, g = self.geometry, self.grid
         xf, _ = self.layer.host()
         xf = xf.astype(np.float64)
         if len(xf):
-            xf = np.clip(xf + dt * g.sample_velocity(xf), self.lo_np, self.hi_np)
             keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
         cand = lattice_points(g, self.d, -(self.W + self.H + g.dx), g.dx)
@@ -295,11 +295,25 @@ class HybridLiquid(Solver):
             depth = surface.nearest(cand) + self.r
             layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
             seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), g.sample_phi(cand))
+            if seed.any():  # a real hole: the liquid's colour field there is low
+                seed[seed] = self._colour(cand[seed], band, layer) < HOLE_COLOUR
             seeds = cand[seed]
             if self.fictitious_enabled:
                 xf = np.concatenate([xf, cand[new]])
         self.layer.set(xf, g.sample_velocity(xf))
         return seeds
+
+    def _colour(self, points: np.ndarray, band: PointSet, layer: PointSet) -> np.ndarray:
+        """The liquid's volume fraction (band, fictitious and wall particles) at ``points``."""
+        volume = self.particle_mass / self.rho0
+        c = band.volume_fraction(points, volume, self.H, self.kind_id)
+        c = layer.volume_fraction(points, volume, self.H, self.kind_id, out=c)
+        n = len(points)
+        rho = wp.array(c * self.rho0, dtype=float, device=self.device)
+        gb = wp.zeros(n, dtype=wp.vec3, device=self.device)
+        count = wp.zeros(n, dtype=wp.int32, device=self.device)
+        self.walls.add_sums(wp.array(points, dtype=wp.vec3, device=self.device), n, rho, gb, count)
+        return rho.numpy() / self.rho0
 
     def liquid_volume(self) -> float:
         """Band + grid liquid volume (m^3), :mod:`embrun.hybrid.volume`."""
