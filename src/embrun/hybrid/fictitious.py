@@ -53,8 +53,8 @@ class FictitiousLayer:
         self.n = n
         if n == 0:
             return
-        self.x.assign(_padded(x, self.capacity))
-        self.v.assign(_padded(v, self.capacity))
+        self.x.assign(padded(x, self.capacity))
+        self.v.assign(padded(v, self.capacity))
         self.cells.build(self.x, n)
         self.cells.reorder(self.x, self.v)
 
@@ -63,7 +63,8 @@ class FictitiousLayer:
         return self.x.numpy()[: self.n].copy(), self.v.numpy()[: self.n].copy()
 
 
-def _padded(a: np.ndarray, capacity: int) -> np.ndarray:
+def padded(a: np.ndarray, capacity: int) -> np.ndarray:
+    """(capacity, 3) float32 host array: ``a`` in the first rows, zeros after."""
     out = np.zeros((capacity, 3), dtype=np.float32)
     out[: len(a)] = a
     return out

@@ -32,7 +32,7 @@ from embrun.geometry.sampling import sample_solid_shells
 from embrun.hybrid.band import Maintenance, lattice_points, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
 from embrun.hybrid.coupling import CoarseGrid
-from embrun.hybrid.fictitious import FictitiousLayer
+from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
 from embrun.hybrid.volume import correction_source, total_volume
@@ -259,7 +259,7 @@ class HybridLiquid(Solver):
             blend = beta > 0.0
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
-                ps.v.assign(_padded(v, ps.capacity))
+                ps.v.assign(padded(v, ps.capacity))
             absorbed = geo.absorbed(depth, g.sample_phi(x))
             if absorbed.any():
                 ps.compact((~absorbed).astype(np.int32))
@@ -398,8 +398,3 @@ class HybridLiquid(Solver):
         self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self.target_volume = float(np.asarray(data["target_volume"])[0])
 
-
-def _padded(a: np.ndarray, capacity: int) -> np.ndarray:
-    out = np.zeros((capacity, 3), dtype=np.float32)
-    out[: len(a)] = a
-    return out
