@@ -82,15 +82,25 @@ class CoarseGrid:
             off[a] = 0.0
         return off
 
+    def _corners(self, points: np.ndarray, shape: tuple[int, ...], a: int | None):
+        """The 8 (flat index, weight) pairs of the trilinear stencil of ``points``."""
+        i0, f = self._stencil(points, shape, self._offset(a))
+        top = np.asarray(shape) - 1
+        axes = [((np.minimum(i0[:, k], top[k]), 1.0 - f[:, k]), (np.minimum(i0[:, k] + 1, top[k]), f[:, k]))
+                for k in range(3)]
+        for ix, wx in axes[0]:
+            for iy, wy in axes[1]:
+                wxy = wx * wy
+                base = (ix * shape[1] + iy) * shape[2]
+                for iz, wz in axes[2]:
+                    yield base + iz, wxy * wz
+
     def sample_array(self, arr: np.ndarray, points: np.ndarray, a: int | None) -> np.ndarray:
         """Trilinear value of ``arr`` (cells: a None; faces of axis a) at ``points``."""
-        i0, f = self._stencil(points, arr.shape, self._offset(a))
-        out = np.zeros(len(i0))
-        for corner in range(8):
-            o = np.array([(corner >> k) & 1 for k in range(3)])
-            w = np.prod(np.where(o, f, 1.0 - f), axis=1)
-            idx = np.minimum(i0 + o, np.asarray(arr.shape) - 1)
-            out += w * arr[idx[:, 0], idx[:, 1], idx[:, 2]]
+        flat = arr.reshape(-1)
+        out = np.zeros(len(points))
+        for idx, w in self._corners(points, arr.shape, a):
+            out += w * flat[idx]
         return out
 
     def sample_velocity(self, points: np.ndarray) -> np.ndarray:
@@ -110,14 +120,9 @@ class CoarseGrid:
         swv = np.zeros(size)
         if len(points) == 0:
             return sw.reshape(shape), swv.reshape(shape)
-        i0, f = self._stencil(points, shape, self._offset(a))
-        for corner in range(8):
-            o = np.array([(corner >> k) & 1 for k in range(3)])
-            w = np.prod(np.where(o, f, 1.0 - f), axis=1)
-            idx = np.minimum(i0 + o, np.asarray(shape) - 1)
-            flat = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)
-            sw += np.bincount(flat, weights=w, minlength=size)
-            swv += np.bincount(flat, weights=w * values, minlength=size)
+        for idx, w in self._corners(points, shape, a):
+            sw += np.bincount(idx, weights=w, minlength=size)
+            swv += np.bincount(idx, weights=w * values, minlength=size)
         return sw.reshape(shape), swv.reshape(shape)
 
     # -- the grid step ---------------------------------------------------------------

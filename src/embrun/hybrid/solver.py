@@ -105,7 +105,7 @@ class HybridLiquid(Solver):
         self.W = cfg.band_depth()
         self.geometry = Maintenance(r=self.r, d=self.d, H=self.H, W=self.W, reach=self.H)
         #: distance to the surface searched for depths; deeper points are "deep"
-        self.depth_reach = self.W + 2.0 * self.H + self.d
+        self.depth_reach = self.W + self.H + 2.0 * self.d
         self.grid = CoarseGrid(self.lo_np, self.hi_np, cfg.coarse_cell())
         # light fictitious particles: the band's spacing, mass and support
         self.layer = FictitiousLayer(self.lo_np, self.hi_np, self.d, self.particle_mass, self.H, self.H, device)
