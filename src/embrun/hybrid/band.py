@@ -3,13 +3,15 @@ the fictitious particles go.
 
 Depth of a point = distance to the nearest *surface* band particle + r (a band particle is
 at the surface where its density, fluid + walls + fictitious, is below SURFACE_DENSITY of
-rest, with no fictitious neighbour: on the rest lattice only the top layer is). Per step, on the band and on the lattice
-points (spacing d, cell centres of the domain's lattice) of the coarse cells near the band:
+rest, with no fictitious neighbour: on the rest lattice only the top layer is). Per step, on
+the band and on the lattice points (spacing d, cell centres of the domain's lattice) of the
+coarse cells near the band:
 
 - absorbed: band particles deeper than W + H (into the grid: their momentum is on it from
   this step's P2G);
 - seeded: lattice points inside the liquid, at depth H .. W, with no band particle within
-  COVER_SEED x d (a hole in the band): new band particles with the grid's velocity, on the rest
+  COVER_SEED x d and no fictitious one within GAP x d (a hole in the band; the solver also asks
+  for a low colour field there): new band particles with the grid's velocity, on the rest
   lattice;
 - fictitious: a floor at depth W .. W + H below the surface, within the pair support of a band
   particle, on the rest lattice. Fictitious particles persist with the grid's velocity
@@ -33,14 +35,6 @@ COVER_SEED = 1.6
 OVERRUN = 0.3
 #: no new fictitious particle closer than GAP x d to a band or fictitious particle
 GAP = 0.9
-
-
-@dataclass
-class Depths:
-    """Per-point distance to the band's surface particles and to the nearest band particle."""
-
-    surface: np.ndarray
-    band: np.ndarray
 
 
 def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None) -> np.ndarray:
