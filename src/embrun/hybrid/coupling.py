@@ -71,7 +71,9 @@ class CoarseGrid:
         entry (0,0,0) sits at lo + offset dx."""
         g = (np.asarray(points, np.float64) - self.lo) / self.dx - offset
         n = np.asarray(shape)
-        g = np.clip(g, 0.0, n - 1.0)
+        # a non-finite point (a broken step) samples the grid's corner: the step ends and the
+        # driver's guard sees the non-finite state, rather than an index error here
+        g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, n - 1.0)
         i0 = np.minimum(np.floor(g).astype(np.int64), np.maximum(n - 2, 0))
         f = g - i0
         return i0, f
