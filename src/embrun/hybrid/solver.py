@@ -36,6 +36,7 @@ from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
 from embrun.hybrid.volume import correction_source, total_volume
+from embrun.io.grid_levelset import encode_levelset
 from embrun.neighbors import CellGrid
 from embrun.particles import ParticleKind, ParticleSet
 from embrun.scene import Scene
@@ -361,12 +362,10 @@ class HybridLiquid(Solver):
         return {name: np.concatenate([out[name], extra[name]]) for name in out}
 
     def frame_fields(self) -> dict[str, np.ndarray]:
-        """The whole liquid's coarse level set (contract B: grid_phi, its cell (0,0,0)
-        centre, its cell size)."""
+        """The whole liquid's coarse level set, for meshing and rendering the whole liquid
+        (``embrun.io.grid_levelset``: origin is cell (0, 0, 0)'s centre)."""
         g = self.grid
-        return {"grid_phi": g.phi.astype(np.float16),
-                "grid_phi_origin": (g.lo + 0.5 * g.dx).astype(np.float64),
-                "grid_phi_dx": np.array(g.dx, dtype=np.float64)}
+        return encode_levelset(g.phi, g.lo + 0.5 * g.dx, g.dx)
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         data = self.particles.checkpoint(prefix="band_")
