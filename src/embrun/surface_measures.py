@@ -1,0 +1,284 @@
+"""Accuracy measures of a liquid run read from its frames: the free-surface height field, the
+RMS difference of two runs' height fields, the crown of a drop into a pool, the surge front
+of a dam break and the liquid volume. They compare a solver against another at the same
+particle radius (the hybrid narrow-band solver against full DFSPH, issue 16).
+
+A frame's liquid is its particles (fictitious particles left out: they are the grid's
+pressure carriers, not liquid of their own) plus, where the frame holds one, the coarse
+level set of the grid's liquid (:func:`embrun.io.grid_levelset.decode_levelset`), which
+covers the columns and the depths that no particle holds.
+
+Connected liquid (crown, surge front) is found on a voxel grid of about one and a half
+particle diameters: voxels that hold a particle are liquid, and liquid connects through
+faces, edges and corners (26 neighbours), so touching particles always connect and a
+droplet connects only when its gap to the body is under a voxel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from embrun.io.grid_levelset import GridLevelSet, decode_levelset
+from embrun.particles import ParticleKind
+
+#: the vertical axis (gravity along -y in every scene)
+UP = 1
+#: voxel size of the connectivity search, in particle diameters
+VOXEL_DIAMETERS = 1.5
+
+
+def liquid_positions(frame: Any) -> np.ndarray:
+    """The positions (N, 3) float64 of a frame's liquid particles: all but the fictitious ones."""
+    x = np.asarray(frame.position, dtype=np.float64).reshape(-1, 3)
+    if "kind" in frame:
+        x = x[np.asarray(frame["kind"]) != int(ParticleKind.FICTITIOUS)]
+    return x
+
+
+@dataclass(frozen=True)
+class Columns:
+    """A horizontal grid of columns (x, z) of width ``cell`` from ``lower`` (x, z), ``shape``
+    (nx, nz) of them; ``floor`` is the height of a column without liquid."""
+
+    lower: np.ndarray
+    cell: float
+    shape: tuple[int, int]
+    floor: float
+
+    @classmethod
+    def over(cls, lower: Any, upper: Any, cell: float) -> Columns:
+        """The columns that tile the box ``lower``..``upper`` (3-vectors) horizontally, as many
+        whole columns of about ``cell`` as fit (at least one per axis); the floor is the box's
+        bottom."""
+        lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+        if not cell > 0:
+            raise ValueError(f"the column width must be > 0, got {cell}")
+        span = hi[[0, 2]] - lo[[0, 2]]
+        count = np.maximum(np.rint(span / cell).astype(np.int64), 1)
+        width = float(np.min(span / count))
+        return cls(lower=lo[[0, 2]], cell=width, shape=(int(count[0]), int(count[1])), floor=float(lo[UP]))
+
+    def centres(self) -> np.ndarray:
+        """The column centres (nx, nz, 2): x, z."""
+        ax = [self.lower[a] + self.cell * (np.arange(n) + 0.5) for a, n in enumerate(self.shape)]
+        return np.stack(np.meshgrid(*ax, indexing="ij"), -1)
+
+    def index(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's column (flat index) and whether it lies over the columns."""
+        ij = np.floor((positions[:, [0, 2]] - self.lower) / self.cell).astype(np.int64)
+        inside = np.all((ij >= 0) & (ij < np.asarray(self.shape)), axis=1)
+        flat = np.where(inside, ij[:, 0] * self.shape[1] + ij[:, 1], 0)
+        return flat, inside
+
+
+def _levelset_tops(levelset: GridLevelSet, xz: np.ndarray, floor: float) -> np.ndarray:
+    """The top of the level set's liquid above each point ``xz`` (M, 2): the highest zero
+    crossing of phi going up the column (linear between samples half a cell apart); the floor
+    where the column holds no liquid."""
+    if len(xz) == 0:
+        return np.zeros(0)
+    step = 0.5 * levelset.dx
+    ys = np.arange(levelset.lower[UP], levelset.upper[UP] + 0.5 * step, step)
+    pts = np.empty((len(xz), len(ys), 3))
+    pts[:, :, 0] = xz[:, None, 0]
+    pts[:, :, 1] = ys[None, :]
+    pts[:, :, 2] = xz[:, None, 1]
+    phi = levelset.sample(pts.reshape(-1, 3)).reshape(len(xz), len(ys)).astype(np.float64)
+    inside = phi < 0
+    tops = np.full(len(xz), floor)
+    has = inside.any(axis=1)
+    last = len(ys) - 1 - np.argmax(inside[:, ::-1], axis=1)  # highest liquid sample
+    for m in np.nonzero(has)[0]:
+        k = last[m]
+        if k == len(ys) - 1:
+            tops[m] = ys[k]
+            continue
+        a, b = phi[m, k], phi[m, k + 1]  # a < 0 <= b
+        tops[m] = ys[k] + step * (-a / (b - a))
+    return tops
+
+
+def height_field(positions: np.ndarray, radius: float, columns: Columns,
+                 levelset: GridLevelSet | None = None) -> np.ndarray:
+    """The free-surface height (nx, nz) of a liquid over ``columns``: per column the top of
+    its highest particle (centre + radius); a column without particles takes the top of the
+    level set's liquid when ``levelset`` is given, else the floor."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    flat, inside = columns.index(x)
+    n = columns.shape[0] * columns.shape[1]
+    top = np.full(n, -np.inf)
+    np.maximum.at(top, flat[inside], x[inside, UP] + radius)
+    empty = ~np.isfinite(top)
+    top[empty] = columns.floor
+    if levelset is not None and empty.any():
+        top[empty] = _levelset_tops(levelset, columns.centres().reshape(-1, 2)[empty], columns.floor)
+    return top.reshape(columns.shape)
+
+
+def frame_heights(frame: Any, radius: float, columns: Columns) -> np.ndarray:
+    """:func:`height_field` of a frame's liquid particles and its grid level set (if any)."""
+    return height_field(liquid_positions(frame), radius, columns, decode_levelset(frame))
+
+
+def matched_frames(a: Any, b: Any, t_end: float | None = None) -> list[tuple[int, int]]:
+    """Pairs of frame indices of Sequences ``a`` and ``b`` at the same time (within a hundredth
+    of ``a``'s frame interval), up to ``t_end``."""
+    ta, tb = np.asarray(a.times(), np.float64), np.asarray(b.times(), np.float64)
+    tol = 0.01 / float(a.fps)
+    pairs = []
+    for i, t in enumerate(ta):
+        if t_end is not None and t > t_end + tol:
+            break
+        j = int(np.argmin(np.abs(tb - t))) if len(tb) else -1
+        if j >= 0 and abs(tb[j] - t) <= tol:
+            pairs.append((i, j))
+    return pairs
+
+
+@dataclass(frozen=True)
+class SurfaceDifference:
+    """RMS difference of two runs' height fields: over all matched frames and columns
+    (``rms``), per frame (``per_frame``, at ``times``), in particle diameters."""
+
+    rms: float
+    per_frame: np.ndarray
+    times: np.ndarray
+
+
+def surface_rms(a: Any, b: Any, columns: Columns, t_end: float | None = None) -> SurfaceDifference:
+    """The RMS difference of the height fields of Sequences ``a`` and ``b`` (the same particle
+    radius: ``a``'s) over their matched frames up to ``t_end``, in particle diameters."""
+    pairs = matched_frames(a, b, t_end)
+    if not pairs:
+        raise ValueError("the two runs have no frames at the same times")
+    radius = float(a.particle_radius)
+    sq, times = [], []
+    for i, j in pairs:
+        fa, fb = a[i], b[j]
+        diff = frame_heights(fa, radius, columns) - frame_heights(fb, radius, columns)
+        sq.append(float(np.mean(diff * diff)))
+        times.append(fa.time)
+    per = np.sqrt(np.asarray(sq)) / (2.0 * radius)
+    return SurfaceDifference(rms=float(np.sqrt(np.mean(sq)) / (2.0 * radius)), per_frame=per,
+                             times=np.asarray(times))
+
+
+# --------------------------------------------------------------------- connected liquid
+
+
+def _dilate(mask: np.ndarray) -> np.ndarray:
+    """26-neighbour dilation: a separable 3-box maximum along each axis."""
+    out = mask.copy()
+    for a in range(3):
+        grown = out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[a], hi[a] = slice(None, -1), slice(1, None)
+        grown[tuple(lo)] |= out[tuple(hi)]
+        grown[tuple(hi)] |= out[tuple(lo)]
+        out = grown
+    return out
+
+
+def connected_mask(positions: np.ndarray, radius: float, seed: np.ndarray) -> np.ndarray:
+    """Which of ``positions`` (N, 3) belong to the liquid connected to the particles ``seed``
+    (boolean, N): flood fill over voxels of :data:`VOXEL_DIAMETERS` diameters (see the module
+    notes)."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    if len(x) == 0 or not np.any(seed):
+        return np.zeros(len(x), bool)
+    voxel = VOXEL_DIAMETERS * 2.0 * radius
+    lo = x.min(0)
+    ijk = np.floor((x - lo) / voxel).astype(np.int64)
+    dims = tuple(int(v) for v in ijk.max(0) + 1)
+    occupied = np.zeros(dims, bool)
+    occupied[tuple(ijk.T)] = True
+    reached = np.zeros(dims, bool)
+    reached[tuple(ijk[np.asarray(seed, bool)].T)] = True
+    while True:
+        grown = _dilate(reached) & occupied
+        if np.array_equal(grown, reached):
+            break
+        reached = grown
+    return reached[tuple(ijk.T)]
+
+
+@dataclass(frozen=True)
+class Crown:
+    """The crown of a drop into a pool above the pool's rest level (m): of the liquid connected
+    to the pool (``connected``) and of all liquid, detached droplets included (``highest``)."""
+
+    connected: float
+    highest: float
+
+
+def crown_height(positions: np.ndarray, radius: float, rest_level: float) -> Crown:
+    """The crown in one frame: the highest particle top above ``rest_level``; connected = of
+    the liquid connected to the pool (seeded by every particle below the rest level)."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    if len(x) == 0:
+        return Crown(connected=float("nan"), highest=float("nan"))
+    top = x[:, UP] + radius - rest_level
+    pool = connected_mask(x, radius, x[:, UP] < rest_level)
+    return Crown(connected=float(top[pool].max()) if pool.any() else float("nan"), highest=float(top.max()))
+
+
+def sequence_crown(seq: Any, rest_level: float, after: float) -> Crown:
+    """The highest crown of a Sequence's frames from time ``after`` (the impact) on."""
+    radius = float(seq.particle_radius)
+    crowns = [crown_height(liquid_positions(f), radius, rest_level) for f in seq if f.time >= after - 1e-9]
+    if not crowns:
+        raise ValueError(f"the run has no frame from t = {after} s on")
+    return Crown(connected=float(np.nanmax([c.connected for c in crowns])),
+                 highest=float(np.nanmax([c.highest for c in crowns])))
+
+
+def surge_front(positions: np.ndarray, radius: float, axis: int = 0, above: float | None = None) -> float:
+    """The surge front of a dam break in one frame: the furthest particle edge (centre +
+    radius) along ``axis`` of the liquid connected to the particles at the back (the lowest
+    voxel layer along ``axis``). With ``above`` only liquid whose centres lie higher than it
+    counts (a dam break into a pool: the surge above the pool's surface)."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    if above is not None:
+        x = x[x[:, UP] > above]
+    if len(x) == 0:
+        return float("nan")
+    voxel = VOXEL_DIAMETERS * 2.0 * radius
+    back = x[:, axis] < x[:, axis].min() + voxel
+    body = connected_mask(x, radius, back)
+    return float(x[body, axis].max() + radius)
+
+
+def sequence_fronts(seq: Any, axis: int = 0, above: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The surge front of every frame of a Sequence: (times, fronts)."""
+    radius = float(seq.particle_radius)
+    times, fronts = [], []
+    for f in seq:
+        times.append(f.time)
+        fronts.append(surge_front(liquid_positions(f), radius, axis, above))
+    return np.asarray(times), np.asarray(fronts)
+
+
+# --------------------------------------------------------------------- volume
+
+
+def liquid_volume(positions: np.ndarray, radius: float, levelset: GridLevelSet | None = None,
+                  band_depth: float = 0.0) -> float:
+    """The liquid volume of a frame (m^3): one lattice cell (2r)^3 per liquid particle, plus,
+    with a level set, the points of a lattice of one diameter where the level set is liquid
+    deeper than ``band_depth`` (the grid's part, below a hybrid run's band) and whose lattice
+    cell holds no particle."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    d = 2.0 * radius
+    count = len(x)
+    if levelset is not None:
+        count += len(levelset.liquid_points(d, below=band_depth, taken=x))
+    return float(count * d**3)
+
+
+def frame_volume(frame: Any, radius: float, band_depth: float = 0.0) -> float:
+    """:func:`liquid_volume` of a frame's liquid particles and its grid level set (if any)."""
+    return liquid_volume(liquid_positions(frame), radius, decode_levelset(frame), band_depth)

@@ -1,0 +1,188 @@
+"""The accuracy measures of embrun.surface_measures on synthetic frames whose answers are known:
+heights of a tilted surface (particles and level set), the RMS of two fields that differ by a
+known amount, a crown with a detached droplet above it, a surge front with a droplet ahead of
+it, and the volume of a lattice block split between particles and a level set."""
+
+import numpy as np
+import pytest
+
+from embrun.io.grid_levelset import GridLevelSet
+from embrun.particles import ParticleKind
+from embrun.surface_measures import (
+    Columns,
+    connected_mask,
+    crown_height,
+    height_field,
+    liquid_positions,
+    liquid_volume,
+    surface_rms,
+    surge_front,
+)
+
+R = 0.01
+D = 2 * R
+
+
+def _lattice(lo, hi, d=D):
+    """Particle centres of a cubic lattice of spacing d filling the box lo..hi."""
+    axes = [np.arange(a + 0.5 * d, b - 0.25 * d, d) for a, b in zip(lo, hi, strict=True)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _tilted(slope=0.25, h0=0.2, width=0.4):
+    """Lattice columns of one diameter, each filled up to the lattice layer under
+    h0 + slope x at its centre: the known top of each column (centre + r) is returned too."""
+    cols = []
+    tops = {}
+    for x in np.arange(0.5 * D, width, D):
+        for z in np.arange(0.5 * D, width, D):
+            h = h0 + slope * x
+            ys = np.arange(0.5 * D, h - 0.5 * D + 1e-9, D)
+            cols.append(np.stack([np.full_like(ys, x), ys, np.full_like(ys, z)], -1))
+            tops[(round(x / D - 0.5), round(z / D - 0.5))] = ys[-1] + R
+    return np.concatenate(cols), tops
+
+
+def test_heights_of_a_tilted_surface():
+    """Each column's height is the top of its highest particle (centre + r), exactly."""
+    x, tops = _tilted()
+    cols = Columns.over([0, 0, 0], [0.4, 1, 0.4], D)
+    h = height_field(x, R, cols)
+    assert h.shape == (20, 20)
+    want = np.array([[tops[(i, k)] for k in range(20)] for i in range(20)])
+    np.testing.assert_allclose(h, want, atol=1e-9)
+
+
+def test_empty_columns_read_the_level_set():
+    """A column without particles takes the top of the grid level set's liquid (a plane
+    y = 0.3 - 0.2 x, sampled on cells of 4 diameters) within a hundredth of a cell; without a
+    level set it reads as the floor."""
+    dx = 4 * D
+    n = (6, 12, 6)
+    origin = np.full(3, 0.5 * dx)
+    c = origin + dx * np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1)
+    phi = (c[..., 1] - (0.3 - 0.2 * c[..., 0])) / np.sqrt(1 + 0.04)
+    ls = GridLevelSet(phi=phi.astype(np.float32), origin=origin, dx=dx)
+    cols = Columns.over([0, 0, 0], [0.48, 0.96, 0.48], D)
+    # particles only in the left half of the columns
+    x = _lattice([0, 0, 0], [0.24, 0.2, 0.48])
+    h = height_field(x, R, cols, ls)
+    right = cols.centres()[..., 0] > 0.24
+    want = 0.3 - 0.2 * cols.centres()[..., 0]
+    np.testing.assert_allclose(h[right], want[right], atol=0.01 * dx)
+    np.testing.assert_allclose(h[~right], 0.2, atol=1e-9)
+    assert np.all(height_field(x, R, cols)[right] == 0.0)
+
+
+class _Seq:
+    """The parts of a Sequence the RMS reads: fps, radius, times and frames."""
+
+    def __init__(self, frames, fps=10.0):
+        self.frames, self.fps, self.particle_radius = frames, fps, R
+
+    def times(self):
+        return np.array([f.time for f in self.frames])
+
+    def __getitem__(self, i):
+        return self.frames[i]
+
+    def __iter__(self):
+        return iter(self.frames)
+
+
+class _Frame:
+    def __init__(self, time, position, kind=None):
+        self.time, self.steps = time, {}
+        self.attributes = {"position": position.astype(np.float32)}
+        if kind is not None:
+            self.attributes["kind"] = kind
+
+    @property
+    def position(self):
+        return self.attributes["position"]
+
+    def __contains__(self, name):
+        return name in self.attributes
+
+    def __getitem__(self, name):
+        return self.attributes[name]
+
+
+def test_rms_of_two_runs_in_diameters():
+    """Two runs whose surfaces differ by half a diameter in one half of the columns and agree
+    in the other: RMS = 0.5 / sqrt(2) diameters, matched on the frames they share (the
+    second run lacks frame 2 and has a frame at a time the first lacks)."""
+    flat = _lattice([0, 0, 0], [0.4, 0.2, 0.4])
+    raised = flat.copy()
+    raised[flat[:, 0] < 0.2, 1] += R  # half a diameter up
+    a = _Seq([_Frame(t, flat) for t in (0.0, 0.1, 0.2)])
+    b = _Seq([_Frame(0.0, raised), _Frame(0.1, raised), _Frame(0.15, flat)])
+    diff = surface_rms(a, b, Columns.over([0, 0, 0], [0.4, 1, 0.4], 2 * D))
+    assert diff.rms == pytest.approx(0.5 / np.sqrt(2), rel=1e-5)
+    np.testing.assert_allclose(diff.times, [0.0, 0.1])
+    assert surface_rms(a, a, Columns.over([0, 0, 0], [0.4, 1, 0.4], 2 * D)).rms == 0.0
+
+
+def test_fictitious_particles_are_not_liquid():
+    """liquid_positions drops the fictitious particles of a frame written with kinds."""
+    x = _lattice([0, 0, 0], [0.1, 0.1, 0.1])
+    kind = np.full(len(x), int(ParticleKind.BAND), np.int32)
+    kind[:10] = int(ParticleKind.FICTITIOUS)
+    assert len(liquid_positions(_Frame(0.0, x, kind))) == len(x) - 10
+
+
+def test_crown_leaves_out_a_detached_droplet():
+    """A pool (rest level 0.2), a jet on it up to 0.3 and a droplet at 0.4 three diameters above
+    the jet: the connected crown is the jet's top above the rest level, the highest includes
+    the droplet."""
+    pool = _lattice([0, 0, 0], [0.4, 0.2, 0.4])
+    jet = _lattice([0.18, 0.2, 0.18], [0.22, 0.3, 0.22])
+    drop = np.array([[0.2, 0.3 + 3 * D, 0.2]])
+    c = crown_height(np.concatenate([pool, jet, drop]), R, 0.2)
+    assert c.connected == pytest.approx(jet[:, 1].max() + R - 0.2, abs=1e-9)
+    assert c.highest == pytest.approx(drop[0, 1] + R - 0.2, abs=1e-9)
+    # with the droplet touching the jet (one diameter above its top) it is part of the crown
+    near = np.array([[0.2, jet[:, 1].max() + D, 0.2]])
+    assert crown_height(np.concatenate([pool, jet, near]), R, 0.2).connected == pytest.approx(
+        near[0, 1] + R - 0.2, abs=1e-9)
+
+
+def test_surge_front_of_connected_liquid():
+    """A collapsed column: a wedge thinning from 0.2 high at the back to one layer at x = 0.5,
+    a droplet 4 diameters ahead: the front is the wedge's tip edge (last centre + r)."""
+    x, _ = _tilted(slope=-0.4, h0=0.2 + D, width=0.5)
+    x = x[x[:, 2] < 0.1]
+    tip = x[:, 0].max() + R
+    drop = np.array([[tip + 4 * D, 0.5 * D, 0.05]])
+    assert surge_front(np.concatenate([x, drop]), R) == pytest.approx(tip, abs=1e-9)
+    # above 0.1 only the part of the wedge higher than it counts
+    high = x[x[:, 1] > 0.1]
+    assert surge_front(x, R, above=0.1) == pytest.approx(high[:, 0].max() + R, abs=1e-9)
+
+
+def test_connected_mask_needs_contact():
+    """Two blocks one voxel apart are separate; blocks in contact (one diameter apart) join."""
+    a = _lattice([0, 0, 0], [0.1, 0.1, 0.1])
+    b = a + [0.1 + 2 * D, 0, 0]
+    c = a + [0.1, 0, 0]
+    seed = np.r_[np.ones(len(a), bool), np.zeros(len(a), bool)]
+    assert connected_mask(np.concatenate([a, b]), R, seed).sum() == len(a)
+    assert connected_mask(np.concatenate([a, c]), R, seed).all()
+
+
+def test_volume_of_particles_and_grid():
+    """A block 0.4 x 0.4 x 0.4: as particles its volume is N d^3 exactly; as the top 0.08 in
+    particles over a level set holding the whole block, counted below the band's 0.08 depth,
+    the volume is the block's within 1 %, and particles over the grid's liquid are not
+    counted twice (band depth 0)."""
+    whole = _lattice([0, 0, 0], [0.4, 0.4, 0.4])
+    assert liquid_volume(whole, R) == pytest.approx(0.4**3, rel=1e-9)
+    dx = 4 * D
+    n = (5, 8, 5)
+    origin = np.full(3, 0.5 * dx)
+    c = origin + dx * np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1)
+    phi = (c[..., 1] - 0.4).astype(np.float32)  # the walls bound the block at the grid's sides
+    ls = GridLevelSet(phi=phi, origin=origin, dx=dx)
+    band = _lattice([0, 0.32, 0], [0.4, 0.4, 0.4])
+    assert liquid_volume(band, R, ls, band_depth=0.08) == pytest.approx(0.4**3, rel=0.01)
+    assert liquid_volume(band, R, ls, band_depth=0.0) == pytest.approx(0.4**3, rel=0.01)
