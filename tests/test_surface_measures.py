@@ -10,9 +10,11 @@ from embrun.io.grid_levelset import GridLevelSet
 from embrun.particles import ParticleKind
 from embrun.surface_measures import (
     Columns,
+    component_labels,
     connected_mask,
     crown_height,
     height_field,
+    largest_piece,
     liquid_positions,
     liquid_volume,
     surface_rms,
@@ -158,6 +160,21 @@ def test_surge_front_of_connected_liquid():
     # above 0.1 only the part of the wedge higher than it counts
     high = x[x[:, 1] > 0.1]
     assert surge_front(x, R, above=0.1) == pytest.approx(high[:, 0].max() + R, abs=1e-9)
+
+
+def test_pieces_around_bends():
+    """A U (two bars joined at the bottom, apart at the top) is one piece and a bar beside it
+    another, whatever the voxels' order: the labels follow connections around the bend."""
+    left = _lattice([0, 0, 0], [0.04, 0.3, 0.04])
+    right = left + [0.2, 0, 0]
+    bottom = _lattice([0.04, 0, 0], [0.2, 0.04, 0.04])
+    apart = _lattice([0.3, 0.1, 0], [0.34, 0.4, 0.04])
+    x = np.concatenate([right, bottom, left, apart])  # the U's highest-index voxels first
+    labels = component_labels(x, R)
+    u = len(x) - len(apart)
+    assert len(np.unique(labels[:u])) == 1
+    assert len(np.unique(labels[u:])) == 1 and labels[u] != labels[0]
+    assert largest_piece(x, R).sum() == u
 
 
 def test_connected_mask_needs_contact():

@@ -169,41 +169,60 @@ def surface_rms(a: Any, b: Any, columns: Columns, t_end: float | None = None) ->
 # --------------------------------------------------------------------- connected liquid
 
 
-def _dilate(mask: np.ndarray) -> np.ndarray:
-    """26-neighbour dilation: a separable 3-box maximum along each axis."""
-    out = mask.copy()
+def _cube_min(labels: np.ndarray) -> np.ndarray:
+    """The minimum over each voxel's 3 x 3 x 3 neighbourhood (separable along the axes)."""
+    out = labels
     for a in range(3):
-        grown = out.copy()
         lo = [slice(None)] * 3
         hi = [slice(None)] * 3
         lo[a], hi[a] = slice(None, -1), slice(1, None)
-        grown[tuple(lo)] |= out[tuple(hi)]
-        grown[tuple(hi)] |= out[tuple(lo)]
-        out = grown
+        m = out.copy()
+        np.minimum(m[tuple(lo)], out[tuple(hi)], out=m[tuple(lo)])
+        np.minimum(m[tuple(hi)], out[tuple(lo)], out=m[tuple(hi)])
+        out = m
     return out
+
+
+def component_labels(positions: np.ndarray, radius: float) -> np.ndarray:
+    """The connected piece of liquid each of ``positions`` (N, 3) belongs to (int64 labels,
+    equal within a piece): voxels of :data:`VOXEL_DIAMETERS` diameters that hold a particle,
+    joined through their 26 neighbours (see the module notes). Minimum-label propagation with
+    pointer jumping: every occupied voxel starts with its own index and takes the smallest
+    index among its occupied neighbours and its label's label until nothing changes."""
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    if len(x) == 0:
+        return np.zeros(0, np.int64)
+    voxel = VOXEL_DIAMETERS * 2.0 * radius
+    ijk = np.floor((x - x.min(0)) / voxel).astype(np.int64)
+    dims = tuple(int(v) for v in ijk.max(0) + 1)
+    occupied = np.zeros(dims, bool)
+    occupied[tuple(ijk.T)] = True
+    empty = np.int64(occupied.size)
+    labels = np.where(occupied, np.arange(occupied.size).reshape(dims), empty)
+    while True:
+        grown = np.where(occupied, _cube_min(labels), empty)
+        flat = grown.reshape(-1)
+        grown = np.where(occupied, flat[np.minimum(grown, empty - 1)], empty)  # pointer jumping
+        if np.array_equal(grown, labels):
+            break
+        labels = grown
+    return labels[tuple(ijk.T)]
 
 
 def connected_mask(positions: np.ndarray, radius: float, seed: np.ndarray) -> np.ndarray:
     """Which of ``positions`` (N, 3) belong to the liquid connected to the particles ``seed``
-    (boolean, N): flood fill over voxels of :data:`VOXEL_DIAMETERS` diameters (see the module
-    notes)."""
-    x = np.asarray(positions, np.float64).reshape(-1, 3)
-    if len(x) == 0 or not np.any(seed):
-        return np.zeros(len(x), bool)
-    voxel = VOXEL_DIAMETERS * 2.0 * radius
-    lo = x.min(0)
-    ijk = np.floor((x - lo) / voxel).astype(np.int64)
-    dims = tuple(int(v) for v in ijk.max(0) + 1)
-    occupied = np.zeros(dims, bool)
-    occupied[tuple(ijk.T)] = True
-    reached = np.zeros(dims, bool)
-    reached[tuple(ijk[np.asarray(seed, bool)].T)] = True
-    while True:
-        grown = _dilate(reached) & occupied
-        if np.array_equal(grown, reached):
-            break
-        reached = grown
-    return reached[tuple(ijk.T)]
+    (boolean, N; see :func:`component_labels`)."""
+    labels = component_labels(positions, radius)
+    return np.isin(labels, labels[np.asarray(seed, bool)])
+
+
+def largest_piece(positions: np.ndarray, radius: float) -> np.ndarray:
+    """Which of ``positions`` belong to the connected piece of liquid with the most particles."""
+    labels = component_labels(positions, radius)
+    if len(labels) == 0:
+        return np.zeros(0, bool)
+    values, counts = np.unique(labels, return_counts=True)
+    return labels == values[np.argmax(counts)]
 
 
 @dataclass(frozen=True)
@@ -238,17 +257,15 @@ def sequence_crown(seq: Any, rest_level: float, after: float) -> Crown:
 
 def surge_front(positions: np.ndarray, radius: float, axis: int = 0, above: float | None = None) -> float:
     """The surge front of a dam break in one frame: the furthest particle edge (centre +
-    radius) along ``axis`` of the liquid connected to the particles at the back (the lowest
-    voxel layer along ``axis``). With ``above`` only liquid whose centres lie higher than it
-    counts (a dam break into a pool: the surge above the pool's surface)."""
+    radius) along ``axis`` of the largest connected piece of liquid (splashes and droplets
+    ahead of it left out). With ``above`` only liquid whose centres lie higher than it counts
+    (a dam break into a pool: the surge above the pool's surface)."""
     x = np.asarray(positions, np.float64).reshape(-1, 3)
     if above is not None:
         x = x[x[:, UP] > above]
     if len(x) == 0:
         return float("nan")
-    voxel = VOXEL_DIAMETERS * 2.0 * radius
-    back = x[:, axis] < x[:, axis].min() + voxel
-    body = connected_mask(x, radius, back)
+    body = largest_piece(x, radius)
     return float(x[body, axis].max() + radius)
 
 

@@ -1,0 +1,143 @@
+"""The hybrid narrow-band solver against full DFSPH at the same particle radius (issue 16,
+acceptance): small scenes built here, each run by both solvers through the driver, measured
+from their frames with embrun.surface_measures.
+
+- wave tank (a deep tank whose surface starts tilted, a staircase of one-diameter steps):
+  free-surface height RMS difference under one particle diameter over 2 s, and the hybrid's
+  liquid volume (band particles + the grid's liquid below the band) within 1 % of the
+  start's in every frame;
+- drop into a pool: the crown (highest liquid connected to the pool above its rest level,
+  after the drop has gone in) within 10 %;
+- deep dam break (a column collapsing into a pool twice its width deep): the surge front
+  (the furthest edge of the largest connected piece of the liquid above the pool's surface) within
+  5 % in every frame while it runs over the pool.
+"""
+
+import numpy as np
+import pytest
+
+from embrun.io.sequence import read_sequence
+from embrun.scene import scene_from_dict
+from embrun.simulation import Simulation
+from embrun.surface_measures import Columns, frame_volume, sequence_crown, sequence_fronts, surface_rms
+
+pytestmark = pytest.mark.slow
+
+R = 0.01
+D = 2 * R
+FPS = 20.0
+
+# wave tank: 24 x 8 diameters, 10 deep, the surface stepping up by one diameter per quarter
+TANK = (0.48, 0.40, 0.16)
+TANK_DEPTH = 0.20
+# drop into a pool: 16 x 16 diameters, 12 deep, a drop of 5 diameters at 1 m/s
+POOL = (0.32, 0.48, 0.32)
+POOL_DEPTH = 0.24
+DROP_CENTRE, DROP_RADIUS, DROP_SPEED = 0.36, 0.05, 1.0
+# deep dam break: a column 6 diameters wide, 24 high, into a pool 12 deep (twice its width)
+DAM = (0.64, 0.56, 0.16)
+COLUMN_WIDTH, COLUMN_HEIGHT, DAM_POOL_DEPTH = 0.12, 0.48, 0.24
+
+
+def _solver(kind: str) -> dict:
+    return {"type": kind, "particle_radius": R}
+
+
+def _wave_tank(kind: str) -> dict:
+    quarter = TANK[0] / 4
+    steps = [{"shape": "box", "min": [k * quarter, TANK_DEPTH, 0.0],
+              "max": [(k + 1) * quarter, TANK_DEPTH + k * D, TANK[2]]} for k in range(1, 4)]
+    return {"name": "wave_tank_small", "domain": {"min": [0, 0, 0], "max": list(TANK)},
+            "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [TANK[0], TANK_DEPTH, TANK[2]]}, *steps],
+            "solver": _solver(kind), "output": {"fps": FPS, "end_time": 2.0, "checkpoint_every": 0}}
+
+
+def _drop(kind: str) -> dict:
+    c = [0.5 * POOL[0], DROP_CENTRE, 0.5 * POOL[2]]
+    return {"name": "drop_small", "domain": {"min": [0, 0, 0], "max": list(POOL)},
+            "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [POOL[0], POOL_DEPTH, POOL[2]]},
+                       {"shape": "sphere", "center": c, "radius": DROP_RADIUS, "velocity": [0, -DROP_SPEED, 0]}],
+            "solver": _solver(kind), "output": {"fps": 2 * FPS, "end_time": 0.5, "checkpoint_every": 0}}
+
+
+def _dam(kind: str) -> dict:
+    return {"name": "deep_dam_small", "domain": {"min": [0, 0, 0], "max": list(DAM)},
+            "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [COLUMN_WIDTH, COLUMN_HEIGHT, DAM[2]]},
+                       {"shape": "box", "min": [COLUMN_WIDTH, 0, 0], "max": [DAM[0], DAM_POOL_DEPTH, DAM[2]]}],
+            "solver": _solver(kind), "output": {"fps": 2 * FPS, "end_time": 0.4, "checkpoint_every": 0}}
+
+
+_SCENES = {"wave": _wave_tank, "drop": _drop, "dam": _dam}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Each scene run by one solver on demand, once per module: runs(scene, kind) -> Sequence.
+    The runs happen inside the tests (not in a fixture's set-up), so that a run that fails or
+    runs past the test's timeout fails that test."""
+    done = {}
+
+    def get(name: str, kind: str):
+        if (name, kind) not in done:
+            out = tmp_path_factory.mktemp(f"{name}_{kind}")
+            scene = scene_from_dict(_SCENES[name](kind), check_geometry=False)
+            Simulation(scene, out, device="cpu", force=True).run(progress=False)
+            done[name, kind] = read_sequence(out)
+        return done[name, kind]
+
+    return get
+
+
+def test_wave_tank_surface_rms_under_one_diameter(runs):
+    """The hybrid's free-surface heights (columns of 2 diameters) differ from full DFSPH's by
+    less than one particle diameter RMS over the 2 s of the wave tank."""
+    cols = Columns.over([0, 0, 0], TANK, 2 * D)
+    diff = surface_rms(runs("wave", "hybrid"), runs("wave", "dfsph"), cols)
+    assert len(diff.times) >= 2 * FPS
+    assert diff.rms < 1.0, f"surface RMS {diff.rms:.2f} diameters (per frame max {diff.per_frame.max():.2f})"
+
+
+def test_wave_tank_volume_within_one_percent(runs):
+    """The hybrid's liquid volume (band particles d^3 + the grid's liquid deeper than the band)
+    stays within 1 % of the DFSPH start volume (its particles' d^3) in every frame."""
+    hybrid, dfsph = runs("wave", "hybrid"), runs("wave", "dfsph")
+    v0 = frame_volume(dfsph[0], R)
+    band = float(hybrid.scene["solver"].get("band_width", 4.0)) * D
+    volumes = np.array([frame_volume(f, R, band_depth=band) for f in hybrid])
+    worst = float(np.max(np.abs(volumes / v0 - 1.0)))
+    assert worst < 0.01, f"volume off by {100 * worst:.2f} % (start {100 * (volumes[0] / v0 - 1):+.2f} %)"
+
+
+def _impact_time() -> float:
+    """When the drop's bottom reaches the pool's surface (free fall from its start speed)."""
+    gap = DROP_CENTRE - DROP_RADIUS - POOL_DEPTH
+    g = 9.81
+    return (-DROP_SPEED + np.sqrt(DROP_SPEED**2 + 2 * g * gap)) / g
+
+
+def test_drop_crown_within_ten_percent(runs):
+    """The crown (the highest liquid connected to the pool above its rest level, from the time
+    the drop's top would have passed the surface on) is within 10 % of full DFSPH's."""
+    t0 = _impact_time()
+    after = t0 + 2 * DROP_RADIUS / (DROP_SPEED + 9.81 * t0)
+    hybrid = sequence_crown(runs("drop", "hybrid"), POOL_DEPTH, after)
+    full = sequence_crown(runs("drop", "dfsph"), POOL_DEPTH, after)
+    assert full.connected > 2 * D  # the measure sees a crown at all
+    rel = hybrid.connected / full.connected - 1.0
+    assert abs(rel) < 0.10, (f"crown {hybrid.connected:.4f} m vs {full.connected:.4f} m ({100 * rel:+.1f} %); "
+                             f"with droplets {hybrid.highest:.4f} vs {full.highest:.4f}")
+
+
+def test_deep_dam_break_surge_front_within_five_percent(runs):
+    """The surge front over the pool (the largest connected piece of the liquid above the
+    pool's surface + one diameter) is within 5 % of full DFSPH's, measured from the back wall, in
+    every frame between the column's face and the far wall."""
+    above = DAM_POOL_DEPTH + D
+    t_h, x_h = sequence_fronts(runs("dam", "hybrid"), above=above)
+    t_d, x_d = sequence_fronts(runs("dam", "dfsph"), above=above)
+    assert np.allclose(t_h, t_d)
+    running = (x_d > COLUMN_WIDTH + 2 * D) & (x_d < DAM[0] - 2 * D)
+    assert running.sum() >= 4  # the front has run over the pool in several frames
+    rel = x_h[running] / x_d[running] - 1.0
+    worst = float(np.max(np.abs(rel)))
+    assert worst < 0.05, f"surge front off by up to {100 * worst:.1f} % (hybrid {x_h[running]}, dfsph {x_d[running]})"
