@@ -74,11 +74,16 @@ print("EMBRUN_RESULT " + json.dumps({"summary": summary.to_dict(), "baseline_rss
 """
 
 
-def run_process(cmd: list[str], what: str, env: dict[str, str] | None = None) -> tuple[str, str, float]:
-    """Run ``cmd`` to completion; return its stdout, its stderr and its wall seconds. Raises
-    RuntimeError naming ``what`` with the tails of both streams when it fails."""
+def run_process(cmd: list[str], what: str, env: dict[str, str] | None = None,
+                timeout: float | None = None) -> tuple[str, str, float]:
+    """Run ``cmd`` to completion (killed after ``timeout`` seconds if given); return its stdout,
+    its stderr and its wall seconds. Raises RuntimeError naming ``what`` with the tails of both
+    streams when it fails or runs out of time."""
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False, timeout=timeout)
+    except subprocess.TimeoutExpired as e:
+        raise RuntimeError(f"{what} ran past {timeout:g} s and was stopped") from e
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{what} failed (exit code {proc.returncode}):\n"
@@ -95,11 +100,13 @@ def tagged_json(text: str, tag: str) -> dict[str, Any]:
     raise RuntimeError(f"no {tag} line in the output:\n{text[-3000:]}")
 
 
-def run_embrun(scene: dict[str, Any], out: Path, threads: int, device: str = "cpu") -> dict[str, Any]:
-    """Run one embrun simulation in a fresh process; return its summary and memory use."""
+def run_embrun(scene: dict[str, Any], out: Path, threads: int, device: str = "cpu",
+               timeout: float | None = None) -> dict[str, Any]:
+    """Run one embrun simulation in a fresh process (stopped after ``timeout`` seconds if
+    given: RuntimeError); return its summary and memory use."""
     arg = json.dumps({"scene": scene, "out": str(out), "threads": threads, "device": device})
     env = dict(os.environ, EMBRUN_THREADS=str(threads))
-    stdout, _, _ = run_process([sys.executable, "-c", _EMBRUN_CHILD, arg], "embrun run", env=env)
+    stdout, _, _ = run_process([sys.executable, "-c", _EMBRUN_CHILD, arg], "embrun run", env=env, timeout=timeout)
     return tagged_json(stdout, "EMBRUN_RESULT")
 
 

@@ -81,15 +81,19 @@ def frame_counts(out: Path) -> dict[str, Any]:
 
 
 def side(solver: str, radius: float, end_time: float, threads: int, device: str, depth: float = 1.0,
-         keep: list[Path] | None = None) -> dict[str, Any]:
-    """One run of ``solver`` in a fresh process, with its counts from the frames."""
+         timeout: float | None = None) -> dict[str, Any]:
+    """One run of ``solver`` in a fresh process, with its counts from the frames; a run that
+    fails or runs past ``timeout`` seconds gives its error (``failed``) and an infinite time."""
     out = scratch(f"hybrid-{solver}")
-    res = run_embrun(scene(solver, radius, end_time, depth), out, threads, device)
+    try:
+        res = run_embrun(scene(solver, radius, end_time, depth), out, threads, device, timeout=timeout)
+    except RuntimeError as e:
+        print(f"  {solver} failed: {str(e)[-400:]}", flush=True)
+        return {"solver": solver, "output": str(out), "depth_factor": depth, "failed": str(e)[-2000:],
+                "wall_per_simulated_second": float("inf"), "s_per_step": float("inf")}
     s = res["summary"]
     step = s["phase_times"]["step"]
     counts = frame_counts(out)
-    if keep is not None:
-        keep.append(out)
     mem = res["peak_rss"] - res["baseline_rss"]
     return {
         "solver": solver, "output": str(out), "depth_factor": depth,
@@ -116,15 +120,16 @@ def surface_difference(hybrid: Path, full: Path, radius: float) -> dict[str, Any
             "frames": len(diff.times), "columns_diameters": 2.0}
 
 
-def depth_scaling(radius: float, end_time: float, threads: int, device: str) -> dict[str, Any]:
+def depth_scaling(radius: float, end_time: float, threads: int, device: str,
+                  timeout: float | None) -> dict[str, Any]:
     rows: dict[str, Any] = {}
+    keys = ("steps", "s_per_step", "wall_per_simulated_second", "liquid_particles_mean", "fictitious_mean",
+            "grid_cells", "phase_times", "failed")
     for solver in ("hybrid", "dfsph"):
         for depth in (1.0, 2.0):
             print(f"depth scaling: {solver} at depth x{depth:g}, {end_time} s ...", flush=True)
-            r = side(solver, radius, end_time, threads, device, depth)
-            rows[f"{solver}_depth{depth:g}"] = {k: r[k] for k in (
-                "steps", "s_per_step", "wall_per_simulated_second", "liquid_particles_mean", "fictitious_mean",
-                "grid_cells", "phase_times")}
+            r = side(solver, radius, end_time, threads, device, depth, timeout)
+            rows[f"{solver}_depth{depth:g}"] = {k: r[k] for k in keys if k in r}
         deep, normal = rows[f"{solver}_depth2"], rows[f"{solver}_depth1"]
         rows[f"{solver}_per_step_ratio"] = deep["s_per_step"] / normal["s_per_step"]
     rows["goal_hybrid_per_step_ratio_max"] = 1.15
@@ -141,13 +146,14 @@ def main() -> None:
                     help="simulated seconds of the depth-scaling runs (default: --end-time)")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--timeout", type=float, default=None,
+                    help="stop a run after this many wall seconds (it is then reported as failed)")
     ap.add_argument("--result", default="hybrid", help="name of the result file in benchmarks/results")
     args = ap.parse_args()
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
 
-    kept: list[Path] = []
-    sides = {s: (lambda s=s: side(s, args.radius, args.end_time, args.threads, args.device, keep=kept))
+    sides = {s: (lambda s=s: side(s, args.radius, args.end_time, args.threads, args.device, timeout=args.timeout))
              for s in ("hybrid", "dfsph")}
     labels = {s: f"{s}, r = {args.radius}, {args.end_time} s, {args.threads} threads on {args.device}" for s in sides}
     best = alternate(args.repeats, sides, labels, "wall_per_simulated_second")
@@ -158,15 +164,16 @@ def main() -> None:
                   "dfsph_particles": full["liquid_particles_mean"],
                   "memory": "child peak ru_maxrss minus its ru_maxrss after imports, over the peak liquid "
                             "(band) particles of the frames"},
-        "hybrid": hyb, "dfsph": full,
-        "speedup_wall_per_simulated_second": full["wall_per_simulated_second"] / hyb["wall_per_simulated_second"],
-        "speedup_goal_min": 6.0,
-        "surface_rms": surface_difference(Path(hyb["output"]), Path(full["output"]), args.radius),
-        "surface_rms_goal_max_diameters": 1.0,
+        "hybrid": hyb, "dfsph": full, "speedup_goal_min": 6.0, "surface_rms_goal_max_diameters": 1.0,
     }
+    both = "failed" not in hyb and "failed" not in full
+    if both:
+        result["speedup_wall_per_simulated_second"] = (full["wall_per_simulated_second"]
+                                                       / hyb["wall_per_simulated_second"])
+        result["surface_rms"] = surface_difference(Path(hyb["output"]), Path(full["output"]), args.radius)
     if args.depth_scaling:
         result["depth_scaling"] = depth_scaling(args.radius, args.scaling_end or args.end_time, args.threads,
-                                                args.device)
+                                                args.device, args.timeout)
     print_table({"hybrid": hyb, "dfsph": full}, [
         ("wall s per simulated s (fastest)", "wall_per_simulated_second", "{:.2f}"),
         ("s per step", "s_per_step", "{:.4f}"),
@@ -176,8 +183,9 @@ def main() -> None:
         ("grid cells", "grid_cells", "{:d}"),
         ("bytes per liquid particle", "bytes_per_liquid_particle", "{:.0f}"),
     ])
-    print(f"  speed-up: {result['speedup_wall_per_simulated_second']:.2f}x (goal >= 6x); "
-          f"surface RMS {result['surface_rms']['rms_diameters']:.3f} diameters (goal < 1)")
+    if both:
+        print(f"  speed-up: {result['speedup_wall_per_simulated_second']:.2f}x (goal >= 6x); "
+              f"surface RMS {result['surface_rms']['rms_diameters']:.3f} diameters (goal < 1)")
     if args.depth_scaling:
         ds = result["depth_scaling"]
         print(f"  per-step cost at double depth: hybrid {ds['hybrid_per_step_ratio']:.2f}x (goal <= 1.15), "

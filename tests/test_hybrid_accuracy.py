@@ -21,7 +21,8 @@ from embrun.scene import scene_from_dict
 from embrun.simulation import Simulation
 from embrun.surface_measures import Columns, frame_volume, sequence_crown, sequence_fronts, surface_rms
 
-pytestmark = pytest.mark.slow
+# a hybrid run whose time step collapses would run for hours: the timeout fails its test
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 R = 0.01
 D = 2 * R
