@@ -1,5 +1,5 @@
 """Hybrid narrow-band solver against full DFSPH on drop_in_pool, side by side (issue 16);
-writes benchmarks/results/hybrid.json (not a test).
+writes benchmarks/results/hybrid_vs_dfsph.json (not a test).
 
 The scene is scenes/drop_in_pool.json (a 1 x 0.5 x 1 m pool, a drop of radius 0.1 m at
 1 m/s from 0.8 m) at the given particle radius; both solvers run it with the same radius,
@@ -22,8 +22,8 @@ resident set after the imports and before the scene is built, over the peak band
 count of the frames (the whole run's memory, grid and fictitious particles included, charged
 to the band).
 
-    uv run python -m benchmarks.hybrid --radius 0.02 --end-time 0.2 --repeats 1   # a smoke run
-    uv run python -m benchmarks.hybrid                                            # r = 0.005, 1 s
+    uv run python -m benchmarks.hybrid_vs_dfsph --radius 0.02 --end-time 0.2 --repeats 1   # a smoke run
+    uv run python -m benchmarks.hybrid_vs_dfsph                                            # r = 0.005, 1 s
 """
 
 from __future__ import annotations
@@ -148,7 +148,7 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--timeout", type=float, default=None,
                     help="stop a run after this many wall seconds (it is then reported as failed)")
-    ap.add_argument("--result", default="hybrid", help="name of the result file in benchmarks/results")
+    ap.add_argument("--result", default="hybrid_vs_dfsph", help="name of the result file in benchmarks/results")
     args = ap.parse_args()
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
