@@ -19,7 +19,14 @@ import pytest
 from embrun.io.sequence import read_sequence
 from embrun.scene import scene_from_dict
 from embrun.simulation import Simulation
-from embrun.surface_measures import Columns, frame_volume, sequence_crown, sequence_fronts, surface_rms
+from embrun.surface_measures import (
+    Columns,
+    frame_heights,
+    frame_volume,
+    sequence_crown,
+    sequence_fronts,
+    surface_rms,
+)
 
 # a hybrid run whose time step collapses would run for hours: the timeout fails its test
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
@@ -126,14 +133,18 @@ def _impact_time() -> float:
     return (-DROP_SPEED + np.sqrt(DROP_SPEED**2 + 2 * g * gap)) / g
 
 
+def _drop_in() -> float:
+    """When the drop's top would have passed the pool's surface (at its impact speed)."""
+    t0 = _impact_time()
+    return t0 + 2 * DROP_RADIUS / (DROP_SPEED + 9.81 * t0)
+
+
 @_MISSED_CROWN
 def test_drop_crown_within_ten_percent(runs):
     """The crown (the highest liquid connected to the pool above its rest level, from the time
     the drop's top would have passed the surface on) is within 10 % of full DFSPH's."""
-    t0 = _impact_time()
-    after = t0 + 2 * DROP_RADIUS / (DROP_SPEED + 9.81 * t0)
-    hybrid = sequence_crown(runs("drop", "hybrid"), POOL_DEPTH, after)
-    full = sequence_crown(runs("drop", "dfsph"), POOL_DEPTH, after)
+    hybrid = sequence_crown(runs("drop", "hybrid"), POOL_DEPTH, _drop_in())
+    full = sequence_crown(runs("drop", "dfsph"), POOL_DEPTH, _drop_in())
     assert full.connected > 2 * D  # the measure sees a crown at all
     rel = hybrid.connected / full.connected - 1.0
     assert abs(rel) < 0.10, (f"crown {hybrid.connected:.4f} m vs {full.connected:.4f} m ({100 * rel:+.1f} %); "
@@ -154,3 +165,19 @@ def test_deep_dam_break_surge_front_within_five_percent(runs):
     rel = x_h[running] / x_d[running] - 1.0
     worst = float(np.max(np.abs(rel)))
     assert worst < 0.05, f"surge front off by up to {100 * worst:.1f} % (hybrid {x_h[running]}, dfsph {x_d[running]})"
+
+
+def test_dfsph_references_move(runs):
+    """The full-DFSPH references give the comparisons something to miss: the wave tank's surface
+    departs from its start by more than 1.5 diameters RMS in some frame (a hybrid surface that
+    stayed put would miss the 1-diameter goal), the crown rises more than 2 diameters, and the
+    surge front runs over the pool in several frames."""
+    wave = runs("wave", "dfsph")
+    cols = Columns.over([0, 0, 0], TANK, 2 * D)
+    h0 = frame_heights(wave[0], R, cols)
+    moved = max(float(np.sqrt(np.mean((frame_heights(f, R, cols) - h0) ** 2))) for f in wave) / D
+    assert moved > 1.5
+    crown = sequence_crown(runs("drop", "dfsph"), POOL_DEPTH, _drop_in())
+    assert crown.connected > 2 * D
+    _, x = sequence_fronts(runs("dam", "dfsph"), above=DAM_POOL_DEPTH + D)
+    assert np.count_nonzero((x > COLUMN_WIDTH + 2 * D) & (x < DAM[0] - 2 * D)) >= 4
