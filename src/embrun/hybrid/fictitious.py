@@ -1,10 +1,10 @@
-"""The fictitious particles: a layer under the band, sampled from the coarse grid each step.
+"""The fictitious particles: a floor under the band, kept from the coarse grid each step.
 
-They are the lattice points (spacing ``spacing``) inside the grid's liquid just below the
-band: not covered by a band particle, within reach of one (so they take part in its sums)
-and at least about W deep. Mass = their lattice volume x rest density, support ``h``; their
-velocity is the grid's (G2P) and is held fixed through the band's solve: to the band they
-are moving boundaries. At ``spacing`` = the band's spacing they are as light as band
+They are lattice points (spacing ``spacing``) inside the liquid W .. W + H below the surface,
+within reach of a band particle (so they take part in its sums); see
+:mod:`embrun.hybrid.band` for how the floor is kept. Mass = their lattice volume x rest
+density, support ``h``; their velocity is the grid's (G2P) and is held fixed through the
+band's solve: to the band they are moving boundaries. At ``spacing`` = the band's spacing they are as light as band
 particles; at the coarse spacing heavy ones (two-scale sums, :mod:`embrun.hybrid.two_scale`).
 """
 
@@ -53,8 +53,8 @@ class FictitiousLayer:
         self.n = n
         if n == 0:
             return
-        self.x.assign(_padded(x, self.capacity))
-        self.v.assign(_padded(v, self.capacity))
+        self.x.assign(padded(x, self.capacity))
+        self.v.assign(padded(v, self.capacity))
         self.cells.build(self.x, n)
         self.cells.reorder(self.x, self.v)
 
@@ -63,7 +63,8 @@ class FictitiousLayer:
         return self.x.numpy()[: self.n].copy(), self.v.numpy()[: self.n].copy()
 
 
-def _padded(a: np.ndarray, capacity: int) -> np.ndarray:
+def padded(a: np.ndarray, capacity: int) -> np.ndarray:
+    """(capacity, 3) float32 host array: ``a`` in the first rows, zeros after."""
     out = np.zeros((capacity, 3), dtype=np.float32)
     out[: len(a)] = a
     return out
