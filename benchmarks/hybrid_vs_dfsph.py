@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +137,13 @@ def depth_scaling(radius: float, end_time: float, threads: int, device: str,
     return rows
 
 
+def _commit() -> str:
+    """The checkout's commit (what solver code ran), or '' outside a git checkout."""
+    proc = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False,
+                          cwd=Path(__file__).resolve().parent)
+    return proc.stdout.strip()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--radius", type=float, default=0.005)
@@ -149,6 +157,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=None,
                     help="stop a run after this many wall seconds (it is then reported as failed)")
     ap.add_argument("--result", default="hybrid_vs_dfsph", help="name of the result file in benchmarks/results")
+    ap.add_argument("--note", default="", help="a line kept in the result (why this size, what was stopped)")
     args = ap.parse_args()
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
@@ -161,6 +170,7 @@ def main() -> None:
     result: dict[str, Any] = {
         "setup": {"scene": "drop_in_pool", "particle_radius": args.radius, "end_time": args.end_time,
                   "repeats": args.repeats, "threads": args.threads, "device": args.device,
+                  "commit": _commit(), "note": args.note,
                   "dfsph_particles": full["liquid_particles_mean"],
                   "memory": "child peak ru_maxrss minus its ru_maxrss after imports, over the peak liquid "
                             "(band) particles of the frames"},

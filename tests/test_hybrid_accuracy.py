@@ -80,17 +80,17 @@ _SCENES = {"wave": _wave_tank, "drop": _drop, "dam": _dam}
 #: the hybrid solver does not reach these figures yet: each goal stays, its test is an
 #: expected failure that says what was measured (and must fail, on its assertion: a crash
 #: or a timeout still fails the test)
-_AT = "hybrid 19b7a5a, r = 0.01"
+_AT = "hybrid 8add299, r = 0.01"
 
 
 def _missed(measured: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f"{measured} ({_AT})")
 
 
-_MISSED_RMS = _missed("surface RMS 2.10 diameters vs goal < 1")
-_MISSED_VOLUME = _missed("volume off by up to 13.7 % vs goal 1 %")
-_MISSED_CROWN = _missed("crown -14.3 % vs goal within 10 %")
-_MISSED_FRONT = _missed("surge front off by up to 60.7 % vs goal 5 %")
+_MISSED_RMS = _missed("surface RMS 3.53 diameters vs goal < 1")
+_MISSED_VOLUME = _missed("volume off by up to 29.1 % vs goal 1 %")
+_MISSED_CROWN = _missed("crown -47.6 % vs goal within 10 %")
+_MISSED_FRONT = _missed("surge front off by up to 24.6 % vs goal 5 %")
 
 
 @pytest.fixture(scope="module")
