@@ -80,7 +80,7 @@ _SCENES = {"wave": _wave_tank, "drop": _drop, "dam": _dam}
 #: the hybrid solver does not reach these figures yet: each goal stays, its test is an
 #: expected failure that says what was measured (and must fail, on its assertion: a crash
 #: or a timeout still fails the test)
-_AT = "hybrid 8add299, r = 0.01"
+_AT = "hybrid 8add299 and a3193c7, r = 0.01"
 
 
 def _missed(measured: str):
