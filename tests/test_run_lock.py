@@ -159,7 +159,9 @@ def test_two_runs_into_one_folder_exactly_one_proceeds(tmp_path):
     """A long run in another process holds the folder; a second run (another scene) is refused;
     the folder holds the first run's frames only, and the lock goes with the first run."""
     out = tmp_path / "run"
-    first = _embrun("run", str(write_scene(tmp_path, name="first", output={"end_time": 60.0})), "-o", str(out),
+    # a run far longer than the test (it is interrupted below): 60 simulated seconds of this
+    # tiny scene took only 18 s on a quiet machine, which ended it before the interrupt
+    first = _embrun("run", str(write_scene(tmp_path, name="first", output={"end_time": 3600.0})), "-o", str(out),
                     "--device", "cpu", "--no-progress")
     try:
         _wait_for_lock(out, first.pid, first)
