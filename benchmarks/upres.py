@@ -17,7 +17,9 @@ particles, by id) of each against the HR run's; the model's training time and da
 training folder and the dataset index); a side-by-side video LR | up-resed | HR. EMD is not
 computed (scipy, for an assignment solver, is not a dependency). Result: benchmarks/results/upres.json.
 
-    uv run python benchmarks/upres.py --data DATASET [--model M] [--train-folder M.train] [--video]
+    uv run python benchmarks/upres.py --data DATASET [DATASET ...] [--model M] [--train-folder M.train] [--video]
+
+With several datasets, the figures are over all their held-out samples, and per dataset.
 """
 
 from __future__ import annotations
@@ -106,6 +108,7 @@ class TimedUpres(NeuralUpres):
 def bench_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, work: Path) -> dict:
     lr, hr = read_sequence(lr_path), read_sequence(hr_path)
     paired = read_sequence(corr_path).derived_from["params"]["paired_frames"]
+    work = work / lr_path.parents[2].name  # the dataset's folder: samples of two datasets may share names
     up_dir = work / lr_path.parent.name
     proc = TimedUpres(model)
     t = time.perf_counter()
@@ -179,14 +182,29 @@ def speed_at(radius: float, end_time: float, model: Path, work: Path) -> dict:
                 "model": chamfer(up[last].position, hr[last].position)}}
 
 
-def training_facts(train_folder: Path | None, dataset: Path) -> dict:
-    facts: dict = {}
+def dataset_facts(dataset: Path) -> dict:
     index = json.loads((dataset / "dataset.json").read_text())
     done = [s for s in index["samples"] if s.get("status") == "done"]
-    facts["dataset"] = {"samples": len(done), "train": sum(s["split"] == "train" for s in done),
-                        "test": sum(s["split"] == "test" for s in done),
-                        "bytes": sum(p.stat().st_size for p in (dataset / "samples").rglob("*") if p.is_file()),
-                        "make_wall_s": sum(sum((s.get("wall_s") or {}).values()) for s in done)}
+    return {"path": str(dataset), "samples": len(done), "train": sum(s["split"] == "train" for s in done),
+            "test": sum(s["split"] == "test" for s in done),
+            "bytes": sum(p.stat().st_size for p in (dataset / "samples").rglob("*") if p.is_file()),
+            "make_wall_s": sum(sum((s.get("wall_s") or {}).values()) for s in done)}
+
+
+def figures(samples: list[dict]) -> dict:
+    """Mean Chamfer and flicker over held-out samples, and the ratios the issue's goals are on."""
+    mean = {k: float(np.mean([s["chamfer_m"][k] for s in samples])) for k in samples[0]["chamfer_m"]}
+    best_other = min(mean["sub_lattice"], mean["sph_advected"])
+    flick = {k: float(np.mean([s["flicker_m_s2"][k] for s in samples])) for k in samples[0]["flicker_m_s2"]}
+    return {"held_out_samples": len(samples), "chamfer_m": mean,
+            "model_vs_naive": 1.0 - mean["model"] / mean["naive"],
+            "model_vs_sub_lattice": 1.0 - mean["model"] / mean["sub_lattice"],
+            "model_vs_best_non_learned": 1.0 - mean["model"] / best_other,
+            "flicker_m_s2": flick, "flicker_model_over_hr": flick["model"] / flick["hr"]}
+
+
+def training_facts(train_folder: Path | None, datasets: list[Path]) -> dict:
+    facts: dict = {"datasets": [dataset_facts(d) for d in datasets]}
     if train_folder is not None and (train_folder / "metrics.csv").is_file():
         import csv
 
@@ -200,9 +218,10 @@ def training_facts(train_folder: Path | None, dataset: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", type=Path, required=True)
+    ap.add_argument("--data", type=Path, nargs="+", required=True, help="dataset folder(s); their test splits")
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     ap.add_argument("--train-folder", type=Path, default=None)
+    ap.add_argument("--result", default="upres", help="name of the result json in benchmarks/results/")
     ap.add_argument("--video", action="store_true", help="side-by-side video of the first held-out sample")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--speed-radius", type=float, default=None,
@@ -211,21 +230,19 @@ def main() -> None:
     a = ap.parse_args()
     use_cpu_threads(a.threads)
     work = Path(tempfile.mkdtemp(prefix="embrun-upres-bench-"))
+    per_dataset = {}
     samples = []
-    for s in read_dataset(a.data, "test"):
-        lr_path = s.correspondence.parent
-        samples.append(bench_sample(lr_path, s.hr, s.correspondence, a.model, work))
-        print(json.dumps(samples[-1], indent=1), flush=True)
-    names = samples[0]["chamfer_m"].keys()
-    mean = {k: float(np.mean([s["chamfer_m"][k] for s in samples])) for k in names}
-    best_other = min(mean["sub_lattice"], mean["sph_advected"])
-    flick = {k: float(np.mean([s["flicker_m_s2"][k] for s in samples])) for k in samples[0]["flicker_m_s2"]}
+    for data in a.data:
+        mine = []
+        for s in read_dataset(data, "test"):  # held-out samples only
+            mine.append(bench_sample(s.correspondence.parent, s.hr, s.correspondence, a.model, work))
+            print(json.dumps(mine[-1], indent=1), flush=True)
+        per_dataset[str(data)] = figures(mine)
+        samples += mine
     result = {
-        "data": str(a.data), "model": str(a.model), "samples": samples,
-        "chamfer_m": mean,
-        "model_vs_naive": 1.0 - mean["model"] / mean["naive"],
-        "model_vs_best_non_learned": 1.0 - mean["model"] / best_other,
-        "flicker_m_s2": flick, "flicker_model_over_hr": flick["model"] / flick["hr"],
+        "data": [str(d) for d in a.data], "model": str(a.model), "samples": samples,
+        **figures(samples),
+        "per_dataset": per_dataset,
         "speedup_vs_hr": float(np.mean([s["speedup_vs_hr"] for s in samples])),
         "speedup_network_vs_hr": float(np.mean([s["speedup_network_vs_hr"] for s in samples])),
         "goals": {"model_vs_naive": 0.40, "model_vs_best_non_learned": 0.15, "flicker_model_over_hr": 2.0,
@@ -238,14 +255,14 @@ def main() -> None:
     if a.video:
         from embrun.render.preview import render_side_by_side
 
-        s = read_dataset(a.data, "test")[0]
+        s = read_dataset(a.data[0], "test")[0]
         seqs = [read_sequence(s.correspondence.parent), read_sequence(samples[0]["up_dir"]), read_sequence(s.hr)]
         _, mp4 = render_side_by_side(seqs, work / "video", ("LR", "up-resed", "HR"), 480, 270)
         target = RESULTS / "upres_side_by_side.mp4"
         target.write_bytes(Path(mp4).read_bytes())
         result["video"] = str(target.relative_to(ROOT))
     print(json.dumps({k: v for k, v in result.items() if k != "samples"}, indent=1))
-    print("wrote", write_result("upres", result))
+    print("wrote", write_result(a.result, result))
 
 
 if __name__ == "__main__":

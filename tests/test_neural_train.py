@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 from neural_pairs import make_tiny_dataset
 
 from embrun.errors import ModelError, SequenceError
+from embrun.neural.data import Normalisation
 from embrun.neural.graph import radius_graph
 from embrun.neural.model import ModelConfig, UpresNet, load_model, save_model
-from embrun.neural.train import TrainParams, load_items, train
+from embrun.neural.train import TrainParams, initial_model, load_items, train
 
 
 @pytest.fixture(scope="module")
-def items(tmp_path_factory):
-    return load_items(make_tiny_dataset(tmp_path_factory.getbasetemp() / "neural_tiny"))
+def tiny(tmp_path_factory):
+    return make_tiny_dataset(tmp_path_factory.getbasetemp() / "neural_tiny")
+
+
+@pytest.fixture(scope="module")
+def items(tiny):
+    return load_items(tiny)
 
 
 def test_radius_graph_is_every_pair_within_the_radius():
@@ -67,6 +75,52 @@ def test_resumed_training_gives_the_same_weights(items, tmp_path):
         train((train_items, test_items), tmp_path / "b.pt", TrainParams(epochs=4, learning_rate=0.01), resume=True)
     with pytest.raises(SequenceError, match="holds a training checkpoint"):
         train((train_items, test_items), tmp_path / "b.pt", TrainParams(epochs=1))
+
+
+def test_several_datasets_keep_each_ones_split(tiny, tmp_path):
+    """Two dataset folders: the training items are each folder's training items, the held-out
+    items each folder's held-out ones (a second index over the same runs with the splits
+    swapped: every run is held out in exactly one of them), in the given order."""
+    index = json.loads((tiny / "dataset.json").read_text())
+    other = tmp_path / "swapped"
+    other.mkdir()
+    for s in index["samples"]:
+        s["split"] = "train" if s["split"] == "test" else "test"
+        for key in ("lr", "hr", "correspondence"):
+            s[key] = str(tiny / s[key])
+    (other / "dataset.json").write_text(json.dumps(index))
+    one, two = load_items(tiny), load_items(other)
+    both = load_items([tiny, other])
+    names = [[it.name for it in part] for part in both]
+    assert names == [[it.name for it in one[0] + two[0]], [it.name for it in one[1] + two[1]]]
+    assert {it.name for it in one[0]}.isdisjoint(it.name for it in one[1])
+    assert {it.name for it in one[0]} == {it.name for it in two[1]}
+    for s in index["samples"]:
+        s["split"] = "test"
+    (other / "dataset.json").write_text(json.dumps(index))
+    with pytest.raises(SequenceError, match="swapped' has no finished training samples"):
+        load_items([other])
+
+
+def test_training_from_a_model_file_starts_from_its_weights(items, tmp_path):
+    """``init``: the model starts with the file's weights and normalisation (not random weights,
+    not the normalisation of the new items); a file of another config is refused, and so is a
+    resume with another starting file."""
+    torch.manual_seed(3)
+    start = UpresNet(ModelConfig(), Normalisation(velocity=0.123, density=0.0456))
+    for p in start.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    save_model(start, tmp_path / "start.pt")
+    model = initial_model(TrainParams(init=str(tmp_path / "start.pt")), items[0])
+    assert model.norm == start.norm != Normalisation.of(items[0])
+    assert all(torch.equal(v, start.state_dict()[k]) for k, v in model.state_dict().items())
+    with pytest.raises(SequenceError, match="has config"):
+        initial_model(TrainParams(init=str(tmp_path / "start.pt"), config=ModelConfig(hidden=8)), items[0])
+    data = (items[0][:2], items[1][:1])
+    train(data, tmp_path / "m.pt", TrainParams(epochs=1, init=str(tmp_path / "start.pt")))
+    save_model(UpresNet(), tmp_path / "other.pt")
+    with pytest.raises(SequenceError, match="other parameters"):
+        train(data, tmp_path / "m.pt", TrainParams(epochs=2, init=str(tmp_path / "other.pt")), resume=True)
 
 
 def test_save_and_load_give_identical_outputs(items, tmp_path):

@@ -15,7 +15,8 @@ from embrun.neural.extra import require_torch
 @app.command()
 @handles_bad_input
 def train(
-    dataset: Annotated[Path, typer.Argument(help="Dataset folder (dataset.json, `embrun dataset`).")],
+    dataset: Annotated[list[Path], typer.Argument(
+        help="Dataset folder(s) (dataset.json, `embrun dataset`); each one's own train/test split is used.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Model file to write (e.g. model.pt).")],
     epochs: Annotated[int, typer.Option(help="Passes over the training items.")] = 30,
     device: Annotated[str, typer.Option(help="cpu, cuda, cuda:N or auto.")] = "cpu",
@@ -28,8 +29,10 @@ def train(
         help="Weight of the displacement term against the Chamfer term (1).")] = 0.25,
     hidden: Annotated[int, typer.Option(help="Channels of the encoder (the trunk has twice as many).")] = 16,
     threads: Annotated[int | None, typer.Option(help="CPU threads (default: all cores)")] = None,
+    init: Annotated[Path | None, typer.Option(
+        help="Start from this model file's weights and normalisation (fine-tuning), not random ones.")] = None,
 ) -> None:
-    """Train the scene-flow network on DATASET's training split into the model file OUTPUT, with
+    """Train the scene-flow network on the DATASETs' training splits into the model file OUTPUT, with
     checkpoints, metrics.csv and loss.png in OUTPUT.train/ (multi-GPU: run it under torchrun)."""
     require_torch("embrun train")
     from embrun.neural.loss import LossWeights
@@ -49,7 +52,8 @@ def train(
         output.unlink(missing_ok=True)
         shutil.rmtree(folder, ignore_errors=True)
     params = TrainParams(epochs=epochs, learning_rate=learning_rate, seed=seed, stride=stride,
-                         config=ModelConfig(hidden=hidden), weights=LossWeights(displacement=displacement_weight))
+                         config=ModelConfig(hidden=hidden), weights=LossWeights(displacement=displacement_weight),
+                         init=None if init is None else str(init))
     with frame_progress("train", unit="steps") as update:
         result = run_training(dataset, output, params, device=device, resume=resume, threads=threads,
                               progress=update)

@@ -36,7 +36,7 @@ from embrun.errors import DeviceError, ModelError, SequenceError
 from embrun.io.atomic import atomic_path, write_json_atomic
 from embrun.neural.data import Item, Normalisation, pairs_of, read_dataset
 from embrun.neural.loss import LossWeights, chamfer_terms, losses
-from embrun.neural.model import ModelConfig, Prepared, UpresNet, save_model
+from embrun.neural.model import ModelConfig, Prepared, UpresNet, load_model, save_model
 from embrun.neural.plot import plot_metrics
 
 #: ``progress(done, total, epoch)`` after each training step
@@ -54,6 +54,7 @@ class TrainParams:
     stride: int = 1            # every stride-th frame of each sample (consecutive frames are alike)
     config: ModelConfig = field(default_factory=ModelConfig)
     weights: LossWeights = field(default_factory=LossWeights)
+    init: str | None = None    # a model file to start from (its config and normalisation), else random weights
 
     def check(self) -> None:
         if self.epochs < 1:
@@ -80,13 +81,35 @@ def train_folder(model_path: Path) -> Path:
     return model_path.with_name(model_path.stem + ".train")
 
 
-def load_items(dataset: str | Path, stride: int = 1) -> tuple[list[Item], list[Item]]:
-    """(training items, held-out items) of a dataset folder, every ``stride``-th frame."""
-    train_items = [it for s in read_dataset(dataset, "train") for it in pairs_of(s)[::stride]]
-    test_items = [it for s in read_dataset(dataset, "test") for it in pairs_of(s)[::stride]]
+Datasets = str | Path | list[str | Path] | list[Path] | list[str]
+
+
+def load_items(dataset: Datasets, stride: int = 1) -> tuple[list[Item], list[Item]]:
+    """(training items, held-out items) of a dataset folder, or of several (each one's own
+    train/test split, concatenated in the given order), every ``stride``-th frame."""
+    folders = [dataset] if isinstance(dataset, str | Path) else list(dataset)
+    train_items: list[Item] = []
+    test_items: list[Item] = []
+    for folder in folders:
+        train_items += [it for s in read_dataset(folder, "train") for it in pairs_of(s)[::stride]]
+        test_items += [it for s in read_dataset(folder, "test") for it in pairs_of(s)[::stride]]
     if not train_items:
-        raise SequenceError(f"'{dataset}' has no finished training samples", param="dataset")
+        names = ", ".join(f"'{f}'" for f in folders)
+        raise SequenceError(f"{names} has no finished training samples", param="dataset")
     return train_items, test_items
+
+
+def initial_model(params: TrainParams, train_items: list[Item]) -> UpresNet:
+    """Random weights (seeded) normalised on the training items, or ``params.init``'s model
+    (its config and normalisation, so that its weights keep their meaning)."""
+    torch.manual_seed(params.seed)
+    if params.init is None:
+        return UpresNet(params.config, Normalisation.of(train_items))
+    model = load_model(params.init)
+    if model.config != params.config:
+        raise SequenceError(f"'{params.init}' has config {asdict(model.config)}, not the asked "
+                            f"{asdict(params.config)}", param="init")
+    return model
 
 
 def use_cpu_threads(threads: int | None = None) -> None:
@@ -145,10 +168,10 @@ def _params_record(params: TrainParams, items: int) -> dict[str, Any]:
     return {"params": kept, "items": items}
 
 
-def train(dataset: str | Path | tuple[list[Item], list[Item]], model_path: str | Path,
+def train(dataset: Datasets | tuple[list[Item], list[Item]], model_path: str | Path,
           params: TrainParams | None = None, device: str = "cpu", resume: bool = False, threads: int | None = None,
           progress: Progress | None = None) -> TrainResult:
-    """Train a model on a dataset folder (or (train, test) items) into ``model_path``; see the
+    """Train a model on dataset folder(s) (or (train, test) items) into ``model_path``; see the
     module's notes."""
     params = params or TrainParams()
     params.check()
@@ -159,8 +182,7 @@ def train(dataset: str | Path | tuple[list[Item], list[Item]], model_path: str |
     folder = train_folder(model_path)
     train_items, test_items = load_items(dataset, params.stride) if not isinstance(dataset, tuple) else dataset
     record = _params_record(params, len(train_items))
-    torch.manual_seed(params.seed)
-    model = UpresNet(params.config, Normalisation.of(train_items)).to(dev)
+    model = initial_model(params, train_items).to(dev)
     optimiser = torch.optim.Adam(model.parameters(), lr=params.learning_rate)
     metrics: list[dict[str, float]] = []
     first = 0
