@@ -163,8 +163,9 @@ def held_out_chamfer(model: UpresNet, prepared: list[tuple[Prepared, Item]]) -> 
 
 
 def _params_record(params: TrainParams, items: int) -> dict[str, Any]:
-    """What a resume must match: every parameter but the number of epochs, and the data size."""
-    kept = {k: v for k, v in asdict(params).items() if k != "epochs"}
+    """What a resume must match: every parameter but the number of epochs, and the data size
+    (``init`` only when given, so that checkpoints from before it existed still resume)."""
+    kept = {k: v for k, v in asdict(params).items() if k != "epochs" and not (k == "init" and v is None)}
     return {"params": kept, "items": items}
 
 
