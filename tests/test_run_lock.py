@@ -137,9 +137,16 @@ def test_a_post_process_writing_elsewhere_only_reads_the_run(held_run, tmp_path)
     assert_untouched(before, snapshot(out))
 
 
+def _default_interrupt() -> None:
+    # A shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
+    # across exec: the child would then never see the test's interrupt.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _embrun(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "from embrun.cli import app; app()", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=_default_interrupt)
 
 
 def _wait_for_lock(folder: Path, pid: int, proc: subprocess.Popen, timeout: float = 300.0) -> None:
@@ -159,8 +166,7 @@ def test_two_runs_into_one_folder_exactly_one_proceeds(tmp_path):
     """A long run in another process holds the folder; a second run (another scene) is refused;
     the folder holds the first run's frames only, and the lock goes with the first run."""
     out = tmp_path / "run"
-    # a run far longer than the test (it is interrupted below): 60 simulated seconds of this
-    # tiny scene took only 18 s on a quiet machine, which ended it before the interrupt
+    # a run far longer than the test: it is interrupted below
     first = _embrun("run", str(write_scene(tmp_path, name="first", output={"end_time": 3600.0})), "-o", str(out),
                     "--device", "cpu", "--no-progress")
     try:
