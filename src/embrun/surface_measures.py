@@ -183,30 +183,48 @@ def _cube_min(labels: np.ndarray) -> np.ndarray:
     return out
 
 
+def _face_min(labels: np.ndarray) -> np.ndarray:
+    """The minimum over each voxel and its 6 face neighbours."""
+    out = labels.copy()
+    for a in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[a], hi[a] = slice(None, -1), slice(1, None)
+        np.minimum(out[tuple(lo)], labels[tuple(hi)], out=out[tuple(lo)])
+        np.minimum(out[tuple(hi)], labels[tuple(lo)], out=out[tuple(hi)])
+    return out
+
+
+def voxel_labels(occupied: np.ndarray, faces_only: bool = False) -> np.ndarray:
+    """Connected-piece labels of the occupied voxels of a boolean grid (int64, equal within a
+    piece; empty voxels get ``occupied.size``), joined through their 26 neighbours, or their 6
+    face neighbours with ``faces_only``. Minimum-label propagation with pointer jumping: every
+    occupied voxel starts with its own index and takes the smallest index among its occupied
+    neighbours and its label's label until nothing changes."""
+    empty = np.int64(occupied.size)
+    labels = np.where(occupied, np.arange(occupied.size).reshape(occupied.shape), empty)
+    grow = _face_min if faces_only else _cube_min
+    while True:
+        grown = np.where(occupied, grow(labels), empty)
+        flat = grown.reshape(-1)
+        grown = np.where(occupied, flat[np.minimum(grown, empty - 1)], empty)  # pointer jumping
+        if np.array_equal(grown, labels):
+            return labels
+        labels = grown
+
+
 def component_labels(positions: np.ndarray, radius: float) -> np.ndarray:
     """The connected piece of liquid each of ``positions`` (N, 3) belongs to (int64 labels,
     equal within a piece): voxels of :data:`VOXEL_DIAMETERS` diameters that hold a particle,
-    joined through their 26 neighbours (see the module notes). Minimum-label propagation with
-    pointer jumping: every occupied voxel starts with its own index and takes the smallest
-    index among its occupied neighbours and its label's label until nothing changes."""
+    joined through their 26 neighbours (see the module notes and :func:`voxel_labels`)."""
     x = np.asarray(positions, np.float64).reshape(-1, 3)
     if len(x) == 0:
         return np.zeros(0, np.int64)
     voxel = VOXEL_DIAMETERS * 2.0 * radius
     ijk = np.floor((x - x.min(0)) / voxel).astype(np.int64)
-    dims = tuple(int(v) for v in ijk.max(0) + 1)
-    occupied = np.zeros(dims, bool)
+    occupied = np.zeros(tuple(int(v) for v in ijk.max(0) + 1), bool)
     occupied[tuple(ijk.T)] = True
-    empty = np.int64(occupied.size)
-    labels = np.where(occupied, np.arange(occupied.size).reshape(dims), empty)
-    while True:
-        grown = np.where(occupied, _cube_min(labels), empty)
-        flat = grown.reshape(-1)
-        grown = np.where(occupied, flat[np.minimum(grown, empty - 1)], empty)  # pointer jumping
-        if np.array_equal(grown, labels):
-            break
-        labels = grown
-    return labels[tuple(ijk.T)]
+    return voxel_labels(occupied)[tuple(ijk.T)]
 
 
 def connected_mask(positions: np.ndarray, radius: float, seed: np.ndarray) -> np.ndarray:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from embrun.io.sequence import Frame, Sequence
+from embrun.surface_measures import voxel_labels
 
 EVENT_KINDS = ("impact", "wall", "crown", "merge")
 #: least particles in a piece of liquid that counts as one (fewer: spray)
@@ -66,30 +67,14 @@ def _up(seq: Sequence) -> int:
 
 def count_pieces(positions: np.ndarray, cell: float, min_particles: int = MIN_PIECE) -> int:
     """Connected pieces (6-connected occupied cells of size ``cell``) of at least
-    ``min_particles`` particles: labels spread as the minimum over neighbours until stable."""
+    ``min_particles`` particles."""
     if len(positions) == 0:
         return 0
-    idx = np.floor((positions - positions.min(0)) / cell).astype(np.int64) + 1
-    shape = tuple(idx.max(0) + 2)
-    flat = np.ravel_multi_index(idx.T, shape)
-    occupied, counts = np.unique(flat, return_counts=True)
-    big = np.iinfo(np.int64).max
-    labels = np.full(int(np.prod(shape)), big, dtype=np.int64)
-    labels[occupied] = occupied
-    labels = labels.reshape(shape)
-    occ = labels < big
-    while True:
-        best = labels.copy()
-        for axis in range(3):
-            for step in (1, -1):
-                best = np.minimum(best, np.roll(labels, step, axis))
-        best = np.where(occ, best, big)
-        if np.array_equal(best, labels):
-            break
-        labels = best
-    per_cell = labels.ravel()[occupied]
-    roots, where = np.unique(per_cell, return_inverse=True)
-    sizes = np.bincount(where, weights=counts)
+    idx = np.floor((positions - positions.min(0)) / cell).astype(np.int64)
+    occupied = np.zeros(tuple(idx.max(0) + 1), bool)
+    occupied[tuple(idx.T)] = True
+    per_particle = voxel_labels(occupied, faces_only=True)[tuple(idx.T)]
+    _, sizes = np.unique(per_particle, return_counts=True)
     return int(np.count_nonzero(sizes >= min_particles))
 
 
