@@ -16,13 +16,16 @@ from their frames with embrun.surface_measures.
 import numpy as np
 import pytest
 
+from embrun.io.grid_levelset import decode_levelset
 from embrun.io.sequence import read_sequence
 from embrun.scene import scene_from_dict
 from embrun.simulation import Simulation
 from embrun.surface_measures import (
     Columns,
+    band_cover,
     frame_heights,
     frame_volume,
+    liquid_positions,
     sequence_crown,
     sequence_fronts,
     surface_rms,
@@ -91,6 +94,7 @@ _MISSED_RMS = _missed("surface RMS 3.53 diameters vs goal < 1")
 _MISSED_VOLUME = _missed("volume off by up to 29.1 % vs goal 1 %")
 _MISSED_CROWN = _missed("crown -47.6 % vs goal within 10 %")
 _MISSED_FRONT = _missed("surge front off by up to 24.6 % vs goal 5 %")
+_MISSED_COVER = _missed("158 of 927 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c)")
 
 
 @pytest.fixture(scope="module")
@@ -119,6 +123,34 @@ def test_wave_tank_surface_rms_under_one_diameter(runs):
     diff = surface_rms(runs("wave", "hybrid"), runs("wave", "dfsph"), cols)
     assert len(diff.times) >= 2 * FPS
     assert diff.rms < 1.0, f"surface RMS {diff.rms:.2f} diameters (per frame max {diff.per_frame.max():.2f})"
+
+
+def _cover_at_end(runs):
+    """The band cover of the wave tank's last frame (2 s) and the band width and support (m)."""
+    hybrid = runs("wave", "hybrid")
+    frame = hybrid[len(hybrid) - 1]
+    assert frame.time == pytest.approx(2.0)
+    solver = hybrid.scene["solver"]
+    width = float(solver.get("band_width", 4.0)) * D
+    support = float(solver.get("support_factor", 4.0)) * R
+    return band_cover(liquid_positions(frame), R, width, [0, 0, 0], TANK, decode_levelset(frame)), width, support
+
+
+@_MISSED_COVER
+def test_wave_tank_band_has_no_holes_after_two_seconds(runs):
+    """Band maintenance: after 2 s of the wave tank every liquid voxel within the band width
+    (less one diameter) of the surface holds band particles, or one of its face neighbours
+    does: no hole down to the grid."""
+    cover, _, _ = _cover_at_end(runs)
+    assert cover.near > 0
+    assert cover.holes == 0, f"{cover.holes} of {cover.near} voxels near the surface uncovered"
+
+
+def test_wave_tank_band_particles_stay_within_the_band(runs):
+    """Band maintenance: after 2 s of the wave tank no band particle lies deeper under the
+    surface than the band width + two kernel supports."""
+    cover, width, support = _cover_at_end(runs)
+    assert cover.deepest <= width + 2 * support, f"deepest band particle {cover.deepest / D:.2f} diameters"
 
 
 @_MISSED_VOLUME

@@ -10,6 +10,7 @@ from embrun.io.grid_levelset import GridLevelSet
 from embrun.particles import ParticleKind
 from embrun.surface_measures import (
     Columns,
+    band_cover,
     component_labels,
     connected_mask,
     crown_height,
@@ -203,3 +204,38 @@ def test_volume_of_particles_and_grid():
     band = _lattice([0, 0.32, 0], [0.4, 0.4, 0.4])
     assert liquid_volume(band, R, ls, band_depth=0.08) == pytest.approx(0.4**3, rel=0.01)
     assert liquid_volume(band, R, ls, band_depth=0.0) == pytest.approx(0.4**3, rel=0.01)
+
+
+def _slab(lattice_top: float, d: float, nx: int = 12, layers: int = 4) -> np.ndarray:
+    """``layers`` lattice layers (spacing d) under ``lattice_top`` over nx x nx columns."""
+    ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(layers), np.arange(nx), indexing="ij")
+    return np.stack([(ix + 0.5) * d, lattice_top - (iy + 0.5) * d, (iz + 0.5) * d], -1).reshape(-1, 3)
+
+
+def _deep_grid(top: float, nx: int, d: float) -> GridLevelSet:
+    """A coarse level set (cells of 2 d) of liquid a quarter diameter above ``top``."""
+    dx = 2 * d
+    n = (nx // 2, 10, nx // 2)
+    c = (np.indices(n).transpose(1, 2, 3, 0) + 0.5) * dx
+    return GridLevelSet(phi=(c[..., 1] - top - 0.25 * d).astype(np.float32), origin=np.full(3, 0.5 * dx), dx=dx)
+
+
+def test_band_cover_finds_a_hole_down_to_the_grid():
+    """A band of 4 layers over grid liquid: no holes and the deepest particle 4 d under the
+    surface (3.5 d + half a voxel); a 3 x 3 column of the band removed down to the grid is
+    found (every one of its voxels within W - d of the surface: 3 x 3 x 3), and no particle is
+    deeper than before."""
+    r, d = 0.01, 0.02
+    top = 0.3
+    band = _slab(top, d)
+    grid = _deep_grid(top, 12, d)
+    lo, hi = np.zeros(3), np.array([12 * d, 0.4, 12 * d])
+    whole = band_cover(band, r, 4 * d, lo, hi, grid)
+    assert whole.holes == 0 and whole.near == 12 * 12 * 3
+    assert whole.deepest == pytest.approx(3.5 * d, abs=1e-9)
+    cols = (band[:, 0] > 4 * d) & (band[:, 0] < 7 * d) & (band[:, 2] > 4 * d) & (band[:, 2] < 7 * d)
+    holed = band_cover(band[~cols], r, 4 * d, lo, hi, grid)
+    assert holed.holes == 1 * 1 * 3  # only the middle column has no filled face neighbour
+    wide = (band[:, 0] > 3 * d) & (band[:, 0] < 8 * d) & (band[:, 2] > 3 * d) & (band[:, 2] < 8 * d)
+    assert band_cover(band[~wide], r, 4 * d, lo, hi, grid).holes == 3 * 3 * 3
+    assert holed.deepest == pytest.approx(whole.deepest, abs=1e-9)

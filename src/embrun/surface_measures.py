@@ -317,3 +317,73 @@ def liquid_volume(positions: np.ndarray, radius: float, levelset: GridLevelSet |
 def frame_volume(frame: Any, radius: float, band_depth: float = 0.0) -> float:
     """:func:`liquid_volume` of a frame's liquid particles and its grid level set (if any)."""
     return liquid_volume(liquid_positions(frame), radius, decode_levelset(frame), band_depth)
+
+
+# --------------------------------------------------------------------- band cover
+
+
+@dataclass
+class BandCover:
+    """How well a narrow band of particles covers the liquid near its surface (metres).
+
+    ``near`` liquid voxels lie within ``width`` - one diameter of the air; ``holes`` of them
+    hold no particle, nor do their six face neighbours (an empty patch wider than a particle
+    spacing, down to the grid's liquid); ``deepest`` is the largest depth of a particle."""
+
+    near: int
+    holes: int
+    deepest: float
+
+
+def _face_neighbours(mask: np.ndarray) -> np.ndarray:
+    """``mask`` or any of its six face neighbours (outside the array reads False)."""
+    out = mask.copy()
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        out[tuple(lo)] |= mask[tuple(hi)]
+        out[tuple(hi)] |= mask[tuple(lo)]
+    return out
+
+
+def _distances(points: np.ndarray, targets: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Euclidean distance from each point to its nearest target (brute force, in chunks)."""
+    if len(targets) == 0:
+        return np.full(len(points), np.inf)
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk]
+        out[s:s + chunk] = np.sqrt(((p[:, None, :] - targets[None, :, :]) ** 2).sum(-1).min(axis=1))
+    return out
+
+
+def band_cover(positions: np.ndarray, radius: float, width: float, lower: Any, upper: Any,
+               levelset: GridLevelSet | None = None, grid_margin: float = 0.5) -> BandCover:
+    """:class:`BandCover` of the particles at ``positions`` over the liquid they and the grid's
+    ``levelset`` hold, in the domain box ``lower`` .. ``upper``, on voxels of one diameter.
+
+    Liquid voxels hold a particle or have the level set below -``grid_margin`` diameters at
+    their centre (the trilinear level set of coarse cells rounds a band's steps and corners by
+    about that much: that is no hole); air voxels are the others inside the domain (the
+    domain's walls are not air). The depth of a point is its distance to the nearest air voxel
+    next to the liquid, less half a voxel (the surface lies between their centres)."""
+    d = 2.0 * radius
+    lo, hi = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+    dims = np.maximum(1, np.round((hi - lo) / d).astype(np.int64))
+    x = np.asarray(positions, np.float64).reshape(-1, 3)
+    occupied = np.zeros(tuple(dims), bool)
+    cells = np.clip(np.floor((x - lo) / d).astype(np.int64), 0, dims - 1)
+    occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    centres = lo + d * (np.indices(tuple(dims)).reshape(3, -1).T + 0.5)
+    liquid = occupied.copy()
+    if levelset is not None:
+        liquid |= (levelset.sample(centres) < -grid_margin * d).reshape(tuple(dims))
+    interface = ~liquid & _face_neighbours(liquid)
+    air = centres[interface.ravel()]
+    depth = np.full(liquid.size, np.inf)
+    depth[liquid.ravel()] = _distances(centres[liquid.ravel()], air) - 0.5 * d
+    near = liquid & (depth.reshape(tuple(dims)) < width - d)
+    holes = near & ~_face_neighbours(occupied)
+    deepest = float(_distances(x, air).max() - 0.5 * d) if len(x) else 0.0
+    return BandCover(int(near.sum()), int(holes.sum()), deepest)
