@@ -10,7 +10,11 @@ LR frame, before and after its particles move by their target displacement.
   inside), and ``outside_fraction``: the fraction of them outside it. No sampling floor;
 - ``level``: the mean |phi_HR(x + d) - phi_LR(x)|, the level mismatch: a particle at some
   depth under the LR surface should land at that depth under the HR surface (what the flow
-  matches; pulling every particle deep inside does not lower it).
+  matches; pulling every particle deep inside does not lower it);
+- ``surface_chamfer``: the symmetric Chamfer distance between the two liquids' surfaces, the
+  LR liquid being the one its (displaced) particles make at the LR radius, each surface
+  sampled where its SDF crosses zero between the grid's cell centres. Both surfaces are
+  sampled alike, so the same liquid at the two resolutions is near 0: no sampling floor.
 """
 
 from __future__ import annotations
@@ -20,9 +24,9 @@ import numpy as np
 from embrun.io.sequence import Sequence
 from embrun.metrics import chamfer, nearest_distances
 from embrun.upres.grid import CellGrid3, sample_field
-from embrun.upres.sdf import distance_outside, liquid_sdf
+from embrun.upres.sdf import distance_outside, liquid_sdf, surface_points
 
-MEASURES = ("chamfer", "to_hr", "outside", "outside_fraction", "level")
+MEASURES = ("chamfer", "to_hr", "outside", "outside_fraction", "level", "surface_chamfer")
 
 
 def pair_measures(lr: Sequence, hr: Sequence, grid: CellGrid3, position: np.ndarray, displacement: np.ndarray,
@@ -34,14 +38,17 @@ def pair_measures(lr: Sequence, hr: Sequence, grid: CellGrid3, position: np.ndar
     phi_hr = liquid_sdf(hr_position, hr.particle_radius, grid, walls=hr.bounds)
     phi_lr = liquid_sdf(position, lr.particle_radius, grid, walls=lr.bounds)
     depth = sample_field(phi_lr, grid, position).astype(np.float64)
+    hr_surface = surface_points(phi_hr, grid)
     out = {}
     for when, p in (("before", position), ("after", moved)):
+        phi = phi_lr if when == "before" else liquid_sdf(moved, lr.particle_radius, grid, walls=lr.bounds)
         outside = distance_outside(p, phi_hr, grid)
         out |= {f"chamfer_{when}": chamfer(p, hr_position),
                 f"to_hr_{when}": float(nearest_distances(p, hr_position).mean()),
                 f"outside_{when}": float(outside.mean()),
                 f"outside_fraction_{when}": float((outside > 0).mean()),
-                f"level_{when}": float(np.abs(sample_field(phi_hr, grid, p) - depth).mean())}
+                f"level_{when}": float(np.abs(sample_field(phi_hr, grid, p) - depth).mean()),
+                f"surface_chamfer_{when}": chamfer(surface_points(phi, grid), hr_surface)}
     return out
 
 

@@ -177,6 +177,22 @@ def mirrored(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, reach: float) -
     return out
 
 
+def surface_points(phi: np.ndarray, grid: CellGrid3) -> np.ndarray:
+    """The liquid's surface sampled where phi = 0 crosses the segments between neighbouring
+    cell centres (linear between them), (N, 3) float64: a sampling of the surface at the
+    grid's resolution, whatever the particles' spacing."""
+    c = grid.centres()
+    points = []
+    for axis in range(3):
+        n = phi.shape[axis]
+        a, b = phi.take(range(n - 1), axis), phi.take(range(1, n), axis)
+        ca, cb = c.take(range(n - 1), axis), c.take(range(1, n), axis)
+        cross = (a < 0) != (b < 0)
+        t = (a[cross] / (a[cross] - b[cross]))[:, None]
+        points.append(ca[cross] + t * (cb[cross] - ca[cross]))
+    return np.concatenate(points).astype(np.float64)
+
+
 def liquid_sdf(positions: np.ndarray, particle_radius: float, grid: CellGrid3, reach: float = REACH,
                walls: tuple[np.ndarray, np.ndarray] | None = None, device: str = "cpu") -> np.ndarray:
     """The liquid's signed distance (m) on ``grid``'s cell centres, (nz, ny, nx) float32,
