@@ -3,6 +3,8 @@
 ``python tests/golden_frames.py record`` runs each scene in ``scenes/`` for its first
 ``FRAMES`` frames on the CPU and writes, per scene, one SHA-256 per frame over the frame's
 time, step, per-particle attributes and per-step diagnostics (``tests/data/golden_frames.json``).
+``python tests/golden_frames.py record NAME ...`` records only the named scenes (a new
+scene, or one whose results a change meant to alter), keeping the others' hashes.
 ``tests/test_golden_frames.py`` runs the scenes again and compares: a refactoring that
 claims to keep every result bitwise the same must keep these hashes.
 """
@@ -71,9 +73,20 @@ def cpu_signature() -> str:
     return f"{platform.machine()} {' '.join(ext)}"
 
 
-def record() -> None:
+def record(names: list[str] | None = None) -> None:
+    """Record every scene's hashes, or only those of ``names`` (file names in scenes/)."""
     out = {"frames": FRAMES, "cpu": cpu_signature(), "scenes": {}}
-    for p in scene_files():
+    if names:
+        out = json.loads(DATA.read_text())
+        if out["cpu"] != cpu_signature() or out["frames"] != FRAMES:
+            sys.exit("the recorded hashes are of another CPU or frame count: record them all")
+    files = scene_files()
+    unknown = sorted(set(names or []) - {p.name for p in files})
+    if unknown:
+        sys.exit(f"no such scene in scenes/: {', '.join(unknown)}")
+    for p in files:
+        if names and p.name not in names:
+            continue
         out["scenes"][p.name] = run_hashes(p)
         print(p.name, len(out["scenes"][p.name]), "frames", flush=True)
     DATA.parent.mkdir(parents=True, exist_ok=True)
@@ -81,7 +94,7 @@ def record() -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] == ["record"]:
-        record()
+    if sys.argv[1:2] == ["record"]:
+        record(sys.argv[2:])
     else:
-        sys.exit("usage: python tests/golden_frames.py record")
+        sys.exit("usage: python tests/golden_frames.py record [SCENE ...]")

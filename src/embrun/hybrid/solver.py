@@ -58,6 +58,7 @@ from embrun.sph.steps import (
     kick_step,
 )
 from embrun.sph.surface_tension import add_adhesion, add_surface_tension
+from embrun.sph.wall_pressure import add_hydrostatic_walls
 
 #: ids of the fictitious particles in frames (they are re-sampled every step: no lasting id)
 FICTITIOUS_ID_BASE = 2**30
@@ -102,7 +103,7 @@ class HybridLiquid(Solver):
         self.walls = Boundary(walls, volumes, self.grid_lo, self.grid_hi, self.H, self.kind_id,
                               self.particle_mass / self.d**3, device)
         self.params = SPHParams(H=self.H, kind=self.kind_id, rho0=self.rho0, nu=self.nu, nu_b=self.nu_boundary,
-                                gravity=wp.vec3(*self.gravity))
+                                gravity=wp.vec3(*self.gravity), hydrostatic=int(c.hydrostatic_walls))
         self.W = cfg.band_depth()
         self.geometry = Maintenance(r=self.r, d=self.d, H=self.H, W=self.W, reach=self.H)
         #: distance to the surface searched for depths; deeper points are "deep"
@@ -211,6 +212,7 @@ class HybridLiquid(Solver):
             self.rho_out = self.fields.rho.numpy()[: ps.n].copy()
         with t.phase("non-pressure forces"):
             compute_non_pressure(ps, span, self.nbrs, self.walls, self.params, self.fields, dev)
+            add_hydrostatic_walls(ps, span, self.walls, self.params, self.fields, dev)
             if self.surface_tension > 0:
                 add_surface_tension(ps, span, self.nbrs, self.params, self.fields, self.surface_tension,
                                     self.normals, dev)

@@ -23,6 +23,10 @@ class SPHSettings(SolverSettings):
     cfl: Annotated[float, Field(gt=0, le=1)] = 0.4
     max_dt: PositiveFloat = 0.005
     min_dt: PositiveFloat = 1e-6
+    #: the pressure a wall's particles take in the pressure force: "mirrored" p_b = p_i
+    #: (Akinci 2012), or "hydrostatic" p_b = p_i + rho0 g.(x_b - x_i) along the wall, which
+    #: keeps the hydrostatic pressure gradient next to side walls (see sph/wall_pressure.py)
+    wall_pressure: Literal["mirrored", "hydrostatic"] = "hydrostatic"
 
     @model_validator(mode="after")
     def _dt_order(self) -> SPHSettings:

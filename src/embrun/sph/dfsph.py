@@ -313,6 +313,7 @@ class DFSPH(SPHSolverBase):
         with self.timer.phase("non-pressure forces"):
             if not cfg.divergence_solve:  # else the divergence solve's last check computed it
                 self.compute_non_pressure()
+            self.add_wall_pressure()
             self.add_surface_forces()
             self.kick(dt)
         with self.timer.phase("pressure solve"):

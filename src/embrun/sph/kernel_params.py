@@ -54,7 +54,7 @@ class BoundarySums(ParamGroup):
 
 class SPHParams(ParamGroup):
     """What the SPH steps read besides arrays: support H, kernel id, rest density, fluid and
-    boundary viscosity, gravity (a solver holds one instance)."""
+    boundary viscosity, gravity, the walls' pressure (a solver holds one instance)."""
 
     H: float
     kind: int
@@ -62,6 +62,8 @@ class SPHParams(ParamGroup):
     nu: float
     nu_b: float
     gravity: wp.vec3
+    #: 1: the walls' hydrostatic pressure (sph/wall_pressure.py), 0: mirrored pressure only
+    hydrostatic: int
 
 
 class Viscosity(ParamGroup):

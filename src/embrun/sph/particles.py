@@ -43,6 +43,7 @@ from embrun.sph.steps import (
     span_mean,
 )
 from embrun.sph.surface_tension import add_adhesion, add_surface_tension
+from embrun.sph.wall_pressure import add_hydrostatic_walls
 
 
 def neighbour_capacity(support: float, spacing: float) -> int:
@@ -55,7 +56,8 @@ def neighbour_capacity(support: float, spacing: float) -> int:
 @dataclass(frozen=True)
 class SPHConstants:
     """A scene's SPH constants: particle radius r, support H, kernel id, rest density, fluid
-    and boundary viscosity, Akinci's surface tension and adhesion coefficients."""
+    and boundary viscosity, Akinci's surface tension and adhesion coefficients, whether the
+    walls take the hydrostatic pressure (``solver.wall_pressure``)."""
 
     r: float
     H: float
@@ -65,6 +67,7 @@ class SPHConstants:
     nu_boundary: float
     surface_tension: float
     adhesion: float
+    hydrostatic_walls: bool
 
     @classmethod
     def of(cls, scene: Scene) -> SPHConstants:
@@ -73,7 +76,7 @@ class SPHConstants:
         return cls(r=r, H=float(cfg.support_factor) * r, kind=KERNEL_IDS[cfg.kernel],
                    rho0=float(mat.rest_density), nu=float(mat.viscosity),
                    nu_boundary=float(mat.boundary_viscosity), surface_tension=float(mat.surface_tension),
-                   adhesion=float(mat.adhesion))
+                   adhesion=float(mat.adhesion), hydrostatic_walls=cfg.wall_pressure == "hydrostatic")
 
 
 def sample_fluid_particles(scene: Scene, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -144,7 +147,7 @@ class SPHSolverBase(Solver):
         #: the surface normals of the surface tension (allocated only where it is on)
         self.normals = wp.zeros(n, dtype=wp.vec3, device=device) if self.surface_tension > 0 else None
         self.params = SPHParams(H=self.H, kind=self.kind, rho0=self.rho0, nu=self.nu, nu_b=self.nu_boundary,
-                                gravity=self.gravity)
+                                gravity=self.gravity, hydrostatic=int(c.hydrostatic_walls))
 
     def _down_axis(self) -> np.ndarray:
         g = np.asarray(self.scene.gravity, dtype=np.float64)
@@ -179,6 +182,10 @@ class SPHSolverBase(Solver):
         """accel = gravity + viscosity."""
         compute_non_pressure(self.particles, self.span, self.nbrs, self.boundary, self.params, self.fields,
                              self.device)
+
+    def add_wall_pressure(self) -> None:
+        """accel += the walls' hydrostatic pressure (``solver.wall_pressure``)."""
+        add_hydrostatic_walls(self.particles, self.span, self.boundary, self.params, self.fields, self.device)
 
     def add_surface_forces(self) -> None:
         """accel += the surface tension and the adhesion (Akinci 2013), where the scene turns them on."""

@@ -92,6 +92,7 @@ class WCSPH(SPHSolverBase):
                           self.device)
         with self.timer.phase("non-pressure forces"):
             self.compute_non_pressure()
+            self.add_wall_pressure()
             self.add_surface_forces()
         with self.timer.phase("pressure forces"):
             pressure_accel(self.span, self.nbrs, self.fields, self.p_over_rho2, self.device)
