@@ -132,8 +132,7 @@ def test_dam_break_front_matches_martin_moyce(kind):
     """Column of width a and height 2a (Martin & Moyce 1952, n^2 = 2) in a slab 4 particles
     deep; walls with a small viscosity (their tank was no-slip). The front (99th percentile x
     of the particles within 4 r of the floor) within 10 % of the measured one for 0 < T < 3.
-    Measured here with the hydrostatic wall pressure (the default): DFSPH at most 7.4 %, WCSPH
-    at most 8.4 %, both at T = 2.5-3 (mirrored wall pressure: 5.6 % and 4.2 %)."""
+    Measured here: DFSPH at most 5.8 % (2.8 % to 5.8 %), WCSPH at most 4.2 %."""
     a, r = 0.1, 0.0035
     scene = scene_from_dict({
         "domain": {"min": [0, 0, 0], "max": [5 * a, 2.4 * a, 8 * r]},

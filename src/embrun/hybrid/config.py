@@ -29,9 +29,6 @@ class HybridSolver(DFSPHSettings):
     #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
     write_fictitious: bool = False
     divergence_solve: bool = False
-    #: mirrored until the band on its fictitious floor is measured with the hydrostatic walls
-    #: (the resting pool's volume then drifted by 7 % in 0.5 s with the floor of its time)
-    wall_pressure: Literal["mirrored", "hydrostatic"] = "mirrored"
 
     @model_validator(mode="after")
     def _band_holds_support(self) -> HybridSolver:

@@ -25,8 +25,10 @@ class SPHSettings(SolverSettings):
     min_dt: PositiveFloat = 1e-6
     #: the pressure a wall's particles take in the pressure force: "mirrored" p_b = p_i
     #: (Akinci 2012), or "hydrostatic" p_b = p_i + rho0 g.(x_b - x_i) along the wall, which
-    #: keeps the hydrostatic pressure gradient next to side walls (see sph/wall_pressure.py)
-    wall_pressure: Literal["mirrored", "hydrostatic"] = "hydrostatic"
+    #: keeps the hydrostatic pressure gradient next to side walls and lets a resting tank
+    #: settle (see sph/wall_pressure.py; not yet the default: the results of every test and
+    #: benchmark were measured with mirrored walls)
+    wall_pressure: Literal["mirrored", "hydrostatic"] = "mirrored"
 
     @model_validator(mode="after")
     def _dt_order(self) -> SPHSettings:
