@@ -16,6 +16,7 @@ from their frames with embrun.surface_measures.
 import numpy as np
 import pytest
 
+from embrun.hybrid.volume import frame_liquid_volume
 from embrun.io.sequence import read_sequence
 from embrun.scene import scene_from_dict
 from embrun.simulation import Simulation
@@ -87,8 +88,6 @@ def _missed(measured: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f"{measured} ({_AT})")
 
 
-_MISSED_RMS = _missed("surface RMS 3.53 diameters vs goal < 1")
-_MISSED_VOLUME = _missed("volume off by up to 29.1 % vs goal 1 %")
 _MISSED_CROWN = _missed("crown -47.6 % vs goal within 10 %")
 _MISSED_FRONT = _missed("surge front off by up to 24.6 % vs goal 5 %")
 
@@ -111,7 +110,6 @@ def runs(tmp_path_factory):
     return get
 
 
-@_MISSED_RMS
 def test_wave_tank_surface_rms_under_one_diameter(runs):
     """The hybrid's free-surface heights (columns of 2 diameters) differ from full DFSPH's by
     less than one particle diameter RMS over the 2 s of the wave tank."""
@@ -121,14 +119,14 @@ def test_wave_tank_surface_rms_under_one_diameter(runs):
     assert diff.rms < 1.0, f"surface RMS {diff.rms:.2f} diameters (per frame max {diff.per_frame.max():.2f})"
 
 
-@_MISSED_VOLUME
 def test_wave_tank_volume_within_one_percent(runs):
-    """The hybrid's liquid volume (band particles d^3 + the grid's liquid deeper than the band)
-    stays within 1 % of the DFSPH start volume (its particles' d^3) in every frame."""
+    """The hybrid's liquid volume (band particles d^3 + the grid's liquid outside the band,
+    embrun.hybrid.volume) stays within 1 % of the DFSPH start volume (its particles' d^3) in
+    every frame."""
     hybrid, dfsph = runs("wave", "hybrid"), runs("wave", "dfsph")
     v0 = frame_volume(dfsph[0], R)
-    band = float(hybrid.scene["solver"].get("band_width", 4.0)) * D
-    volumes = np.array([frame_volume(f, R, band_depth=band) for f in hybrid])
+    scene = scene_from_dict(hybrid.scene, check_geometry=False)
+    volumes = np.array([frame_liquid_volume(f, scene) for f in hybrid])
     worst = float(np.max(np.abs(volumes / v0 - 1.0)))
     assert worst < 0.01, f"volume off by {100 * worst:.2f} % (start {100 * (volumes[0] / v0 - 1):+.2f} %)"
 

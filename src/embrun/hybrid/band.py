@@ -28,6 +28,11 @@ import numpy as np
 #: below this share of the rest density a band particle is at the surface (top layer of the
 #: rest lattice: 0.85 with the cubic spline at support 4 r; the second layer 1.0)
 SURFACE_DENSITY = 0.97
+#: above this colour-gradient magnitude |sum_j m_j grad W_ij| H / rho0 (fluid, walls and
+#: fictitious neighbours) a band particle is at the surface: 0.9 on the top layer of the rest
+#: lattice, 0 below it; DFSPH packs surface particles to rest density in motion, so the
+#: density test alone loses the surface there while the one-sided neighbourhood remains
+SURFACE_GRADIENT = 0.4
 #: a lattice point with a band particle within COVER_SEED x d is no hole in the band (a
 #: disordered band leaves lattice points up to about 0.7 d from its particles)
 COVER_SEED = 1.6
@@ -37,10 +42,15 @@ OVERRUN = 0.3
 GAP = 0.9
 
 
-def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None) -> np.ndarray:
-    """Band particles at the surface: density below SURFACE_DENSITY of rest and no fictitious
-    neighbour (one at the band's inner edge that lost part of the floor is not)."""
+def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None,
+                 gradient: np.ndarray | None = None) -> np.ndarray:
+    """Band particles at the surface: density below SURFACE_DENSITY of rest or (given the
+    dimensionless colour-gradient magnitude ``gradient``) a one-sided neighbourhood above
+    SURFACE_GRADIENT, and no fictitious neighbour (one at the band's inner edge that lost part
+    of the floor is not)."""
     low = rho < SURFACE_DENSITY * rho0
+    if gradient is not None:
+        low |= gradient > SURFACE_GRADIENT
     return low if fictitious_neighbours is None else low & (fictitious_neighbours == 0)
 
 

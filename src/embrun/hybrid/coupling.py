@@ -204,12 +204,6 @@ class CoarseGrid:
             self.u[a] = u
         self.enforce_walls()
 
-    def liquid_volume_below(self, depth: float) -> float:
-        """Volume (m^3) of the liquid deeper than ``depth`` (phi < -depth), cell fractions
-        from the level set."""
-        frac = np.clip(0.5 - (self.phi + depth) / self.dx, 0.0, 1.0)
-        return float(frac.sum()) * self.dx**3
-
     def max_speed(self) -> float:
         liquid = self.phi < 0.0
         best = 0.0

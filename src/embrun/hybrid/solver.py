@@ -16,8 +16,8 @@ One step:
      the volume correction's source (:mod:`embrun.hybrid.volume`), extrapolation;
   4. G2P: the band's deepest support blends its velocity towards the grid's; band particles
      deeper than W + H are absorbed, holes in the band are seeded on the rest lattice with
-     the grid's velocity; the fictitious floor (on the rest lattice, W .. W + H deep) drops
-     and fills to follow the surface and takes the grid's velocity.
+     the grid's velocity; the fictitious floor (W .. W + H deep) moves with the grid's
+     velocity, drops and fills (from the rest lattice) to follow the surface.
 The grid is small (cells of ``coarse_factor`` diameters) and lives on the host (NumPy);
 the band's SPH runs on the Warp device.
 """
@@ -35,7 +35,7 @@ from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
-from embrun.hybrid.volume import correction_source, total_volume
+from embrun.hybrid.volume import band_fraction, correction_source, liquid_volume
 from embrun.io.grid_levelset import encode_levelset
 from embrun.neighbors import CellGrid
 from embrun.particles import ParticleKind, ParticleSet
@@ -236,7 +236,8 @@ class HybridLiquid(Solver):
         with self.timer.phase("band maintenance"):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
-            at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n])
+            at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
+                                      self._colour_gradient())
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = surface.nearest(x) + self.r
@@ -267,7 +268,7 @@ class HybridLiquid(Solver):
                 self.rho_out = self.rho_out[~absorbed]
                 x = x[~absorbed]
             kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            seeds = self._sample_fictitious(x, surface, kept)
+            seeds = self._sample_fictitious(x, surface, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
@@ -277,16 +278,23 @@ class HybridLiquid(Solver):
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
 
-    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet) -> np.ndarray:
-        """Update the fictitious floor: drop those off it, fill its gaps from the lattice, give
-        all the grid's velocity; return the lattice points to seed as band particles (holes in
-        the band). The floor's particles stay on the rest lattice (moving them with the coarse
-        grid's velocity fed the grid's own noise back into the band: the resting pool went
-        unstable after 0.45 s); the floor follows the liquid by dropping and filling, and its
-        velocity enters the band's solve as the moving-boundary term."""
+    def _colour_gradient(self) -> np.ndarray:
+        """|sum_j m_j grad W_ij| H / rho0 of the band particles over their fluid, wall and
+        fictitious neighbours (this step's sums): about 1 on a free surface, 0 inside."""
+        n = self.particles.n
+        g = self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
+        return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
+
+    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+        """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
+        saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
+        from the rest lattice, give all the grid's velocity; return the lattice points to seed
+        as band particles (holes in the band). A floor that only dropped and filled stood
+        still under a sinking band (the band cannot press into it), so a surface that should
+        go down stayed up while the rising side rose: the liquid's volume grew."""
         geo, g = self.geometry, self.grid
-        xf, _ = self.layer.host()
-        xf = xf.astype(np.float64)
+        xf, vf = self.layer.host()
+        xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
         if len(xf):
             keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
@@ -318,7 +326,10 @@ class HybridLiquid(Solver):
 
     def liquid_volume(self) -> float:
         """Band + grid liquid volume (m^3), :mod:`embrun.hybrid.volume`."""
-        return total_volume(self.particles.n, self.particle_volume, self.grid.liquid_volume_below(self.W))
+        g = self.grid
+        x = self.particles.x.numpy()[: self.particles.n]
+        return liquid_volume(g.phi, g.lo, g.dx, self.lo_np, self.hi_np, self.d, self.H, g.sample_phi,
+                             band_fraction(x, self.scene, self.device))
 
     def max_stable_dt(self) -> float:
         cfg = self.cfg
