@@ -26,6 +26,10 @@ class HybridSolver(DFSPHSettings):
     #: correct the total liquid volume (band + grid) back to its start value (off by default:
     #: the volume measure is too noisy yet for the feedback, see embrun.hybrid.volume)
     volume_correction: bool = False
+    #: share of the grid's velocity blended into band particles below the band (W .. W + H
+    #: deep, growing with depth); 0 leaves them their own: the coarse grid's velocity is a
+    #: mean over cells of coarse_factor diameters, and blending it in damped a drop's crown
+    velocity_blend: Annotated[float, Field(ge=0, le=1)] = 0.0
     #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
     write_fictitious: bool = False
     divergence_solve: bool = False

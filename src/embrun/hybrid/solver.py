@@ -14,7 +14,8 @@ One step:
   3. grid (:mod:`embrun.hybrid.coupling`): semi-Lagrangian advection, P2G from the band
      and fictitious particles, gravity, the pressure projection with the free surface and
      the volume correction's source (:mod:`embrun.hybrid.volume`), extrapolation;
-  4. G2P: the band's deepest support blends its velocity towards the grid's; band particles
+  4. G2P: band particles below the band (W .. W + H deep) blend their velocity towards the
+     grid's by ``velocity_blend`` (off by default: the band keeps its own); band particles
      deeper than W + H are absorbed, holes in the band are seeded on the rest lattice with
      the grid's velocity; the fictitious floor (W .. W + H deep) moves with the grid's
      velocity, drops and fills (from the rest lattice) to follow the surface.
@@ -257,7 +258,7 @@ class HybridLiquid(Solver):
             stats["grid_iterations"] = float(g.iterations)
             stats["volume_error"] = volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
         with self.timer.phase("band maintenance"):
-            beta = geo.blend_weight(depth)
+            beta = geo.blend_weight(depth) * self.cfg.velocity_blend
             blend = beta > 0.0
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
