@@ -81,15 +81,15 @@ _SCENES = {"wave": _wave_tank, "drop": _drop, "dam": _dam}
 #: the hybrid solver does not reach these figures yet: each goal stays, its test is an
 #: expected failure that says what was measured (and must fail, on its assertion: a crash
 #: or a timeout still fails the test)
-_AT = "hybrid 8add299 and a3193c7, r = 0.01"
+_AT = "hybridfix 07ef84e, r = 0.01, coarse_factor 4; coarse_factor 2 or 3: 8 %"
 
 
 def _missed(measured: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f"{measured} ({_AT})")
 
 
-_MISSED_CROWN = _missed("crown -47.6 % vs goal within 10 %")
-_MISSED_FRONT = _missed("surge front off by up to 24.6 % vs goal 5 %")
+_MISSED_FRONT = _missed("surge front off by up to 19.3 % vs goal 5 %: -18 % at the first frame, +19 % at the "
+                        "last, where the pool ahead stands half a diameter higher than DFSPH's")
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +144,6 @@ def _drop_in() -> float:
     return t0 + 2 * DROP_RADIUS / (DROP_SPEED + 9.81 * t0)
 
 
-@_MISSED_CROWN
 def test_drop_crown_within_ten_percent(runs):
     """The crown (the highest liquid connected to the pool above its rest level, from the time
     the drop's top would have passed the surface on) is within 10 % of full DFSPH's."""
