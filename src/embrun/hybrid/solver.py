@@ -65,6 +65,9 @@ FICTITIOUS_ID_BASE = 2**30
 #: below this volume fraction a lattice point in the band is a hole to seed (one missing
 #: particle in a full neighbourhood leaves 0.68 with the cubic spline at support 4 r)
 HOLE_COLOUR = 0.6
+#: without the volume correction the volume (a diagnostic then: it samples the band's
+#: lattice, as costly as a step's SPH part) is measured every VOLUME_EVERY steps
+VOLUME_EVERY = 10
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -130,6 +133,8 @@ class HybridLiquid(Solver):
         self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
         #: the liquid volume to keep (band + grid)
         self.target_volume = self.liquid_volume()
+        #: the last measured volume (every VOLUME_EVERY steps, or every step with the correction)
+        self.volume = self.target_volume
         self.step_stats = {}
 
     # -- set-up ----------------------------------------------------------------------
@@ -248,15 +253,16 @@ class HybridLiquid(Solver):
             xf, vf = self.layer.host()
             g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
             g.add_gravity(self.gravity, dt)
-            volume = self.liquid_volume()
+            if self.cfg.volume_correction or self.steps % VOLUME_EVERY == 0:
+                self.volume = self.liquid_volume()
             source = 0.0
             if self.cfg.volume_correction:
                 grid_liquid = float(np.sum(g.phi < 0.0)) * g.dx**3
-                source = correction_source(volume, self.target_volume, grid_liquid, dt)
+                source = correction_source(self.volume, self.target_volume, grid_liquid, dt)
             g.project(dt, source, self.cfg.grid_tolerance)
             g.extrapolate()
             stats["grid_iterations"] = float(g.iterations)
-            stats["volume_error"] = volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
+            stats["volume_error"] = self.volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
         with self.timer.phase("band maintenance"):
             beta = geo.blend_weight(depth) * self.cfg.velocity_blend
             blend = beta > 0.0
@@ -391,6 +397,7 @@ class HybridLiquid(Solver):
         data["time"] = np.array([self.time], dtype=np.float64)
         data["steps"] = np.array([self.steps], dtype=np.int64)
         data["target_volume"] = np.array([self.target_volume], dtype=np.float64)
+        data["volume"] = np.array([self.volume], dtype=np.float64)
         return data
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -408,4 +415,5 @@ class HybridLiquid(Solver):
         self.time = float(np.asarray(data["time"])[0])
         self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self.target_volume = float(np.asarray(data["target_volume"])[0])
+        self.volume = float(np.asarray(data.get("volume", data["target_volume"])).reshape(-1)[0])
 

@@ -9,9 +9,10 @@ support and anything above the level set's surface). With V_j = 1 / (the kernel'
 sum) every band particle's colour field sums to one lattice cell over the lattice, so the
 measure is the band's N d^3 plus the grid's liquid outside the band, and moving the level
 set's -H contour inside the band (where the colour field is one) leaves it unchanged: the
-coarse grid's blurred surface does not enter it. Coarse cells wholly deeper than the
-contour count their lattice points at once, cells wholly out of the band's reach are
-skipped, the rest are sampled point by point. The same function reads a frame (its level
+coarse grid's blurred surface does not enter it. Coarse cells whose 3 x 3 x 3 block of
+centres is all deeper than the contour (so every point in them is) count their lattice
+points at once, cells whose block is all more than 2 H outside are skipped, the rest are
+sampled point by point. The same function reads a frame (its level
 set and band particles), so the solver's figure and the frames' agree.
 
 The band and the grid exchange liquid (absorb, seed), so neither part is conserved alone;
@@ -49,6 +50,19 @@ def _axis(lo: float, hi: float, d: float, H: float, cell_lo: float, dx: float, c
     return c, cell, (c > lo) & (c < hi)
 
 
+def _block(phi: np.ndarray, pick) -> np.ndarray:
+    """Per cell, ``pick`` (np.maximum / np.minimum) of phi over its 3 x 3 x 3 block of cells."""
+    out = phi.copy()
+    for a in range(3):
+        pad = [(0, 0)] * 3
+        pad[a] = (1, 1)
+        p = np.pad(out, pad, mode="edge")
+        n = phi.shape[a]
+        out = pick(pick(np.take(p, range(0, n), axis=a), np.take(p, range(1, n + 1), axis=a)),
+                   np.take(p, range(2, n + 2), axis=a))
+    return out
+
+
 def liquid_volume(phi: np.ndarray, cell_lo: np.ndarray, dx: float, lo: np.ndarray, hi: np.ndarray, d: float,
                   H: float, sample: Callable[[np.ndarray], np.ndarray],
                   band_fraction: Callable[[np.ndarray], np.ndarray]) -> float:
@@ -57,27 +71,24 @@ def liquid_volume(phi: np.ndarray, cell_lo: np.ndarray, dx: float, lo: np.ndarra
     at points, ``band_fraction(points)`` the band's colour field there."""
     phi = np.asarray(phi, np.float64)
     axes = [_axis(lo[a], hi[a], d, H, cell_lo[a], dx, phi.shape[a]) for a in range(3)]
-    reach = 0.5 * np.sqrt(3.0) * dx
-    deep_cell = phi < -(H + reach)
-    near_cell = ~deep_cell & (phi < 2.0 * H + reach)
+    # a point's trilinear phi mixes the centres of its cell's 3 x 3 x 3 block
+    deep_cell = _block(phi, np.maximum) < -H
+    near_cell = ~deep_cell & (_block(phi, np.minimum) < 2.0 * H)
     # deep cells: their lattice points inside the domain, at once
     per_axis = [np.bincount(cell[inside], minlength=phi.shape[a]) for a, (_, cell, inside) in enumerate(axes)]
     total = float(np.einsum("i,j,k,ijk->", *per_axis, deep_cell.astype(np.float64)))
-    # the others within the band's reach: point by point, one x plane at a time
-    for i, x in enumerate(axes[0][0]):
-        rows = near_cell[axes[0][1][i]]
-        mask = rows[np.ix_(axes[1][1], axes[2][1])]
-        if not mask.any():
-            continue
-        jy, kz = np.nonzero(mask)
-        pts = np.stack([np.full(len(jy), x), axes[1][0][jy], axes[2][0][kz]], axis=1)
-        inside = axes[0][2][i] & axes[1][2][jy] & axes[2][2][kz]
-        # a point beyond a wall belongs to the lattice point inside next to it: the colour
-        # field that spills there from deep particles is theirs, already counted
-        deep = sample(np.clip(pts, lo + 0.5 * d, hi - 0.5 * d)) < -H
-        total += float(np.sum(deep & inside))
-        if (~deep).any():
-            total += float(np.sum(band_fraction(pts[~deep])))
+    # the others within the band's reach: point by point
+    i, j, k = np.nonzero(near_cell[np.ix_(axes[0][1], axes[1][1], axes[2][1])])
+    if len(i) == 0:
+        return total * d**3
+    pts = np.stack([axes[0][0][i], axes[1][0][j], axes[2][0][k]], axis=1)
+    inside = axes[0][2][i] & axes[1][2][j] & axes[2][2][k]
+    # a point beyond a wall belongs to the lattice point inside next to it: the colour
+    # field that spills there from deep particles is theirs, already counted
+    deep = sample(np.clip(pts, lo + 0.5 * d, hi - 0.5 * d)) < -H
+    total += float(np.sum(deep & inside))
+    if (~deep).any():
+        total += float(np.sum(band_fraction(pts[~deep])))
     return total * d**3
 
 
