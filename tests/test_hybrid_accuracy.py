@@ -89,17 +89,17 @@ _SCENES = {"wave": _wave_tank, "drop": _drop, "dam": _dam}
 #: the hybrid solver does not reach these figures yet: each goal stays, its test is an
 #: expected failure that says what was measured (and must fail, on its assertion: a crash
 #: or a timeout still fails the test)
-_AT = "hybridfix 07ef84e, r = 0.01, coarse_factor 4; coarse_factor 2 or 3: 8 %"
+_AT = "hybridfix, r = 0.01, coarse_factor 4"
 
 
 def _missed(measured: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f"{measured} ({_AT})")
 
 
-_MISSED_FRONT = _missed("surge front off by up to 19.3 % vs goal 5 %: -18 % at the first frame, +19 % at the "
-                        "last, where the pool ahead stands half a diameter higher than DFSPH's")
-_MISSED_COVER = _missed("5 of 627 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c: 158 of 927); "
-                        "all 5 lie 1-2 d above the band's top in a trough, where the coarse level set still "
+_MISSED_FRONT = _missed("surge front off by up to 17.2 % vs goal 5 %: -17 % at the first frame (the column's toe "
+                        "half a diameter lower than DFSPH's), +10 % at the last")
+_MISSED_COVER = _missed("3 of 623 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c: 158 of 927); "
+                        "they lie 1-2 d above the band's top in a trough, where the coarse level set still "
                         "reads liquid")
 
 

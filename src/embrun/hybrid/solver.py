@@ -188,7 +188,10 @@ class HybridLiquid(Solver):
         else:
             grid_liquid[:] = False
         inside = (c >= 0.5) | floor | grid_liquid
-        deep = inside & (floor | grid_liquid | (depth > 0.5 * self.H))
+        # within a support of the surface the colour field places the surface: the distance to
+        # the nearest surface particle + r overstates the depth of a node beside or above that
+        # particle's centre (and the coarse level set then reads liquid above the band's top)
+        deep = inside & (floor | grid_liquid | (depth > self.H))
         outside = np.maximum(band.nearest(nodes) - self.r, 0.5 * self.H)
         phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
         phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
