@@ -14,8 +14,8 @@ coarse cells near the band:
   for a low colour field there): new band particles with the grid's velocity, on the rest
   lattice;
 - fictitious: a floor at depth W .. W + H below the surface, within the pair support of a band
-  particle, on the rest lattice. Fictitious particles persist with the grid's velocity
-  (moving boundaries); they are dropped where they leave the floor's region, and lattice
+  particle, on the rest lattice. Fictitious particles persist and move with the grid's
+  velocity (moving boundaries); they are dropped where they leave the floor's region, and lattice
   points fill its gaps.
 """
 

@@ -23,8 +23,9 @@ class HybridSolver(DFSPHSettings):
     coarse_factor: Annotated[float, Field(ge=2, le=16)] = 4.0
     #: pressure tolerance of the coarse grid's projection (relative residual)
     grid_tolerance: PositiveFloat = 1e-4
-    #: correct the total liquid volume (band + grid) back to its start value (off by default:
-    #: the volume measure is too noisy yet for the feedback, see embrun.hybrid.volume)
+    #: correct the total liquid volume (band + grid) back to its start value through the grid's
+    #: projection (embrun.hybrid.volume); off by default: the feedback changes the bulk's motion
+    #: (a drop's crown) more than it gains over the drift of a few seconds
     volume_correction: bool = False
     #: share of the grid's velocity blended into band particles below the band (W .. W + H
     #: deep, growing with depth); 0 leaves them their own: the coarse grid's velocity is a
