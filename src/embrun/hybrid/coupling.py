@@ -40,9 +40,33 @@ class CoarseGrid:
         self.dims = tuple(int(max(2, math.ceil(e / dx - 1e-6))) for e in extent)
         self.u = [np.zeros(self._face_shape(a)) for a in range(3)]
         self.phi = np.full(self.dims, self.dx)
+        #: cells whose centre lies beyond the domain's walls (the last cells of an axis whose
+        #: length is no multiple of dx): solid, so the walls stay within half a cell of the
+        #: domain's instead of opening onto air cells
+        self.solid = np.zeros(self.dims, dtype=bool)
+        for a in range(3):
+            centre = self.lo[a] + self.dx * (0.5 + np.arange(self.dims[a]))
+            shape = [1, 1, 1]
+            shape[a] = self.dims[a]
+            self.solid |= (centre > self.hi[a]).reshape(shape)
         #: the last projection's scaled pressure p dt / rho (cells)
         self.pressure = np.zeros(self.dims)
         self.iterations = 0
+
+    def extend_into_solid(self, phi: np.ndarray) -> np.ndarray:
+        """``phi`` with each solid cell taking the value of the last cell inside the domain
+        along its axis (the liquid reaches the domain's wall inside the grid's last cell)."""
+        out = np.array(phi, dtype=np.float64)
+        for a in range(3):
+            centre = self.lo[a] + self.dx * (0.5 + np.arange(self.dims[a]))
+            inside = int(np.count_nonzero(centre <= self.hi[a]))
+            if 0 < inside < self.dims[a]:
+                idx = [slice(None)] * 3
+                idx[a] = slice(inside, None)
+                last = [slice(None)] * 3
+                last[a] = slice(inside - 1, inside)
+                out[tuple(idx)] = out[tuple(last)]
+        return out
 
     @property
     def num_cells(self) -> int:
@@ -150,18 +174,21 @@ class CoarseGrid:
         self.enforce_walls()
 
     def enforce_walls(self) -> None:
+        """Free slip: no flow through the grid's sides nor into its solid cells."""
         for a in range(3):
             _face_slice(self.u[a], a, 0)[...] = 0.0
             _face_slice(self.u[a], a, -1)[...] = 0.0
+            if self.solid.any():
+                _interior(self.u[a], a)[_beside(self.solid, a)] = 0.0
 
     def project(self, dt: float, source: float, tol: float, max_iterations: int = 1000) -> None:
         """Make the liquid's velocity divergence equal ``source`` (1/s) with p = 0 at the
         free surface (ghost fluid), walls free slip."""
-        liquid = self.phi < 0.0
+        liquid = (self.phi < 0.0) & ~self.solid
         if not liquid.any():
             self.pressure = np.zeros(self.dims)
             return
-        op = _Operator(self.phi, liquid)
+        op = _Operator(self.phi, liquid, self.solid)
         div = np.zeros(self.dims)
         for a in range(3):
             div += np.diff(self.u[a], axis=a) / self.dx
@@ -231,6 +258,12 @@ def _back_trace(field: _Frozen, points: np.ndarray, dt: float) -> np.ndarray:
     return points - dt * field.velocity(mid)
 
 
+def _beside(cells: np.ndarray, a: int) -> np.ndarray:
+    """The interior a-faces with a marked cell on either side."""
+    n = cells.shape[a]
+    return np.take(cells, range(0, n - 1), axis=a) | np.take(cells, range(1, n), axis=a)
+
+
 def _face_slice(u: np.ndarray, a: int, k: int) -> np.ndarray:
     idx = [slice(None)] * 3
     idx[a] = k
@@ -246,9 +279,10 @@ def _interior(u: np.ndarray, a: int) -> np.ndarray:
 
 class _Operator:
     """The pressure operator A (positive definite on the liquid cells): per interior face
-    between liquid cells i, j: (p_i - p_j); liquid i beside air j: p_i / theta (ghost fluid)."""
+    between liquid cells i, j: (p_i - p_j); liquid i beside air j: p_i / theta (ghost fluid);
+    beside a solid cell: nothing."""
 
-    def __init__(self, phi: np.ndarray, liquid: np.ndarray) -> None:
+    def __init__(self, phi: np.ndarray, liquid: np.ndarray, solid: np.ndarray) -> None:
         self.liquid = liquid
         self.faces = []
         diag = np.zeros(phi.shape)
@@ -259,10 +293,12 @@ class _Operator:
                 continue
             li, lj = np.take(liquid, range(0, n - 1), axis=a), np.take(liquid, range(1, n), axis=a)
             fi, fj = np.take(phi, range(0, n - 1), axis=a), np.take(phi, range(1, n), axis=a)
+            si, sj = np.take(solid, range(0, n - 1), axis=a), np.take(solid, range(1, n), axis=a)
             both = li & lj
-            # ghost coefficients 1 / theta, theta = phi_liquid / (phi_liquid - phi_air)
-            gi = np.where(li & ~lj, 1.0 / np.maximum(fi / np.minimum(fi - fj, -1e-30), THETA_MIN), 0.0)
-            gj = np.where(lj & ~li, 1.0 / np.maximum(fj / np.minimum(fj - fi, -1e-30), THETA_MIN), 0.0)
+            # ghost coefficients 1 / theta, theta = phi_liquid / (phi_liquid - phi_air); a solid
+            # neighbour adds nothing (no flow through the face)
+            gi = np.where(li & ~lj & ~sj, 1.0 / np.maximum(fi / np.minimum(fi - fj, -1e-30), THETA_MIN), 0.0)
+            gj = np.where(lj & ~li & ~si, 1.0 / np.maximum(fj / np.minimum(fj - fi, -1e-30), THETA_MIN), 0.0)
             self.faces.append((both.astype(float), gi, gj))
             lo = [slice(None)] * 3
             hi = [slice(None)] * 3

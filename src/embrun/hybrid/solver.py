@@ -195,7 +195,7 @@ class HybridLiquid(Solver):
         outside = np.maximum(band.nearest(nodes) - self.r, 0.5 * self.H)
         phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
         phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
-        return phi.reshape(self.grid.dims)
+        return self.grid.extend_into_solid(phi.reshape(self.grid.dims))
 
     # -- Solver interface ----------------------------------------------------------------
     @property
