@@ -98,7 +98,7 @@ def _missed(measured: str):
 
 _MISSED_FRONT = _missed("surge front off by up to 17.2 % vs goal 5 %: -17 % at the first frame (the column's toe "
                         "half a diameter lower than DFSPH's), +10 % at the last")
-_MISSED_COVER = _missed("3 of 623 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c: 158 of 927); "
+_MISSED_COVER = _missed("1-3 of ~625 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c: 158 of 927); "
                         "they lie 1-2 d above the band's top in a trough, where the coarse level set still "
                         "reads liquid")
 
