@@ -23,9 +23,14 @@ class HybridSolver(DFSPHSettings):
     coarse_factor: Annotated[float, Field(ge=2, le=16)] = 4.0
     #: pressure tolerance of the coarse grid's projection (relative residual)
     grid_tolerance: PositiveFloat = 1e-4
-    #: correct the total liquid volume (band + grid) back to its start value (off by default:
-    #: the volume measure is too noisy yet for the feedback, see embrun.hybrid.volume)
+    #: correct the total liquid volume (band + grid) back to its start value through the grid's
+    #: projection (embrun.hybrid.volume); off by default: the feedback changes the bulk's motion
+    #: (a drop's crown) more than it gains over the drift of a few seconds
     volume_correction: bool = False
+    #: share of the grid's velocity blended into band particles below the band (W .. W + H
+    #: deep, growing with depth); 0 leaves them their own: the coarse grid's velocity is a
+    #: mean over cells of coarse_factor diameters, and blending it in damped a drop's crown
+    velocity_blend: Annotated[float, Field(ge=0, le=1)] = 0.0
     #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
     write_fictitious: bool = False
     divergence_solve: bool = False

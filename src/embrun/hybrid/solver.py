@@ -14,10 +14,11 @@ One step:
   3. grid (:mod:`embrun.hybrid.coupling`): semi-Lagrangian advection, P2G from the band
      and fictitious particles, gravity, the pressure projection with the free surface and
      the volume correction's source (:mod:`embrun.hybrid.volume`), extrapolation;
-  4. G2P: the band's deepest support blends its velocity towards the grid's; band particles
+  4. G2P: band particles below the band (W .. W + H deep) blend their velocity towards the
+     grid's by ``velocity_blend`` (off by default: the band keeps its own); band particles
      deeper than W + H are absorbed, holes in the band are seeded on the rest lattice with
-     the grid's velocity; the fictitious floor (on the rest lattice, W .. W + H deep) drops
-     and fills to follow the surface and takes the grid's velocity.
+     the grid's velocity; the fictitious floor (W .. W + H deep) moves with the grid's
+     velocity, drops and fills (from the rest lattice) to follow the surface.
 The grid is small (cells of ``coarse_factor`` diameters) and lives on the host (NumPy);
 the band's SPH runs on the Warp device.
 """
@@ -35,7 +36,7 @@ from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
-from embrun.hybrid.volume import correction_source, total_volume
+from embrun.hybrid.volume import band_fraction, correction_source, liquid_volume
 from embrun.io.grid_levelset import encode_levelset
 from embrun.neighbors import CellGrid
 from embrun.particles import ParticleKind, ParticleSet
@@ -65,6 +66,9 @@ FICTITIOUS_ID_BASE = 2**30
 #: below this volume fraction a lattice point in the band is a hole to seed (one missing
 #: particle in a full neighbourhood leaves 0.68 with the cubic spline at support 4 r)
 HOLE_COLOUR = 0.6
+#: without the volume correction the volume (a diagnostic then: it samples the band's
+#: lattice, as costly as a step's SPH part) is measured every VOLUME_EVERY steps
+VOLUME_EVERY = 10
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -130,6 +134,8 @@ class HybridLiquid(Solver):
         self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
         #: the liquid volume to keep (band + grid)
         self.target_volume = self.liquid_volume()
+        #: the last measured volume (every VOLUME_EVERY steps, or every step with the correction)
+        self.volume = self.target_volume
         self.step_stats = {}
 
     # -- set-up ----------------------------------------------------------------------
@@ -183,11 +189,14 @@ class HybridLiquid(Solver):
         else:
             grid_liquid[:] = False
         inside = (c >= 0.5) | floor | grid_liquid
-        deep = inside & (floor | grid_liquid | (depth > 0.5 * self.H))
+        # within a support of the surface the colour field places the surface: the distance to
+        # the nearest surface particle + r overstates the depth of a node beside or above that
+        # particle's centre (and the coarse level set then reads liquid above the band's top)
+        deep = inside & (floor | grid_liquid | (depth > self.H))
         outside = np.maximum(band.nearest(nodes) - self.r, 0.5 * self.H)
         phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
         phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
-        return phi.reshape(self.grid.dims)
+        return self.grid.extend_into_solid(phi.reshape(self.grid.dims))
 
     # -- Solver interface ----------------------------------------------------------------
     @property
@@ -238,7 +247,8 @@ class HybridLiquid(Solver):
         with self.timer.phase("band maintenance"):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
-            at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n])
+            at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
+                                      self._colour_gradient())
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = surface.nearest(x) + self.r
@@ -248,17 +258,18 @@ class HybridLiquid(Solver):
             xf, vf = self.layer.host()
             g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
             g.add_gravity(self.gravity, dt)
-            volume = self.liquid_volume()
+            if self.cfg.volume_correction or self.steps % VOLUME_EVERY == 0:
+                self.volume = self.liquid_volume()
             source = 0.0
             if self.cfg.volume_correction:
                 grid_liquid = float(np.sum(g.phi < 0.0)) * g.dx**3
-                source = correction_source(volume, self.target_volume, grid_liquid, dt)
+                source = correction_source(self.volume, self.target_volume, grid_liquid, dt)
             g.project(dt, source, self.cfg.grid_tolerance)
             g.extrapolate()
             stats["grid_iterations"] = float(g.iterations)
-            stats["volume_error"] = volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
+            stats["volume_error"] = self.volume / self.target_volume - 1.0 if self.target_volume > 0 else 0.0
         with self.timer.phase("band maintenance"):
-            beta = geo.blend_weight(depth)
+            beta = geo.blend_weight(depth) * self.cfg.velocity_blend
             blend = beta > 0.0
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
@@ -269,7 +280,7 @@ class HybridLiquid(Solver):
                 self.rho_out = self.rho_out[~absorbed]
                 x = x[~absorbed]
             kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            seeds = self._sample_fictitious(x, surface, kept)
+            seeds = self._sample_fictitious(x, surface, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
@@ -279,16 +290,23 @@ class HybridLiquid(Solver):
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
 
-    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet) -> np.ndarray:
-        """Update the fictitious floor: drop those off it, fill its gaps from the lattice, give
-        all the grid's velocity; return the lattice points to seed as band particles (holes in
-        the band). The floor's particles stay on the rest lattice (moving them with the coarse
-        grid's velocity fed the grid's own noise back into the band: the resting pool went
-        unstable after 0.45 s); the floor follows the liquid by dropping and filling, and its
-        velocity enters the band's solve as the moving-boundary term."""
+    def _colour_gradient(self) -> np.ndarray:
+        """|sum_j m_j grad W_ij| H / rho0 of the band particles over their fluid, wall and
+        fictitious neighbours (this step's sums): about 1 on a free surface, 0 inside."""
+        n = self.particles.n
+        g = self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
+        return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
+
+    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+        """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
+        saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
+        from the rest lattice, give all the grid's velocity; return the lattice points to seed
+        as band particles (holes in the band). A floor that only dropped and filled stood
+        still under a sinking band (the band cannot press into it), so a surface that should
+        go down stayed up while the rising side rose: the liquid's volume grew."""
         geo, g = self.geometry, self.grid
-        xf, _ = self.layer.host()
-        xf = xf.astype(np.float64)
+        xf, vf = self.layer.host()
+        xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
         if len(xf):
             keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
@@ -320,7 +338,10 @@ class HybridLiquid(Solver):
 
     def liquid_volume(self) -> float:
         """Band + grid liquid volume (m^3), :mod:`embrun.hybrid.volume`."""
-        return total_volume(self.particles.n, self.particle_volume, self.grid.liquid_volume_below(self.W))
+        g = self.grid
+        x = self.particles.x.numpy()[: self.particles.n]
+        return liquid_volume(g.phi, g.lo, g.dx, self.lo_np, self.hi_np, self.d, self.H, g.sample_phi,
+                             band_fraction(x, self.scene, self.device))
 
     def max_stable_dt(self) -> float:
         cfg = self.cfg
@@ -381,6 +402,7 @@ class HybridLiquid(Solver):
         data["time"] = np.array([self.time], dtype=np.float64)
         data["steps"] = np.array([self.steps], dtype=np.int64)
         data["target_volume"] = np.array([self.target_volume], dtype=np.float64)
+        data["volume"] = np.array([self.volume], dtype=np.float64)
         return data
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -398,4 +420,5 @@ class HybridLiquid(Solver):
         self.time = float(np.asarray(data["time"])[0])
         self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self.target_volume = float(np.asarray(data["target_volume"])[0])
+        self.volume = float(np.asarray(data.get("volume", data["target_volume"])).reshape(-1)[0])
 
