@@ -94,6 +94,27 @@ def test_upres_follows_the_lr_motion_without_flicker(lr_run, model_file, tmp_pat
     assert flicker(smooth) < 0.5 * flicker(jumpy)
 
 
+class FreshUpres(NeuralUpres):
+    """The post-process recomputing frame t - 1's inputs, graph and encoding every frame."""
+
+    def predict(self, now, before, radius):
+        self.kept = None
+        return super().predict(now, before, radius)
+
+
+def test_upres_reusing_the_previous_frames_encoding_changes_nothing(lr_run, model_file, tmp_path):
+    """Each frame's prediction reuses the previous frame's inputs, graph and encoding for t - 1:
+    the output is bitwise what recomputing them from the previous frame's particles gives."""
+    lr = embrun.read_sequence(lr_run)
+    NeuralUpres(model_file).run(lr, tmp_path / "kept")
+    FreshUpres(model_file).run(lr, tmp_path / "fresh")
+    kept, fresh = embrun.read_sequence(tmp_path / "kept"), embrun.read_sequence(tmp_path / "fresh")
+    assert len(kept) == len(fresh) == len(lr) > 2
+    for i in range(len(lr)):
+        np.testing.assert_array_equal(kept[i].position, fresh[i].position)
+    assert not np.array_equal(kept[1].position, kept[0].position)
+
+
 def _one_error(r) -> str:
     lines = [line for line in r.output.strip().splitlines() if line.strip()]
     assert r.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:"), r.output

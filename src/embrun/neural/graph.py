@@ -41,8 +41,9 @@ def _count(start: int, queries: wp.array(dtype=wp.vec3), grid: GridInfo, points:
 @wp.kernel
 def _fill(start: int, queries: wp.array(dtype=wp.vec3), grid: GridInfo, points: wp.array(dtype=wp.vec3),
           order: wp.array(dtype=wp.int32), radius: float, offsets: wp.array(dtype=wp.int64),
-          sources: wp.array(dtype=wp.int64)):
-    # the same walk as _count, writing each neighbour's original index at the query's offset
+          sources: wp.array(dtype=wp.int64), edge_offset: wp.array(dtype=wp.vec3)):
+    # the same walk as _count, writing each neighbour's original index and its offset from the
+    # query at the query's offset
     i = wp.tid() + start
     x = queries[i]
     c = cell_coord(x, grid)
@@ -53,13 +54,15 @@ def _fill(start: int, queries: wp.array(dtype=wp.vec3), grid: GridInfo, points: 
             d = points[k] - x
             if wp.dot(d, d) < radius * radius:
                 sources[n] = wp.int64(order[k])
+                edge_offset[n] = d
                 n += wp.int64(1)
 
 
 @dataclass
 class Graph:
     """Edges ``target[e] <- source[e]`` (int64 tensors, sorted by target) between ``n_targets``
-    query points and ``n_sources`` points, and each edge's offset source - target (float32)."""
+    query points and ``n_sources`` points, each edge's offset source - target (float32), and
+    ``starts``: target i's edges are ``starts[i]:starts[i + 1]``."""
 
     target: torch.Tensor
     source: torch.Tensor
@@ -67,6 +70,7 @@ class Graph:
     n_targets: int
     n_sources: int
     radius: float
+    starts: torch.Tensor
 
 
 def radius_graph(queries: np.ndarray, points: np.ndarray, radius: float) -> Graph:
@@ -75,7 +79,8 @@ def radius_graph(queries: np.ndarray, points: np.ndarray, radius: float) -> Grap
     p = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
     if len(q) == 0 or len(p) == 0:
         empty = torch.zeros(0, dtype=torch.int64)
-        return Graph(empty, empty, torch.zeros(0, 3), len(q), len(p), radius)
+        starts = torch.zeros(len(q) + 1, dtype=torch.int64)
+        return Graph(empty, empty, torch.zeros(0, 3), len(q), len(p), radius, starts)
     both = np.concatenate([q, p])
     lo, hi = both.min(0) - radius, both.max(0) + radius
     grid = CellGrid(lo, hi, radius, len(p), "cpu")
@@ -87,11 +92,12 @@ def radius_graph(queries: np.ndarray, points: np.ndarray, radius: float) -> Grap
     counts = wp.zeros(len(q), dtype=wp.int64, device="cpu")
     launch(_count, len(q), [wq, grid.info, ordered, float(radius), counts], "cpu", gather=True)
     per_query = wp.to_torch(counts)
-    offsets = torch.cumsum(per_query, 0) - per_query
-    sources = wp.empty(int(per_query.sum()), dtype=wp.int64, device="cpu")
-    launch(_fill, len(q), [wq, grid.info, ordered, grid.order, float(radius), wp.from_torch(offsets), sources],
-           "cpu", gather=True)
-    source = wp.to_torch(sources)
-    target = torch.repeat_interleave(torch.arange(len(q), dtype=torch.int64), per_query)
-    qt, pt = torch.from_numpy(q), torch.from_numpy(p)
-    return Graph(target, source, pt[source] - qt[target], len(q), len(p), float(radius))
+    starts = torch.zeros(len(q) + 1, dtype=torch.int64)
+    torch.cumsum(per_query, 0, out=starts[1:])
+    n = int(starts[-1])
+    sources = wp.empty(n, dtype=wp.int64, device="cpu")
+    offset = wp.empty(n, dtype=wp.vec3, device="cpu")
+    launch(_fill, len(q), [wq, grid.info, ordered, grid.order, float(radius), wp.from_torch(starts[:-1]), sources,
+                           offset], "cpu", gather=True)
+    target = torch.repeat_interleave(torch.arange(len(q), dtype=torch.int64), per_query, output_size=n)
+    return Graph(target, wp.to_torch(sources), wp.to_torch(offset), len(q), len(p), float(radius), starts)

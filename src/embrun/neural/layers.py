@@ -7,11 +7,10 @@ Continuous convolution: a particle's output is a sum over its neighbours j withi
 grid of ``size^3`` weight matrices over the cube [-1, 1]^3, interpolated trilinearly at
 x_ij / R (Ummenhofer et al. map the ball onto the cube first; here the offsets are used as
 they are). The window is the poly6 SPH kernel's shape (1 - q^2)^3 (Ummenhofer et al.'s Eq. 8).
-Per graph the interpolation and window weights of every (edge, filter corner) are built once
-(:class:`ConvBasis`) and shared by every convolution over that graph: one ``index_add_`` gathers
-the neighbours' weighted features into the filter cells of each target, one dense matmul applies
-the filters (a sparse (targets x size^3, sources) matrix would do the same, but building it,
-a sort, costs more than the convolutions on the CPU).
+Per graph the interpolation and window weights of every (edge, filter corner) are built once,
+as a sparse (targets x size^3, sources) matrix (:class:`~embrun.neural.basis.ConvBasis`), and
+shared by every convolution over that graph: one sparse product gathers the neighbours'
+weighted features into the filter cells of each target, one dense matmul applies the filters.
 """
 
 from __future__ import annotations
@@ -19,51 +18,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from embrun.neural.basis import ConvBasis
 from embrun.neural.graph import Graph
 
 
 def poly6_window(q: torch.Tensor) -> torch.Tensor:
     """(1 - q^2)^3 for q < 1, else 0: the poly6 SPH kernel's shape."""
     return torch.clamp(1.0 - q * q, min=0.0) ** 3
-
-
-class ConvBasis:
-    """Per (edge, filter corner): the target's filter cell, the source, window x trilinear weight
-    normalised by the target's window sum."""
-
-    def __init__(self, graph: Graph, size: int = 3) -> None:
-        self.size, self.n_targets, self.graph = size, graph.n_targets, graph
-        u = graph.offset / graph.radius                      # in [-1, 1]^3
-        window = poly6_window(torch.linalg.vector_norm(u, dim=1))
-        g = (u.clamp(-1.0, 1.0) + 1.0) * (0.5 * (size - 1))  # filter grid coordinates
-        base = torch.clamp(torch.floor(g), max=size - 2).to(torch.int64)
-        frac = g - base
-        near_far = torch.stack([1.0 - frac, frac])          # per axis, the weights of the two corners
-        rows, vals = [], []
-        for corner in range(8):
-            bx, by, bz = corner & 1, (corner >> 1) & 1, (corner >> 2) & 1
-            w = near_far[bx, :, 0] * near_far[by, :, 1] * near_far[bz, :, 2] * window
-            cell = (base[:, 0] + bx) + size * ((base[:, 1] + by) + size * (base[:, 2] + bz))
-            rows.append(graph.target * size**3 + cell)
-            vals.append(w)
-        norm = torch.zeros(graph.n_targets).index_add_(0, graph.target, window)
-        #: per target, the sum of its neighbours' windows (how full its neighbourhood is)
-        self.window_sum = norm
-        self.row = torch.cat(rows)
-        self.value = (torch.cat(vals) / norm.clamp(min=1e-12)[self.row // size**3])[:, None]
-        self.col = graph.source.repeat(8)
-
-    def to(self, device: torch.device) -> ConvBasis:
-        self.row, self.col, self.value = self.row.to(device), self.col.to(device), self.value.to(device)
-        self.window_sum = self.window_sum.to(device)
-        return self
-
-    def gather(self, features: torch.Tensor) -> torch.Tensor:
-        """(targets, size^3 * channels): the neighbours' features in each filter cell."""
-        out = features.new_zeros(self.n_targets * self.size**3, features.shape[1])
-        # index_select (not features[col]): its gradient is an index_add_, deterministic on the CPU
-        picked = torch.index_select(features, 0, self.col) * self.value
-        return out.index_add_(0, self.row, picked).reshape(self.n_targets, -1)
 
 
 class ContinuousConv(nn.Module):
@@ -98,9 +59,14 @@ class FlowEmbedding(nn.Module):
         self.c_out = c_out
 
     def forward(self, now: torch.Tensor, before: torch.Tensor, cross: Graph) -> torch.Tensor:
-        edge = torch.cat([now[cross.target], before[cross.source], cross.offset / cross.radius], dim=1)
-        h = self.net(edge)
+        # the first layer is linear in the concatenation (f_i, g_j, u_ij): its f and g parts are
+        # applied per particle and gathered per edge, the same sum as on the concatenated edge
+        first, c = self.net[0], now.shape[1]
+        w = first.weight
+        per_now = torch.index_select(nn.functional.linear(now, w[:, :c], first.bias), 0, cross.target)
+        per_before = torch.index_select(nn.functional.linear(before, w[:, c:2 * c]), 0, cross.source)
+        h = self.net[1:](per_now + per_before + nn.functional.linear(cross.offset / cross.radius, w[:, 2 * c:]))
         # ReLU outputs are >= 0, so a zero start is the max's identity (and a particle with no
         # neighbour at t - 1 gets zeros)
-        out = torch.zeros(cross.n_targets, self.c_out, dtype=h.dtype)
+        out = h.new_zeros(cross.n_targets, self.c_out)
         return out.scatter_reduce(0, cross.target[:, None].expand_as(h), h, reduce="amax", include_self=True)

@@ -35,9 +35,10 @@ from torch import nn
 from embrun.errors import ModelError
 from embrun.io.atomic import atomic_path
 from embrun.neural.baselines import sub_lattice
+from embrun.neural.basis import ConvBasis
 from embrun.neural.data import Item, Normalisation
 from embrun.neural.graph import Graph, radius_graph
-from embrun.neural.layers import ContinuousConv, ConvBasis, FlowEmbedding, mlp, poly6_window
+from embrun.neural.layers import ContinuousConv, FlowEmbedding, mlp, poly6_window
 
 FORMAT = "embrun-upres-model"
 FORMAT_VERSION = 1
@@ -124,6 +125,8 @@ class UpresNet(nn.Module):
         """The item's tensors and graphs; ``before``: frame t - 1's :meth:`frame_inputs`, when
         known (inference keeps the previous frame's)."""
         now, b_now = self.frame_inputs(item.position, item.velocity, item.density, item)
+        if before is None and item.prev_position is item.position:   # a first frame: t - 1 is t
+            before = (now, b_now)
         if before is None:
             before = self.frame_inputs(item.prev_position, item.prev_velocity, item.prev_density, item)
         cross = radius_graph(item.position, item.prev_position, self.config.support * item.radius)
@@ -134,11 +137,24 @@ class UpresNet(nn.Module):
 
     # -- the network
 
+    def encode_frame(self, features: torch.Tensor, basis: ConvBasis) -> torch.Tensor:
+        """Layer 1 on one frame (the same weights for t - 1 and t)."""
+        return torch.relu(self.encode(features, basis) + self.encode_self(features))
+
     def forward(self, p: Prepared) -> tuple[torch.Tensor, torch.Tensor]:
         """(displacement (N, 3) m, children (N, k, 3) m positions)."""
+        d, children, _ = self.predict(p)
+        return d, children
+
+    def predict(self, p: Prepared, encoded_before: torch.Tensor | None = None,
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`forward`'s outputs and frame t's :meth:`encode_frame`; ``encoded_before``:
+        frame t - 1's, when known (inference keeps each frame's for the next)."""
         relu = torch.relu
-        f_now = relu(self.encode(p.now, p.basis_now) + self.encode_self(p.now))
-        f_before = relu(self.encode(p.before, p.basis_before) + self.encode_self(p.before))
+        f_now = self.encode_frame(p.now, p.basis_now)
+        if encoded_before is None:
+            encoded_before = f_now if p.before is p.now else self.encode_frame(p.before, p.basis_before)
+        f_before = encoded_before
         h = torch.cat([f_now, self.flow(f_now, f_before, p.cross)], dim=1)
         h = h + relu(self.mix1(h, p.basis_now) + self.mix1_self(h))
         h = h + relu(self.mix2(h, p.basis_now) + self.mix2_self(h))
@@ -146,7 +162,7 @@ class UpresNet(nn.Module):
         k = self.config.children
         off = self.offsets(h).reshape(-1, k, 3) * (0.5 * p.radius)
         children = (p.position + d)[:, None, :] + p.lattice[None] * p.radius + off
-        return d, children
+        return d, children, f_now
 
 
 def save_model(model: UpresNet, path: str | Path, extra: dict[str, Any] | None = None) -> None:

@@ -83,7 +83,7 @@ class NeuralUpres(SequencePostProcess):
         self.lo, self.hi = (np.asarray(b, dtype=np.float32) for b in seq.bounds)
         self.before: tuple[float, np.ndarray, tuple[np.ndarray, ...]] | None = None
         self.children = np.zeros((0, self.k, 3))   # the previous frame's output, per particle
-        self.inputs = None
+        self.kept: tuple | None = None   # the last prediction's inputs, basis, encoding (frame t - 1's)
 
     def _inputs(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         for name in ("id", "velocity"):
@@ -96,21 +96,25 @@ class NeuralUpres(SequencePostProcess):
         return ids, frame_inputs(frame, self.rest)
 
     def predict(self, now: tuple[np.ndarray, ...], before: tuple[np.ndarray, ...], radius: float) -> np.ndarray:
-        """(N, k, 3) float64: the network's children of this frame's particles (the previous
-        frame's inputs, when it had these, are reused)."""
+        """(N, k, 3) float64: the network's children of this frame's particles. The previous
+        frame's inputs, graph and encoding, kept from its own prediction, are reused for t - 1."""
         zero = np.zeros((len(now[0]), 3), np.float32)
         item = Item(*now, *before, zero, zero, radius, self.lo, self.hi, self.rest)
-        with torch.no_grad():
-            p = self.model.prepare(item, self.inputs if before is not now else None)
-            self.inputs = (p.now, p.basis_now)
-            _, children = self.model(p)
+        kept = self.kept if before is not now else None
+        with torch.inference_mode():
+            p = self.model.prepare(item, kept[:2] if kept is not None else None)
+            _, children, encoded = self.model.predict(p, kept[2] if kept is not None else None)
+        self.kept = (p.now, p.basis_now, encoded)
         return children.numpy().astype(np.float64)
 
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         ids, now = self._inputs(frame, seq)
         x, v, _ = now
         before = self.before[2] if self.before is not None else now
-        pred = self.predict(now, before, seq.particle_radius) if len(x) else np.zeros((0, self.k, 3))
+        if len(x):
+            pred = self.predict(now, before, seq.particle_radius)
+        else:
+            pred, self.kept = np.zeros((0, self.k, 3)), None
         out = pred.copy()
         if self.before is not None and len(self.before[1]) and len(ids):
             t0, ids0, (_, v0, _) = self.before
