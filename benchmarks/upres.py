@@ -20,6 +20,11 @@ computed (scipy, for an assignment solver, is not a dependency). Result: benchma
     uv run python benchmarks/upres.py --data DATASET [DATASET ...] [--model M] [--train-folder M.train] [--video]
 
 With several datasets, the figures are over all their held-out samples, and per dataset.
+The timing against the HR simulation on the shipped dam break (both simulations and upres in
+this process, the same threads), at one size or several (``--speed-scales``: the domain and
+column that many times as long and wide, the same radii):
+
+    uv run python benchmarks/upres.py --speed-only --speed-radius 0.005 --speed-scales 1 2 --threads 1 --result R
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -151,30 +157,47 @@ def bench_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
     }
 
 
-def speed_at(radius: float, end_time: float, model: Path, work: Path) -> dict:
-    """The shipped dam break at LR radius 2 ``radius`` and HR ``radius``: simulation time per HR
-    frame against upres per LR frame, and the Chamfer distances to HR (frames paired by index)."""
-    import embrun
+def dam_break_scene(radius: float, end_time: float, scale: float = 1.0) -> Any:
+    """The shipped dam break at particle radius ``radius``, its domain and water column ``scale``
+    times as long and as wide (x, z; the heights kept): more particles at the same radius."""
     from embrun.scene import load_scene
 
-    runs = {}
+    base = json.loads((ROOT / "scenes" / "dam_break.json").read_text())
+    sized = [f"{part}.{k}={base_value * scale}"
+             for part, box in (("domain.max", base["domain"]["max"]), ("fluids.0.max", base["fluids"][0]["max"]))
+             for k, base_value in ((0, box[0]), (2, box[2]))]
+    return load_scene(ROOT / "scenes" / "dam_break.json",
+                      overrides=[f"solver.particle_radius={radius}", f"output.end_time={end_time}", *sized])
+
+
+def speed_at(radius: float, end_time: float, model: Path, work: Path, scale: float = 1.0) -> dict:
+    """The shipped dam break (``scale``: :func:`dam_break_scene`) at LR radius 2 ``radius`` and
+    HR ``radius``: simulation time per HR frame against upres per LR frame (wall, and CPU time
+    of this process), and the Chamfer distances to HR (frames paired by index)."""
+    import embrun
+
+    runs, cpu = {}, {}
     for name, r in (("lr", 2 * radius), ("hr", radius)):
-        scene = load_scene(ROOT / "scenes" / "dam_break.json",
-                           overrides=[f"solver.particle_radius={r}", f"output.end_time={end_time}"])
-        embrun.simulate(scene, work / f"speed_{name}", device="cpu")
-        runs[name] = read_sequence(work / f"speed_{name}")
+        c = time.process_time()
+        embrun.simulate(dam_break_scene(r, end_time, scale), work / f"speed_{name}_{scale}", device="cpu")
+        cpu[name] = time.process_time() - c
+        runs[name] = read_sequence(work / f"speed_{name}_{scale}")
     proc = TimedUpres(model)
-    t = time.perf_counter()
-    proc.run(runs["lr"], work / "speed_up")
+    t, c = time.perf_counter(), time.process_time()
+    proc.run(runs["lr"], work / f"speed_up_{scale}")
     upres_s = (time.perf_counter() - t) / len(runs["lr"])
-    up = read_sequence(work / "speed_up")
-    summary = json.loads((work / "speed_hr" / "summary.json").read_text())
-    hr_frame_s = float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
+    upres_cpu_s = (time.process_time() - c) / len(runs["lr"])
+    up = read_sequence(work / f"speed_up_{scale}")
+    summary = json.loads((work / f"speed_hr_{scale}" / "summary.json").read_text())
+    frames_hr = max(1, int(summary["frames_written"]))
+    hr_frame_s = float(summary["wall_time"]) / frames_hr
     lr, hr = runs["lr"], runs["hr"]
     last = len(lr) - 1
-    return {"radius_lr": 2 * radius, "radius_hr": radius, "frames": len(lr), "lr_particles": len(lr[0]),
-            "hr_particles": len(hr[0]), "hr_sim_s_per_frame": hr_frame_s, "upres_s_per_frame": upres_s,
-            "network_s_per_frame": proc.network_s / len(lr), "speedup_vs_hr": hr_frame_s / upres_s,
+    return {"radius_lr": 2 * radius, "radius_hr": radius, "scale": scale, "frames": len(lr),
+            "lr_particles": len(lr[0]), "hr_particles": len(hr[0]), "hr_sim_s_per_frame": hr_frame_s,
+            "hr_sim_cpu_s_per_frame": cpu["hr"] / frames_hr, "upres_s_per_frame": upres_s,
+            "upres_cpu_s_per_frame": upres_cpu_s, "network_s_per_frame": proc.network_s / len(lr),
+            "speedup_vs_hr": hr_frame_s / upres_s, "speedup_cpu_vs_hr": cpu["hr"] / frames_hr / upres_cpu_s,
             "speedup_network_vs_hr": hr_frame_s * len(lr) / proc.network_s,
             "chamfer_m_last_frame": {
                 "lr": chamfer(lr[last].position, hr[last].position),
@@ -216,9 +239,32 @@ def training_facts(train_folder: Path | None, datasets: list[Path]) -> dict:
     return facts
 
 
+def held_out(datasets: list[Path], model: Path, train_folder: Path | None, work: Path) -> dict:
+    """The figures over the held-out samples of every dataset, and per dataset."""
+    per_dataset = {}
+    samples = []
+    for data in datasets:
+        mine = []
+        for s in read_dataset(data, "test"):  # held-out samples only
+            mine.append(bench_sample(s.correspondence.parent, s.hr, s.correspondence, model, work))
+            print(json.dumps(mine[-1], indent=1), flush=True)
+        per_dataset[str(data)] = figures(mine)
+        samples += mine
+    return {
+        "samples": samples,
+        **figures(samples),
+        "per_dataset": per_dataset,
+        "speedup_vs_hr": float(np.mean([s["speedup_vs_hr"] for s in samples])),
+        "speedup_network_vs_hr": float(np.mean([s["speedup_network_vs_hr"] for s in samples])),
+        "goals": {"model_vs_naive": 0.40, "model_vs_best_non_learned": 0.15, "flicker_model_over_hr": 2.0,
+                  "speedup_vs_hr": 20.0},
+        **training_facts(train_folder, datasets),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", type=Path, nargs="+", required=True, help="dataset folder(s); their test splits")
+    ap.add_argument("--data", type=Path, nargs="+", default=[], help="dataset folder(s); their test splits")
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     ap.add_argument("--train-folder", type=Path, default=None)
     ap.add_argument("--result", default="upres", help="name of the result json in benchmarks/results/")
@@ -227,36 +273,29 @@ def main() -> None:
     ap.add_argument("--speed-radius", type=float, default=None,
                     help="also time the shipped dam break at HR radius R (LR 2R) against upres")
     ap.add_argument("--speed-end-time", type=float, default=0.5)
+    ap.add_argument("--speed-scales", type=float, nargs="+", default=[1.0],
+                    help="dam break sizes for the timing (x, z of domain and column; 1 = the shipped scene)")
+    ap.add_argument("--speed-only", action="store_true", help="only the timing (no held-out samples)")
     a = ap.parse_args()
+    if not a.data and not a.speed_only:
+        ap.error("--data is needed (or --speed-only with --speed-radius)")
     use_cpu_threads(a.threads)
     work = Path(tempfile.mkdtemp(prefix="embrun-upres-bench-"))
-    per_dataset = {}
-    samples = []
-    for data in a.data:
-        mine = []
-        for s in read_dataset(data, "test"):  # held-out samples only
-            mine.append(bench_sample(s.correspondence.parent, s.hr, s.correspondence, a.model, work))
-            print(json.dumps(mine[-1], indent=1), flush=True)
-        per_dataset[str(data)] = figures(mine)
-        samples += mine
-    result = {
-        "data": [str(d) for d in a.data], "model": str(a.model), "samples": samples,
-        **figures(samples),
-        "per_dataset": per_dataset,
-        "speedup_vs_hr": float(np.mean([s["speedup_vs_hr"] for s in samples])),
-        "speedup_network_vs_hr": float(np.mean([s["speedup_network_vs_hr"] for s in samples])),
-        "goals": {"model_vs_naive": 0.40, "model_vs_best_non_learned": 0.15, "flicker_model_over_hr": 2.0,
-                  "speedup_vs_hr": 20.0},
-        **training_facts(a.train_folder, a.data),
-    }
+    result: dict = {"data": [str(d) for d in a.data], "model": str(a.model)}
+    if not a.speed_only:
+        result.update(held_out(a.data, a.model, a.train_folder, work))
     if a.speed_radius is not None:
-        result["speed"] = speed_at(a.speed_radius, a.speed_end_time, a.model, work)
-        print(json.dumps(result["speed"], indent=1), flush=True)
+        sizes = [speed_at(a.speed_radius, a.speed_end_time, a.model, work, s) for s in a.speed_scales]
+        result["speed"] = sizes[0]
+        if len(sizes) > 1:
+            result["speed_by_scale"] = sizes
+        print(json.dumps(sizes, indent=1), flush=True)
     if a.video:
         from embrun.render.preview import render_side_by_side
 
         s = read_dataset(a.data[0], "test")[0]
-        seqs = [read_sequence(s.correspondence.parent), read_sequence(samples[0]["up_dir"]), read_sequence(s.hr)]
+        seqs = [read_sequence(s.correspondence.parent), read_sequence(result["samples"][0]["up_dir"]),
+                read_sequence(s.hr)]
         _, mp4 = render_side_by_side(seqs, work / "video", ("LR", "up-resed", "HR"), 480, 270)
         target = RESULTS / "upres_side_by_side.mp4"
         target.write_bytes(Path(mp4).read_bytes())

@@ -71,7 +71,7 @@ def corner_weight(frac: wp.vec3, corner: int) -> float:
 
 @wp.kernel
 def _count(start: int, edge_start: wp.array(dtype=wp.int64), offset: wp.array(dtype=wp.vec3), inv_radius: float,
-           size: int, counts: wp.array(dtype=wp.int64), window_sum: wp.array(dtype=float)):
+           size: int, counts: wp.array(dtype=wp.int32), window_sum: wp.array(dtype=float)):
     # per target i: entries of each of its rows i * size^3 + cell, and its window sum
     i = wp.tid() + start
     s3 = size * size * size
@@ -82,14 +82,14 @@ def _count(start: int, edge_start: wp.array(dtype=wp.int64), offset: wp.array(dt
         base = filter_base(filter_coords(u, size), size)
         for corner in range(8):
             r = i * s3 + corner_cell(base, size, corner)
-            counts[r] = counts[r] + wp.int64(1)
+            counts[r] = counts[r] + 1
     window_sum[i] = total
 
 
 @wp.kernel
 def _fill(start: int, edge_start: wp.array(dtype=wp.int64), offset: wp.array(dtype=wp.vec3),
           source: wp.array(dtype=wp.int64), inv_radius: float, size: int, window_sum: wp.array(dtype=float),
-          cursor: wp.array(dtype=wp.int64), columns: wp.array(dtype=wp.int64), values: wp.array(dtype=float)):
+          cursor: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=float)):
     # per target i: each edge's 8 entries at the next free slots of their rows (cursor: the
     # rows' starts on entry; only target i's rows are touched by thread i)
     i = wp.tid() + start
@@ -101,11 +101,11 @@ def _fill(start: int, edge_start: wp.array(dtype=wp.int64), offset: wp.array(dty
         base = filter_base(g, size)
         frac = g - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
         w = poly6_shape(u) / norm
-        j = source[e]
+        j = wp.int32(source[e])
         for corner in range(8):
             r = i * s3 + corner_cell(base, size, corner)
             slot = cursor[r]
-            cursor[r] = slot + wp.int64(1)
+            cursor[r] = slot + 1
             columns[slot] = j
             values[slot] = corner_weight(frac, corner) * w
 
@@ -134,7 +134,9 @@ class ConvBasis:
     def __init__(self, graph: Graph, size: int = 3) -> None:
         self.size, self.n_targets, self.n_sources, self.graph = size, graph.n_targets, graph.n_sources, graph
         n_rows = graph.n_targets * size**3
-        counts = torch.zeros(n_rows, dtype=torch.int64)
+        if 8 * len(graph.source) >= 2**31 or n_rows >= 2**31:
+            raise ValueError(f"a graph of {len(graph.source)} edges is too large for one basis (int32 indices)")
+        counts = torch.zeros(n_rows, dtype=torch.int32)
         self.window_sum = torch.zeros(graph.n_targets, dtype=torch.float32)
         if len(graph.source):
             edge_start = wp.from_torch(graph.starts)
@@ -142,10 +144,11 @@ class ConvBasis:
             inv_radius = 1.0 / graph.radius
             launch(_count, graph.n_targets, [edge_start, offset, inv_radius, size, wp.from_torch(counts),
                                              wp.from_torch(self.window_sum)], "cpu", gather=True)
-        crow = torch.zeros(n_rows + 1, dtype=torch.int64)
-        torch.cumsum(counts, 0, out=crow[1:])
+        # int32 indices: the sparse product is markedly faster with them than with int64
+        crow = torch.zeros(n_rows + 1, dtype=torch.int32)
+        torch.cumsum(counts, 0, dtype=torch.int32, out=crow[1:])
         n = int(crow[-1])
-        self.col = torch.empty(n, dtype=torch.int64)
+        self.col = torch.empty(n, dtype=torch.int32)
         self.value = torch.empty(n, dtype=torch.float32)
         if n:
             cursor = crow[:-1].clone()
@@ -161,7 +164,7 @@ class ConvBasis:
         """Each entry's row (made on first use: only the gradient needs it)."""
         if self._row is None:
             counts = self.crow[1:] - self.crow[:-1]
-            rows = torch.arange(len(counts), dtype=torch.int64, device=self.crow.device)
+            rows = torch.arange(len(counts), dtype=torch.int32, device=self.crow.device)
             self._row = torch.repeat_interleave(rows, counts, output_size=len(self.col))
         return self._row
 
