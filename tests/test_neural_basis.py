@@ -1,6 +1,7 @@
 """The continuous convolution's basis (embrun.neural.basis): the sparse matrix the Warp kernels
 build is the normalised window x trilinear weight of its definition, and its gradient is the
-transposed product."""
+transposed product; the convolution and the flow embedding, computed block by block of targets,
+are the same as on the whole graph."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import torch
 
 from embrun.neural.basis import ConvBasis
 from embrun.neural.graph import radius_graph
+from embrun.neural.layers import ContinuousConv, FlowEmbedding
 
 
 def dense_basis(q: np.ndarray, p: np.ndarray, radius: float, size: int) -> np.ndarray:
@@ -68,3 +70,46 @@ def test_basis_gradient_is_the_transposed_product():
     dense = dense_basis(x, x, 0.35, 3).reshape(80 * 27, 80)
     want = dense.T @ g.numpy().reshape(80 * 27, 4).astype(np.float64)
     np.testing.assert_allclose(grad.numpy(), want, atol=2e-5)
+
+
+def test_convolution_in_blocks_is_the_convolution_on_the_whole_graph():
+    """ContinuousConv works through the targets in blocks (several here): outputs and gradients
+    (features, filter weights) equal the filters on the whole graph's gathered features."""
+    rng = np.random.default_rng(9)
+    x = rng.random((700, 3))
+    basis = ConvBasis(radius_graph(x, x, 0.12), 3)
+    assert len(basis.blocks) == 3 and sum(b.matrix.shape[0] for b in basis.blocks) == 700 * 27
+    torch.manual_seed(1)
+    conv = ContinuousConv(5, 7, 3)
+    f = torch.from_numpy(rng.standard_normal((700, 5))).float().requires_grad_()
+    whole, blocked = conv.filters(basis.gather(f)), conv(f, basis)
+    np.testing.assert_allclose(blocked.detach().numpy(), whole.detach().numpy(), atol=1e-6)
+    g = torch.from_numpy(rng.standard_normal((700, 7))).float()
+    for a, b in zip(torch.autograd.grad((blocked * g).sum(), [f, conv.filters.weight]),
+                    torch.autograd.grad((whole * g).sum(), [f, conv.filters.weight]), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-5)
+
+
+def test_flow_embedding_in_blocks_is_the_max_over_the_concatenated_edges():
+    """FlowEmbedding (first layer per particle, edges in blocks of targets; several blocks here)
+    equals its definition, max over each target's edges of MLP(f_i, g_j, u_ij) on the
+    concatenated edge features, with zeros for a target without edges; so do the gradients."""
+    rng = np.random.default_rng(10)
+    q, p = rng.random((1300, 3)), rng.random((900, 3))
+    q[0] = 5.0   # no neighbour
+    cross = radius_graph(q, p, 0.1)
+    assert len(cross.blocks(FlowEmbedding.BLOCK_TARGETS)) == 3
+    torch.manual_seed(2)
+    flow = FlowEmbedding(4, 6)
+    now = torch.from_numpy(rng.standard_normal((1300, 4))).float().requires_grad_()
+    before = torch.from_numpy(rng.standard_normal((900, 4))).float().requires_grad_()
+    edge = torch.cat([now[cross.target], before[cross.source], cross.offset / cross.radius], dim=1)
+    h = flow.net(edge)
+    want = torch.zeros(1300, 6).scatter_reduce(0, cross.target[:, None].expand_as(h), h, reduce="amax")
+    got = flow(now, before, cross)
+    np.testing.assert_allclose(got.detach().numpy(), want.detach().numpy(), atol=1e-5)
+    assert float(got[0].detach().abs().max()) == 0.0 and float(got.detach().abs().max()) > 0.1
+    g = torch.from_numpy(rng.standard_normal((1300, 6))).float()
+    for a, b in zip(torch.autograd.grad((got * g).sum(), [now, before]),
+                    torch.autograd.grad((want * g).sum(), [now, before]), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4)

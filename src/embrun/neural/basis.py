@@ -20,6 +20,7 @@ import warnings
 
 import torch
 import warp as wp
+from torch import nn
 
 from embrun.launch import launch
 from embrun.neural.graph import Graph
@@ -111,25 +112,53 @@ def _fill(start: int, edge_start: wp.array(dtype=wp.int64), offset: wp.array(dty
 
 
 class _Gather(torch.autograd.Function):
-    """``matrix @ features``; the gradient ``matrix^T @ grad`` as an index_add_ over the entries."""
+    """``rows.matrix @ features``; the gradient ``matrix^T @ grad`` as an index_add_ over the entries."""
 
     @staticmethod
-    def forward(ctx, features: torch.Tensor, basis: ConvBasis) -> torch.Tensor:
-        ctx.basis = basis
-        return torch.mm(basis.matrix, features)
+    def forward(ctx, features: torch.Tensor, rows: _Rows) -> torch.Tensor:
+        ctx.rows = rows
+        return torch.mm(rows.matrix, features)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, None]:
         if not ctx.needs_input_grad[0]:
             return None, None
-        b = ctx.basis
+        b = ctx.rows
         picked = torch.index_select(grad, 0, b.row) * b.value[:, None]
         return grad.new_zeros(b.n_sources, grad.shape[1]).index_add_(0, b.col, picked), None
 
 
+class _Rows:
+    """Rows ``r0:r1`` of a basis matrix: a CSR matrix on views of its entries, and each entry's
+    row (made on first use: only the gradient needs it)."""
+
+    def __init__(self, crow: torch.Tensor, col: torch.Tensor, value: torch.Tensor, r0: int, r1: int,
+                 n_sources: int) -> None:
+        e0, e1 = int(crow[r0]), int(crow[r1])
+        self.crow = crow[r0:r1 + 1] - crow[r0]
+        self.col, self.value, self.n_sources = col[e0:e1], value[e0:e1], n_sources
+        self.matrix = _csr(self.crow, self.col, self.value, (r1 - r0, n_sources))
+        self._row: torch.Tensor | None = None
+
+    @property
+    def row(self) -> torch.Tensor:
+        if self._row is None:
+            counts = self.crow[1:] - self.crow[:-1]
+            rows = torch.arange(len(counts), dtype=torch.int32, device=self.crow.device)
+            self._row = torch.repeat_interleave(rows, counts, output_size=len(self.col))
+        return self._row
+
+
 class ConvBasis:
-    """The basis of one graph (see the module's notes): ``matrix`` (CSR), its entries' ``row``,
-    ``col``, ``value``, and per target ``window_sum`` (how full its neighbourhood is)."""
+    """The basis of one graph (see the module's notes): ``matrix`` (CSR) on the entries ``col``,
+    ``value`` with row starts ``crow``, and per target ``window_sum`` (how full its neighbourhood
+    is). :meth:`convolve` works through the targets in blocks of :attr:`BLOCK_TARGETS` on the
+    CPU, so that each block's gathered features (targets x size^3 x channels) stay in the cache
+    between the sparse product and the filters (on the whole graph at once they make a tensor of
+    tens of MB that both passes stream through memory); one block on a GPU."""
+
+    #: targets per block of :meth:`convolve` on the CPU
+    BLOCK_TARGETS = 256
 
     def __init__(self, graph: Graph, size: int = 3) -> None:
         self.size, self.n_targets, self.n_sources, self.graph = size, graph.n_targets, graph.n_sources, graph
@@ -156,27 +185,33 @@ class ConvBasis:
                                             wp.from_torch(self.window_sum), wp.from_torch(cursor),
                                             wp.from_torch(self.col), wp.from_torch(self.value)], "cpu", gather=True)
         self.crow = crow
-        self._row: torch.Tensor | None = None
-        self.matrix = _csr(crow, self.col, self.value, (n_rows, graph.n_sources))
+        self._split(self.BLOCK_TARGETS)
 
-    @property
-    def row(self) -> torch.Tensor:
-        """Each entry's row (made on first use: only the gradient needs it)."""
-        if self._row is None:
-            counts = self.crow[1:] - self.crow[:-1]
-            rows = torch.arange(len(counts), dtype=torch.int32, device=self.crow.device)
-            self._row = torch.repeat_interleave(rows, counts, output_size=len(self.col))
-        return self._row
+    def _split(self, block: int) -> None:
+        s3 = self.size**3
+        self.whole = _Rows(self.crow, self.col, self.value, 0, self.n_targets * s3, self.n_sources)
+        self.matrix = self.whole.matrix
+        self.blocks = [_Rows(self.crow, self.col, self.value, t0 * s3, min(t0 + block, self.n_targets) * s3,
+                             self.n_sources) for t0 in range(0, self.n_targets, block)]
+        if len(self.blocks) <= 1:
+            self.blocks = [self.whole]
 
     def to(self, device: torch.device) -> ConvBasis:
-        self.col, self.value, self._row = self.col.to(device), self.value.to(device), None
+        self.col, self.value = self.col.to(device), self.value.to(device)
         self.crow, self.window_sum = self.crow.to(device), self.window_sum.to(device)
-        self.matrix = _csr(self.crow, self.col, self.value, tuple(self.matrix.shape))
+        self._split(self.BLOCK_TARGETS if device.type == "cpu" else max(1, self.n_targets))
         return self
 
     def gather(self, features: torch.Tensor) -> torch.Tensor:
         """(targets, size^3 * channels): the neighbours' features in each filter cell."""
-        return _Gather.apply(features.contiguous(), self).reshape(self.n_targets, -1)
+        return _Gather.apply(features.contiguous(), self.whole).reshape(self.n_targets, -1)
+
+    def convolve(self, features: torch.Tensor, filters: nn.Linear) -> torch.Tensor:
+        """``filters(gather(features))``, block by block (the same sums per target: each
+        target's rows of the product and of the filters depend on that target alone)."""
+        f = features.contiguous()
+        parts = [filters(_Gather.apply(f, rows).reshape(-1, self.size**3 * f.shape[1])) for rows in self.blocks]
+        return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
 def _csr(crow: torch.Tensor, col: torch.Tensor, value: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:

@@ -72,6 +72,13 @@ class Graph:
     radius: float
     starts: torch.Tensor
 
+    def blocks(self, targets: int) -> list[tuple[int, int, int, int]]:
+        """(first target, end target, first edge, end edge) of consecutive blocks of ``targets``
+        targets (their edges are consecutive: edges are sorted by target)."""
+        ends = list(range(0, self.n_targets, max(1, targets))) + [self.n_targets]
+        edge = self.starts[ends].tolist()
+        return [(ends[k], ends[k + 1], edge[k], edge[k + 1]) for k in range(len(ends) - 1)]
+
 
 def radius_graph(queries: np.ndarray, points: np.ndarray, radius: float) -> Graph:
     """Every pair of a query point and a point nearer than ``radius`` (see the module's notes)."""

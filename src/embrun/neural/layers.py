@@ -36,7 +36,7 @@ class ContinuousConv(nn.Module):
         self.filters = nn.Linear(size**3 * c_in, c_out)
 
     def forward(self, features: torch.Tensor, basis: ConvBasis) -> torch.Tensor:
-        return self.filters(basis.gather(features))
+        return basis.convolve(features, self.filters)
 
 
 def mlp(*widths: int, last_relu: bool = False) -> nn.Sequential:
@@ -53,6 +53,9 @@ class FlowEmbedding(nn.Module):
     """FlowNet3D's flow embedding: for each particle i at t, max over its neighbours j at t - 1
     of ``MLP(f_i, g_j, (x_j - x_i) / R)``: the features correlated across the two frames."""
 
+    #: targets per block of the edges' MLP and max on the CPU
+    BLOCK_TARGETS = 512
+
     def __init__(self, channels: int, c_out: int) -> None:
         super().__init__()
         self.net = mlp(2 * channels + 3, c_out, c_out, last_relu=True)
@@ -60,13 +63,25 @@ class FlowEmbedding(nn.Module):
 
     def forward(self, now: torch.Tensor, before: torch.Tensor, cross: Graph) -> torch.Tensor:
         # the first layer is linear in the concatenation (f_i, g_j, u_ij): its f and g parts are
-        # applied per particle and gathered per edge, the same sum as on the concatenated edge
+        # applied per particle and gathered per edge, the same sum as on the concatenated edge;
+        # the edges go through the MLP and the max block by block of targets on the CPU (each
+        # block's per-edge tensors stay in the cache; on the whole graph they stream through memory)
         first, c = self.net[0], now.shape[1]
         w = first.weight
-        per_now = torch.index_select(nn.functional.linear(now, w[:, :c], first.bias), 0, cross.target)
-        per_before = torch.index_select(nn.functional.linear(before, w[:, c:2 * c]), 0, cross.source)
-        h = self.net[1:](per_now + per_before + nn.functional.linear(cross.offset / cross.radius, w[:, 2 * c:]))
-        # ReLU outputs are >= 0, so a zero start is the max's identity (and a particle with no
-        # neighbour at t - 1 gets zeros)
-        out = h.new_zeros(cross.n_targets, self.c_out)
-        return out.scatter_reduce(0, cross.target[:, None].expand_as(h), h, reduce="amax", include_self=True)
+        per_now = nn.functional.linear(now, w[:, :c], first.bias)
+        per_before = nn.functional.linear(before, w[:, c:2 * c])
+        u = cross.offset / cross.radius
+        block = self.BLOCK_TARGETS if now.device.type == "cpu" else cross.n_targets
+        parts = []
+        for t0, t1, e0, e1 in cross.blocks(block):
+            target = cross.target[e0:e1]
+            pair = torch.index_select(per_now, 0, target) + torch.index_select(per_before, 0, cross.source[e0:e1])
+            h = self.net[1:](pair + nn.functional.linear(u[e0:e1], w[:, 2 * c:]))
+            # ReLU outputs are >= 0, so a zero start is the max's identity (and a particle with no
+            # neighbour at t - 1 gets zeros)
+            out = h.new_zeros(t1 - t0, self.c_out)
+            parts.append(out.scatter_reduce(0, (target - t0)[:, None].expand_as(h), h, reduce="amax",
+                                            include_self=True))
+        if not parts:
+            return now.new_zeros(cross.n_targets, self.c_out)
+        return parts[0] if len(parts) == 1 else torch.cat(parts)
