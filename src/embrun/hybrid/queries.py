@@ -1,7 +1,10 @@
 """Point-set queries of the band maintenance: nearest distance and SPH volume fraction.
 
 Both take query points and a point set sorted in a :class:`~embrun.neighbors.CellGrid`
-whose cells are at least the query radius.
+whose cells are at least the query radius. :class:`RestLattice` gives the nearest distance
+from every point of the domain's rest lattice at once, scattered from the point set (each
+point visits only the lattice points within the reach around it: far less work than one
+query per lattice point when the set is a thin surface).
 """
 
 from __future__ import annotations
@@ -61,6 +64,72 @@ def _volume_fraction(
             s += volume * kernel_w(wp.length(xi - pts[k]), H, kind)
             k += 1
     out[i] = out[i] + s
+
+
+@wp.kernel
+def _lattice_nearest(
+    pts: wp.array(dtype=wp.vec3),
+    ax: wp.array(dtype=float),
+    ay: wp.array(dtype=float),
+    az: wp.array(dtype=float),
+    lo: wp.vec3,
+    spacing: float,
+    m: int,
+    reach: float,
+    best: wp.array3d(dtype=float),
+):
+    # each point lowers the squared distance of the lattice points within reach of it
+    # (atomic minimum: one launch, never split on the CPU)
+    p = pts[wp.tid()]
+    g = wp.cw_div(p - lo, wp.vec3(spacing)) - wp.vec3(0.5)
+    cx, cy, cz = int(wp.round(g[0])), int(wp.round(g[1])), int(wp.round(g[2]))
+    r2 = reach * reach
+    for i in range(wp.max(cx - m, 0), wp.min(cx + m + 1, ax.shape[0])):
+        for j in range(wp.max(cy - m, 0), wp.min(cy + m + 1, ay.shape[0])):
+            for k in range(wp.max(cz - m, 0), wp.min(cz + m + 1, az.shape[0])):
+                d = wp.vec3(ax[i], ay[j], az[k]) - p
+                dd = wp.dot(d, d)
+                if dd < r2:
+                    wp.atomic_min(best, i, j, k, dd)
+
+
+class RestLattice:
+    """The points lo + (k + 1/2) spacing of the domain (C order over the three axes)."""
+
+    def __init__(self, lo, hi, spacing: float, device: str) -> None:
+        self.lo = np.asarray(lo, np.float64)
+        self.spacing = float(spacing)
+        self.device = device
+        self.dims = tuple(max(1, int(round((float(hi[a]) - self.lo[a]) / self.spacing))) for a in range(3))
+        self.axes = [self.lo[a] + self.spacing * (0.5 + np.arange(self.dims[a])) for a in range(3)]
+        self._axes_dev = [wp.array(c.astype(np.float32), dtype=float, device=device) for c in self.axes]
+        self._best = wp.zeros(self.dims, dtype=float, device=device)
+
+    def points(self, flat: np.ndarray) -> np.ndarray:
+        """(k, 3) positions of the lattice points of flat (C order) indices ``flat``."""
+        ix, iy, iz = np.unravel_index(flat, self.dims)
+        return np.stack([self.axes[0][ix], self.axes[1][iy], self.axes[2][iz]], axis=1)
+
+    def index_of(self, x: np.ndarray) -> np.ndarray | None:
+        """Flat indices of ``x`` if every point is (in float32) a lattice point, else None."""
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        k = np.rint((x - self.lo) / self.spacing - 0.5).astype(np.int64)
+        if len(k) and (k.min() < 0 or np.any(k >= np.asarray(self.dims))):
+            return None
+        flat = np.ravel_multi_index(tuple(k.T), self.dims) if len(k) else np.zeros(0, np.int64)
+        on = np.float32(x) == np.float32(self.points(flat)) if len(k) else np.ones((0, 3), bool)
+        return flat if on.all() else None
+
+    def nearest(self, points: PointSet, reach: float) -> np.ndarray:
+        """Flat array: distance from each lattice point to the nearest point of ``points``,
+        at most ``reach`` (the same float32 value as ``points.nearest`` at that point)."""
+        reach = float(reach)
+        self._best.fill_(np.float32(reach) * np.float32(reach))
+        if points.n:
+            m = int(np.ceil(reach / self.spacing)) + 1
+            launch(_lattice_nearest, points.n, [points.x, *self._axes_dev, wp.vec3(*self.lo), self.spacing, m,
+                                                reach, self._best], self.device)
+        return np.sqrt(self._best.numpy().reshape(-1))
 
 
 class PointSet:

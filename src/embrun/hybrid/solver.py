@@ -29,11 +29,11 @@ import warp as wp
 
 from embrun.errors import SceneError, SolverError
 from embrun.geometry.sampling import sample_solid_shells
-from embrun.hybrid.band import Maintenance, lattice_points, surface_mask
+from embrun.hybrid.band import Maintenance, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
 from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
-from embrun.hybrid.queries import PointSet
+from embrun.hybrid.queries import PointSet, RestLattice
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
 from embrun.hybrid.volume import correction_source, total_volume
 from embrun.io.grid_levelset import encode_levelset
@@ -110,6 +110,8 @@ class HybridLiquid(Solver):
         self.grid = CoarseGrid(self.lo_np, self.hi_np, cfg.coarse_cell())
         # light fictitious particles: the band's spacing, mass and support
         self.layer = FictitiousLayer(self.lo_np, self.hi_np, self.d, self.particle_mass, self.H, self.H, device)
+        #: the rest lattice that seeds and fictitious particles are placed on
+        self.lattice = RestLattice(self.lo_np, self.hi_np, self.d, device)
 
         # the band: the sampled liquid within W of its surface; the rest is the grid's
         rho = self._lattice_density(pos)
@@ -284,18 +286,28 @@ class HybridLiquid(Solver):
         grid's velocity fed the grid's own noise back into the band: the resting pool went
         unstable after 0.45 s); the floor follows the liquid by dropping and filling, and its
         velocity enters the band's solve as the moving-boundary term."""
-        geo, g = self.geometry, self.grid
+        geo, g, lattice = self.geometry, self.grid, self.lattice
+        # depth of every rest-lattice point (at most W + H: only shallower points are seeded
+        # or join the floor, and kept fictitious particles need only depth >= H)
+        lattice_depth = lattice.nearest(surface, self.W + self.H) + self.r
         xf, _ = self.layer.host()
         xf = xf.astype(np.float64)
         if len(xf):
-            keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
+            on = lattice.index_of(xf)
+            depth = lattice_depth[on] if on is not None else surface.nearest(xf) + self.r
+            keep = geo.fictitious_kept(depth, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
-        cand = lattice_points(g, self.d, -(self.W + self.H + g.dx), g.dx)
+        # the candidates: lattice points shallower than W + H and inside the liquid (both
+        # conditions of seeds and new fictitious particles)
+        flat = np.flatnonzero(lattice_depth < self.W + self.H)
+        cand, depth = lattice.points(flat), lattice_depth[flat]
+        phi = g.sample_phi(cand)
+        inside = phi < 0.0
+        cand, depth, phi = cand[inside], depth[inside], phi[inside]
         seeds = cand[:0]
         if len(cand):
-            depth = surface.nearest(cand) + self.r
             layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), g.sample_phi(cand))
+            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), phi)
             if seed.any():  # a real hole: the liquid's colour field there is low
                 seed[seed] = self._colour(cand[seed], band, layer) < HOLE_COLOUR
             seeds = cand[seed]
