@@ -44,21 +44,6 @@ def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray
     return low if fictitious_neighbours is None else low & (fictitious_neighbours == 0)
 
 
-def lattice_points(grid, spacing: float, phi_lo: float, phi_hi: float) -> np.ndarray:
-    """The lattice points lo + (k + 1/2) d inside the coarse cells whose level set lies in
-    phi_lo .. phi_hi (the band's region)."""
-    cells = (grid.phi >= phi_lo) & (grid.phi <= phi_hi)
-    if not cells.any():
-        return np.zeros((0, 3))
-    n = [max(1, int(round((grid.hi[a] - grid.lo[a]) / spacing))) for a in range(3)]
-    coords = [grid.lo[a] + spacing * (0.5 + np.arange(n[a])) for a in range(3)]
-    cell_of = [np.minimum(((c - grid.lo[a]) / grid.dx).astype(np.int64), grid.dims[a] - 1)
-               for a, c in enumerate(coords)]
-    mask = cells[np.ix_(*cell_of)]
-    ix, iy, iz = np.nonzero(mask)
-    return np.stack([coords[0][ix], coords[1][iy], coords[2][iz]], axis=1)
-
-
 @dataclass
 class Maintenance:
     """The band's geometry in metres: radius r, spacing d, support H, width W, pair reach."""

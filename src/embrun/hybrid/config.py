@@ -29,6 +29,10 @@ class HybridSolver(DFSPHSettings):
     #: write the fictitious particles too (with a ``kind`` attribute: band / fictitious)
     write_fictitious: bool = False
     divergence_solve: bool = False
+    #: band maintenance (absorbing, seeding, the fictitious floor's drop and fill) runs once
+    #: the band's fastest particle may have moved this many diameters since the last one
+    #: (0: every step); the velocity blend and the floor's velocities follow the grid every step
+    maintenance_travel: Annotated[float, Field(ge=0)] = 0.0
 
     @model_validator(mode="after")
     def _band_holds_support(self) -> HybridSolver:

@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from embrun.hybrid import trilinear
+
 #: ghost-fluid fraction floor (Gibou et al.: a free surface closer to the cell centre is clamped)
 THETA_MIN = 0.05
 #: weight of the advected velocity against the particles' P2G weights on a face
@@ -66,66 +68,29 @@ class CoarseGrid:
         return np.stack([c.reshape(-1) for c in g], axis=1)
 
     # -- interpolation ---------------------------------------------------------------
-    def _stencil(self, points: np.ndarray, shape: tuple[int, ...], offset: np.ndarray):
-        """Corner indices and trilinear weights of ``points`` on an array of ``shape`` whose
-        entry (0,0,0) sits at lo + offset dx."""
-        g = (np.asarray(points, np.float64) - self.lo) / self.dx - offset
-        n = np.asarray(shape)
-        # a non-finite point (a broken step) samples the grid's corner: the step ends and the
-        # driver's guard sees the non-finite state, rather than an index error here
-        g = np.clip(np.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0), 0.0, n - 1.0)
-        i0 = np.minimum(np.floor(g).astype(np.int64), np.maximum(n - 2, 0))
-        f = g - i0
-        return i0, f
-
     def _offset(self, a: int | None) -> np.ndarray:
         off = np.full(3, 0.5)
         if a is not None:
             off[a] = 0.0
         return off
 
-    def _corners(self, points: np.ndarray, shape: tuple[int, ...], a: int | None):
-        """The 8 (flat index, weight) pairs of the trilinear stencil of ``points``."""
-        i0, f = self._stencil(points, shape, self._offset(a))
-        top = np.asarray(shape) - 1
-        axes = [((np.minimum(i0[:, k], top[k]), 1.0 - f[:, k]), (np.minimum(i0[:, k] + 1, top[k]), f[:, k]))
-                for k in range(3)]
-        for ix, wx in axes[0]:
-            for iy, wy in axes[1]:
-                wxy = wx * wy
-                base = (ix * shape[1] + iy) * shape[2]
-                for iz, wz in axes[2]:
-                    yield base + iz, wxy * wz
-
     def sample_array(self, arr: np.ndarray, points: np.ndarray, a: int | None) -> np.ndarray:
-        """Trilinear value of ``arr`` (cells: a None; faces of axis a) at ``points``."""
-        flat = arr.reshape(-1)
-        out = np.zeros(len(points))
-        for idx, w in self._corners(points, arr.shape, a):
-            out += w * flat[idx]
-        return out
+        """Trilinear value of ``arr`` (cells: a None; faces of axis a) at ``points``
+        (:func:`embrun.hybrid.trilinear.sample`)."""
+        return trilinear.sample(arr, points, self.lo, self.dx, self._offset(a))
 
     def sample_velocity(self, points: np.ndarray) -> np.ndarray:
         """Grid velocity at ``points`` ((n, 3))."""
         if len(points) == 0:
             return np.zeros((0, 3))
-        return np.stack([self.sample_array(self.u[a], points, a) for a in range(3)], axis=1)
+        return trilinear.velocity(self.u, points, self.lo, self.dx)
 
     def sample_phi(self, points: np.ndarray) -> np.ndarray:
         return self.sample_array(self.phi, points, None) if len(points) else np.zeros(0)
 
     def splat(self, points: np.ndarray, values: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray]:
-        """P2G onto the a-faces: (sum w, sum w value) per face."""
-        shape = self._face_shape(a)
-        size = int(np.prod(shape))
-        sw = np.zeros(size)
-        swv = np.zeros(size)
-        if len(points) == 0:
-            return sw.reshape(shape), swv.reshape(shape)
-        for idx, w in self._corners(points, shape, a):
-            sw += np.bincount(idx, weights=w, minlength=size)
-            swv += np.bincount(idx, weights=w * values, minlength=size)
-        return sw.reshape(shape), swv.reshape(shape)
+        """P2G onto the a-faces: (sum w, sum w value) per face (:func:`embrun.hybrid.trilinear.splat`)."""
+        return trilinear.splat(points, values, self._face_shape(a), self.lo, self.dx, self._offset(a))
 
     # -- the grid step ---------------------------------------------------------------
     def advect(self, dt: float) -> None:
@@ -229,7 +194,7 @@ class _Frozen:
         self.grid, self.u = grid, u
 
     def velocity(self, points: np.ndarray) -> np.ndarray:
-        return np.stack([self.grid.sample_array(self.u[a], points, a) for a in range(3)], axis=1)
+        return trilinear.velocity(self.u, points, self.grid.lo, self.grid.dx)
 
 
 def _back_trace(field: _Frozen, points: np.ndarray, dt: float) -> np.ndarray:

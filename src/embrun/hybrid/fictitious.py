@@ -58,6 +58,11 @@ class FictitiousLayer:
         self.cells.build(self.x, n)
         self.cells.reorder(self.x, self.v)
 
+    def set_velocity(self, v: np.ndarray) -> None:
+        """New velocities of the particles in place (host (n, 3), in the order of :meth:`host`)."""
+        if self.n:
+            self.v.assign(padded(v, self.capacity))
+
     def host(self) -> tuple[np.ndarray, np.ndarray]:
         """(positions, velocities) in cell order, host copies."""
         return self.x.numpy()[: self.n].copy(), self.v.numpy()[: self.n].copy()

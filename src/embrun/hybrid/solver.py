@@ -131,6 +131,8 @@ class HybridLiquid(Solver):
         self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
         #: the liquid volume to keep (band + grid)
         self.target_volume = self.liquid_volume()
+        #: the largest distance a band particle may have moved since the last maintenance
+        self.travel = 0.0
         self.step_stats = {}
 
     # -- set-up ----------------------------------------------------------------------
@@ -233,16 +235,20 @@ class HybridLiquid(Solver):
         self.step_stats = stats
 
     def _couple(self, dt: float, stats: dict[str, float]) -> None:
-        """Steps 2-4 of the module notes."""
+        """Steps 2-4 of the module notes; absorbing, seeding and the floor's drop and fill only
+        when :meth:`_maintenance_due` (the blend and the floor's velocity every step)."""
         ps, g, geo = self.particles, self.grid, self.geometry
         with self.timer.phase("band maintenance"):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
+            maintain = self._maintenance_due(v, dt)
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n])
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = surface.nearest(x) + self.r
+        with self.timer.phase("grid"):
             g.advect(dt)
+        with self.timer.phase("band maintenance"):
             g.phi = self._level_set(band, surface, g.phi)
         with self.timer.phase("grid"):
             xf, vf = self.layer.host()
@@ -263,21 +269,39 @@ class HybridLiquid(Solver):
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
                 ps.v.assign(padded(v, ps.capacity))
-            absorbed = geo.absorbed(depth, g.sample_phi(x))
-            if absorbed.any():
-                ps.compact((~absorbed).astype(np.int32))
-                self.rho_out = self.rho_out[~absorbed]
-                x = x[~absorbed]
-            kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            seeds = self._sample_fictitious(x, surface, kept)
+            absorbed = np.zeros(ps.n, dtype=bool)
+            seeds = np.zeros((0, 3))
+            if not maintain:
+                self.layer.set_velocity(g.sample_velocity(xf.astype(np.float64)))
+            else:
+                absorbed = geo.absorbed(depth, g.sample_phi(x))
+                if absorbed.any():
+                    ps.compact((~absorbed).astype(np.int32))
+                    self.rho_out = self.rho_out[~absorbed]
+                    x = x[~absorbed]
+                    band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
+                seeds = self._sample_fictitious(x, surface, band)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
                 self.rho_out = np.concatenate([self.rho_out, np.full(len(seeds), self.rho0, np.float32)])
+            stats["maintained"] = float(maintain)
             stats["absorbed"] = float(absorbed.sum())
             stats["seeded"] = float(len(seeds))
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
+
+    def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
+        """Whether this step absorbs, seeds and moves the floor: once the band's fastest
+        particle may have travelled ``maintenance_travel`` diameters since the last time
+        (the sum of the steps' largest speed x dt bounds every particle's displacement);
+        every step at 0."""
+        speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
+        self.travel += speed * float(dt)
+        if self.travel < self.cfg.maintenance_travel * self.d:
+            return False
+        self.travel = 0.0
+        return True
 
     def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet) -> np.ndarray:
         """Update the fictitious floor: drop those off it, fill its gaps from the lattice, give
@@ -391,6 +415,7 @@ class HybridLiquid(Solver):
         data["time"] = np.array([self.time], dtype=np.float64)
         data["steps"] = np.array([self.steps], dtype=np.int64)
         data["target_volume"] = np.array([self.target_volume], dtype=np.float64)
+        data["maintenance_travel"] = np.array([self.travel], dtype=np.float64)
         return data
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -408,4 +433,5 @@ class HybridLiquid(Solver):
         self.time = float(np.asarray(data["time"])[0])
         self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self.target_volume = float(np.asarray(data["target_volume"])[0])
+        self.travel = float(np.asarray(data.get("maintenance_travel", [0.0]))[0])
 
