@@ -3,9 +3,9 @@ the fictitious particles go.
 
 Depth of a point = distance to the nearest *surface* band particle + r (a band particle is
 at the surface where its density, fluid + walls + fictitious, is below SURFACE_DENSITY of
-rest, with no fictitious neighbour: on the rest lattice only the top layer is). Per step, on
-the band and on the lattice points (spacing d, cell centres of the domain's lattice) of the
-coarse cells near the band:
+rest, with no fictitious neighbour: on the rest lattice only the top layer is). At each
+maintenance, on the band and on the points of the domain's rest lattice (spacing d) shallower
+than W + H (the only ones that can be seeded or join the floor):
 
 - absorbed: band particles deeper than W + H (into the grid: their momentum is on it from
   this step's P2G);
