@@ -96,11 +96,11 @@ class CoarseGrid:
     def advect(self, dt: float) -> None:
         """Semi-Lagrangian RK2 advection of the face velocities and the level set."""
         old = [u.copy() for u in self.u]
-        grid_old = _Frozen(self, old)
         for a in range(3):
-            self.u[a] = self.sample_array(old[a], _back_trace(grid_old, self.face_positions(a), dt), a).reshape(
-                self.u[a].shape)
-        self.phi = self.sample_array(self.phi, _back_trace(grid_old, self.centres(), dt), None).reshape(self.dims)
+            self.u[a] = trilinear.advect(old[a], self._offset(a), self.face_positions(a), old, self.lo, self.dx,
+                                         dt).reshape(self.u[a].shape)
+        self.phi = trilinear.advect(self.phi, self._offset(None), self.centres(), old, self.lo, self.dx,
+                                    dt).reshape(self.dims)
 
     def transfer(self, points: np.ndarray, velocities: np.ndarray) -> None:
         """P2G: each face's velocity becomes the weighted mean of the particles' and its own
@@ -185,21 +185,6 @@ class CoarseGrid:
             if near.any():
                 best = max(best, float(np.max(np.abs(self.u[a][near]))))
         return best
-
-
-class _Frozen:
-    """The velocity field of the step's start, for the back-trace."""
-
-    def __init__(self, grid: CoarseGrid, u: list[np.ndarray]) -> None:
-        self.grid, self.u = grid, u
-
-    def velocity(self, points: np.ndarray) -> np.ndarray:
-        return trilinear.velocity(self.u, points, self.grid.lo, self.grid.dx)
-
-
-def _back_trace(field: _Frozen, points: np.ndarray, dt: float) -> np.ndarray:
-    mid = points - 0.5 * dt * field.velocity(points)
-    return points - dt * field.velocity(mid)
 
 
 def _face_slice(u: np.ndarray, a: int, k: int) -> np.ndarray:

@@ -88,13 +88,42 @@ def _velocity(
     dx: wp.float64,
     out: wp.array2d(dtype=wp.float64),
 ):
-    # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
     i = wp.tid() + start
-    pt = wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2])
+    v = _mac(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), u0, u1, u2, lo, dx)
+    out[i, 0] = v[0]
+    out[i, 1] = v[1]
+    out[i, 2] = v[2]
+
+
+@wp.func
+def _mac(pt: wp.vec3d, u0: wp.array3d(dtype=wp.float64), u1: wp.array3d(dtype=wp.float64),
+         u2: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64) -> wp.vec3d:
+    # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
     h, z = wp.float64(0.5), wp.float64(0.0)
-    out[i, 0] = _value(pt, u0, lo, dx, wp.vec3d(z, h, h))
-    out[i, 1] = _value(pt, u1, lo, dx, wp.vec3d(h, z, h))
-    out[i, 2] = _value(pt, u2, lo, dx, wp.vec3d(h, h, z))
+    return wp.vec3d(_value(pt, u0, lo, dx, wp.vec3d(z, h, h)), _value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
+                    _value(pt, u2, lo, dx, wp.vec3d(h, h, z)))
+
+
+@wp.kernel
+def _advect(
+    start: int,
+    pts: wp.array2d(dtype=wp.float64),
+    u0: wp.array3d(dtype=wp.float64),
+    u1: wp.array3d(dtype=wp.float64),
+    u2: wp.array3d(dtype=wp.float64),
+    lo: wp.vec3d,
+    dx: wp.float64,
+    half_dt: wp.float64,
+    dt: wp.float64,
+    arr: wp.array3d(dtype=wp.float64),
+    off: wp.vec3d,
+    out: wp.array(dtype=wp.float64),
+):
+    # semi-Lagrangian RK2: back-trace the point through the velocity, sample arr there
+    i = wp.tid() + start
+    p = wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2])
+    mid = p - half_dt * _mac(p, u0, u1, u2, lo, dx)
+    out[i] = _value(p - dt * _mac(mid, u0, u1, u2, lo, dx), arr, lo, dx, off)
 
 
 @wp.kernel
@@ -157,6 +186,19 @@ def velocity(u: list[np.ndarray], points: np.ndarray, lo: np.ndarray, dx: float)
     faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
     launch(_velocity, n, [_points(points), *faces, wp.vec3d(*lo), float(dx), out], DEVICE, gather=True)
     return out.numpy()
+
+
+def advect(arr: np.ndarray, offset: np.ndarray, points: np.ndarray, u: list[np.ndarray], lo: np.ndarray,
+           dx: float, dt: float) -> np.ndarray:
+    """``arr`` (entry (0, 0, 0) at lo + offset dx) sampled at ``points`` traced back over
+    ``dt`` through the face velocities ``u`` (RK2: mid = x - dt/2 u(x), x - dt u(mid))."""
+    n = len(points)
+    out = wp.empty(max(n, 1), dtype=wp.float64, device=DEVICE)
+    faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
+    grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=DEVICE)
+    launch(_advect, n, [_points(points), *faces, wp.vec3d(*lo), float(dx), 0.5 * float(dt), float(dt), grid,
+                        wp.vec3d(*offset), out], DEVICE, gather=True)
+    return out.numpy()[:n]
 
 
 def splat(points: np.ndarray, values: np.ndarray, shape: tuple[int, int, int], lo: np.ndarray, dx: float,
