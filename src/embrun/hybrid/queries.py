@@ -146,6 +146,13 @@ class PointSet:
             self.cells.build(self.x, self.n)
             self.cells.reorder(self.x)
 
+    @classmethod
+    def sorted_in(cls, x: wp.array, n: int, cells: CellGrid, reach: float) -> PointSet:
+        """The first ``n`` points of ``x``, already sorted in ``cells`` (cell ``reach``): no copy."""
+        self = cls.__new__(cls)
+        self.n, self.reach, self.device, self.cells, self.x = int(n), float(reach), str(x.device), cells, x
+        return self
+
     def nearest(self, q: np.ndarray, reach: float | None = None) -> np.ndarray:
         """Distance from each query point to the nearest point of the set (at most the reach)."""
         reach = self.reach if reach is None else min(float(reach), self.reach)

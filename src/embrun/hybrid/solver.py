@@ -171,9 +171,8 @@ class HybridLiquid(Solver):
         c = band.volume_fraction(nodes, volume, self.H, self.kind_id)
         cf = np.zeros_like(c)
         if self.layer.n:
-            xf, _ = self.layer.host()
-            cf = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device).volume_fraction(
-                nodes, volume, self.H, self.kind_id)
+            layer = PointSet.sorted_in(self.layer.x, self.layer.n, self.layer.cells, self.layer.reach(self.H))
+            cf = layer.volume_fraction(nodes, volume, self.H, self.kind_id)
         c = c + cf
         depth = np.minimum(surface.nearest(nodes) + self.r, self.depth_reach)
         # inside: the colour field says so, or the node is W or more from the surface particles
