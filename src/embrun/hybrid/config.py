@@ -32,7 +32,7 @@ class HybridSolver(DFSPHSettings):
     #: band maintenance (absorbing, seeding, the fictitious floor's drop and fill) runs once
     #: the band's fastest particle may have moved this many diameters since the last one
     #: (0: every step); the velocity blend and the floor's velocities follow the grid every step
-    maintenance_travel: Annotated[float, Field(ge=0)] = 2.0
+    maintenance_travel: Annotated[float, Field(ge=0)] = 0.0
 
     @model_validator(mode="after")
     def _band_holds_support(self) -> HybridSolver:

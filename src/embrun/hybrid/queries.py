@@ -84,13 +84,21 @@ def _lattice_nearest(
     g = wp.cw_div(p - lo, wp.vec3(spacing)) - wp.vec3(0.5)
     cx, cy, cz = int(wp.round(g[0])), int(wp.round(g[1])), int(wp.round(g[2]))
     r2 = reach * reach
+    nz = az.shape[0]
     for i in range(wp.max(cx - m, 0), wp.min(cx + m + 1, ax.shape[0])):
         for j in range(wp.max(cy - m, 0), wp.min(cy + m + 1, ay.shape[0])):
-            for k in range(wp.max(cz - m, 0), wp.min(cz + m + 1, az.shape[0])):
-                d = wp.vec3(ax[i], ay[j], az[k]) - p
-                dd = wp.dot(d, d)
-                if dd < r2:
-                    wp.atomic_min(best, i, j, k, dd)
+            ex, ey = ax[i] - p[0], ay[j] - p[1]
+            rest = r2 - (ex * ex + ey * ey)
+            if rest > 0.0:
+                # the k within the ball's chord (one more either side: the test below decides)
+                half = wp.sqrt(rest) / spacing
+                k0 = wp.max(int(wp.floor(g[2] - half)) - 1, 0)
+                k1 = wp.min(int(wp.ceil(g[2] + half)) + 2, nz)
+                for k in range(k0, k1):
+                    d = wp.vec3(ax[i], ay[j], az[k]) - p
+                    dd = wp.dot(d, d)
+                    if dd < r2 and dd < best[i, j, k]:
+                        wp.atomic_min(best, i, j, k, dd)
 
 
 class RestLattice:

@@ -244,7 +244,7 @@ class HybridLiquid(Solver):
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n])
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            depth = surface.nearest(x) + self.r
+            depth = self._band_depth(x, at_surface)
         with self.timer.phase("grid"):
             g.advect(dt)
         with self.timer.phase("band maintenance"):
@@ -290,6 +290,14 @@ class HybridLiquid(Solver):
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
 
+    def _band_depth(self, x: np.ndarray, at_surface: np.ndarray) -> np.ndarray:
+        """The band particles' depths as far as the blend and the absorption read them: exact
+        up to W + H and above it for deeper ones (a search reach of W + H - r + d/2, cells
+        of that size instead of the level set's reach)."""
+        reach = self.W + self.H - self.r + 0.5 * self.d
+        surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, reach, self.device)
+        return surface.nearest(x) + self.r
+
     def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
         """Whether this step absorbs, seeds and moves the floor: once the band's fastest
         particle may have travelled ``maintenance_travel`` diameters since the last time
@@ -310,9 +318,9 @@ class HybridLiquid(Solver):
         unstable after 0.45 s); the floor follows the liquid by dropping and filling, and its
         velocity enters the band's solve as the moving-boundary term."""
         geo, g, lattice = self.geometry, self.grid, self.lattice
-        # depth of every rest-lattice point (at most W + H: only shallower points are seeded
-        # or join the floor, and kept fictitious particles need only depth >= H)
-        lattice_depth = lattice.nearest(surface, self.W + self.H) + self.r
+        # depth of every rest-lattice point, exact below W + H (only shallower points are
+        # seeded or join the floor, and kept fictitious particles need only depth >= H)
+        lattice_depth = lattice.nearest(surface, self.W + self.H - self.r + 0.5 * self.d) + self.r
         xf, _ = self.layer.host()
         xf = xf.astype(np.float64)
         if len(xf):
