@@ -88,15 +88,17 @@ def _lattice_nearest(
     for i in range(wp.max(cx - m, 0), wp.min(cx + m + 1, ax.shape[0])):
         for j in range(wp.max(cy - m, 0), wp.min(cy + m + 1, ay.shape[0])):
             ex, ey = ax[i] - p[0], ay[j] - p[1]
-            rest = r2 - (ex * ex + ey * ey)
-            if rest > 0.0:
+            # (ex^2 + ey^2) + ez^2: the order of wp.dot, so the same float32 distance as the
+            # point queries
+            exy = ex * ex + ey * ey
+            if exy < r2:
                 # the k within the ball's chord (one more either side: the test below decides)
-                half = wp.sqrt(rest) / spacing
+                half = wp.sqrt(r2 - exy) / spacing
                 k0 = wp.max(int(wp.floor(g[2] - half)) - 1, 0)
                 k1 = wp.min(int(wp.ceil(g[2] + half)) + 2, nz)
                 for k in range(k0, k1):
-                    d = wp.vec3(ax[i], ay[j], az[k]) - p
-                    dd = wp.dot(d, d)
+                    ez = az[k] - p[2]
+                    dd = exy + ez * ez
                     if dd < r2 and dd < best[i, j, k]:
                         wp.atomic_min(best, i, j, k, dd)
 
