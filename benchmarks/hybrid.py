@@ -44,6 +44,10 @@ POOL_DEPTH = 0.5
 AIR, DROP_ABOVE, DROP_RADIUS, DROP_SPEED = 0.5, 0.3, 0.1, 1.0
 
 
+#: hybrid solver settings of this run (--maintenance-travel), on top of the defaults
+HYBRID_SETTINGS: dict[str, Any] = {}
+
+
 def scene(solver: str, radius: float, end_time: float, depth: float = 1.0) -> dict[str, Any]:
     """drop_in_pool at ``radius`` with the pool ``depth`` times as deep (the domain grows by
     the added depth, so the air and the drop's fall stay the same)."""
@@ -51,6 +55,7 @@ def scene(solver: str, radius: float, end_time: float, depth: float = 1.0) -> di
     cfg: dict[str, Any] = {"type": solver, "particle_radius": radius}
     if solver == "hybrid":
         cfg["write_fictitious"] = True  # frames give the fictitious count (kind)
+        cfg.update(HYBRID_SETTINGS)
     return {
         "name": f"drop_in_pool_{solver}_depth{depth:g}",
         "domain": {"min": [0.0, 0.0, 0.0], "max": [1.0, pool + AIR, 1.0]},
@@ -158,7 +163,11 @@ def main() -> None:
                     help="stop a run after this many wall seconds (it is then reported as failed)")
     ap.add_argument("--result", default="hybrid", help="name of the result file in benchmarks/results")
     ap.add_argument("--note", default="", help="a line kept in the result (why this size, what was stopped)")
+    ap.add_argument("--maintenance-travel", type=float, default=None,
+                    help="the hybrid's solver.maintenance_travel (diameters; default: the solver's)")
     args = ap.parse_args()
+    if args.maintenance_travel is not None:
+        HYBRID_SETTINGS["maintenance_travel"] = args.maintenance_travel
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
 
@@ -170,7 +179,7 @@ def main() -> None:
     result: dict[str, Any] = {
         "setup": {"scene": "drop_in_pool", "particle_radius": args.radius, "end_time": args.end_time,
                   "repeats": args.repeats, "threads": args.threads, "device": args.device,
-                  "commit": _commit(), "note": args.note,
+                  "commit": _commit(), "note": args.note, "hybrid_settings": dict(HYBRID_SETTINGS),
                   "dfsph_particles": full["liquid_particles_mean"],
                   "memory": "child peak ru_maxrss minus its ru_maxrss after imports, over the peak liquid "
                             "(band) particles of the frames"},
