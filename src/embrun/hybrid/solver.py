@@ -328,9 +328,9 @@ class HybridLiquid(Solver):
             depth = lattice_depth[on] if on is not None else surface.nearest(xf) + self.r
             keep = geo.fictitious_kept(depth, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
-        # the candidates: lattice points shallower than W + H and inside the liquid (both
-        # conditions of seeds and new fictitious particles)
-        flat = np.flatnonzero(lattice_depth < self.W + self.H)
+        # the candidates: lattice points H .. W + H deep and inside the liquid (conditions of
+        # both seeds and new fictitious particles)
+        flat = np.flatnonzero((lattice_depth < self.W + self.H) & (lattice_depth >= self.H))
         cand, depth = lattice.points(flat), lattice_depth[flat]
         phi = g.sample_phi(cand)
         inside = phi < 0.0
