@@ -82,7 +82,7 @@ def _lattice_nearest(
     # (atomic minimum: one launch, never split on the CPU)
     p = pts[wp.tid()]
     g = wp.cw_div(p - lo, wp.vec3(spacing)) - wp.vec3(0.5)
-    cx, cy, cz = int(wp.round(g[0])), int(wp.round(g[1])), int(wp.round(g[2]))
+    cx, cy = int(wp.round(g[0])), int(wp.round(g[1]))
     r2 = reach * reach
     nz = az.shape[0]
     for i in range(wp.max(cx - m, 0), wp.min(cx + m + 1, ax.shape[0])):
