@@ -133,6 +133,8 @@ class HybridLiquid(Solver):
         self.target_volume = self.liquid_volume()
         #: the largest distance a band particle may have moved since the last maintenance
         self.travel = 0.0
+        #: the bound since the last maintenance, this step included (a statistic)
+        self.step_travel = 0.0
         self.step_stats = {}
 
     # -- set-up ----------------------------------------------------------------------
@@ -285,6 +287,7 @@ class HybridLiquid(Solver):
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
                 self.rho_out = np.concatenate([self.rho_out, np.full(len(seeds), self.rho0, np.float32)])
             stats["maintained"] = float(maintain)
+            stats["travel"] = self.step_travel
             stats["absorbed"] = float(absorbed.sum())
             stats["seeded"] = float(len(seeds))
             stats["band_particles"] = float(ps.n)
@@ -305,6 +308,7 @@ class HybridLiquid(Solver):
         every step at 0."""
         speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
         self.travel += speed * float(dt)
+        self.step_travel = self.travel
         if self.travel < self.cfg.maintenance_travel * self.d:
             return False
         self.travel = 0.0
