@@ -3,9 +3,9 @@ the fictitious particles go.
 
 Depth of a point = distance to the nearest *surface* band particle + r (a band particle is
 at the surface where its density, fluid + walls + fictitious, is below SURFACE_DENSITY of
-rest, with no fictitious neighbour: on the rest lattice only the top layer is). Per step, on
-the band and on the lattice points (spacing d, cell centres of the domain's lattice) of the
-coarse cells near the band:
+rest, with no fictitious neighbour: on the rest lattice only the top layer is). At each
+maintenance, on the band and on the points of the domain's rest lattice (spacing d) shallower
+than W + H (the only ones that can be seeded or join the floor):
 
 - absorbed: band particles deeper than W + H (into the grid: their momentum is on it from
   this step's P2G);
@@ -52,21 +52,6 @@ def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray
     if gradient is not None:
         low |= gradient > SURFACE_GRADIENT
     return low if fictitious_neighbours is None else low & (fictitious_neighbours == 0)
-
-
-def lattice_points(grid, spacing: float, phi_lo: float, phi_hi: float) -> np.ndarray:
-    """The lattice points lo + (k + 1/2) d inside the coarse cells whose level set lies in
-    phi_lo .. phi_hi (the band's region)."""
-    cells = (grid.phi >= phi_lo) & (grid.phi <= phi_hi)
-    if not cells.any():
-        return np.zeros((0, 3))
-    n = [max(1, int(round((grid.hi[a] - grid.lo[a]) / spacing))) for a in range(3)]
-    coords = [grid.lo[a] + spacing * (0.5 + np.arange(n[a])) for a in range(3)]
-    cell_of = [np.minimum(((c - grid.lo[a]) / grid.dx).astype(np.int64), grid.dims[a] - 1)
-               for a, c in enumerate(coords)]
-    mask = cells[np.ix_(*cell_of)]
-    ix, iy, iz = np.nonzero(mask)
-    return np.stack([coords[0][ix], coords[1][iy], coords[2][iz]], axis=1)
 
 
 @dataclass

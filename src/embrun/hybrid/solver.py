@@ -30,11 +30,11 @@ import warp as wp
 
 from embrun.errors import SceneError, SolverError
 from embrun.geometry.sampling import sample_solid_shells
-from embrun.hybrid.band import Maintenance, lattice_points, surface_mask
+from embrun.hybrid.band import Maintenance, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
 from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
-from embrun.hybrid.queries import PointSet
+from embrun.hybrid.queries import PointSet, RestLattice
 from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
 from embrun.hybrid.volume import band_fraction, correction_source, liquid_volume
 from embrun.io.grid_levelset import encode_levelset
@@ -115,6 +115,8 @@ class HybridLiquid(Solver):
         self.grid = CoarseGrid(self.lo_np, self.hi_np, cfg.coarse_cell())
         # light fictitious particles: the band's spacing, mass and support
         self.layer = FictitiousLayer(self.lo_np, self.hi_np, self.d, self.particle_mass, self.H, self.H, device)
+        #: the rest lattice that seeds and fictitious particles are placed on
+        self.lattice = RestLattice(self.lo_np, self.hi_np, self.d, device)
 
         # the band: the sampled liquid within W of its surface; the rest is the grid's
         rho = self._lattice_density(pos)
@@ -136,6 +138,10 @@ class HybridLiquid(Solver):
         self.target_volume = self.liquid_volume()
         #: the last measured volume (every VOLUME_EVERY steps, or every step with the correction)
         self.volume = self.target_volume
+        #: the largest distance a band particle may have moved since the last maintenance
+        self.travel = 0.0
+        #: the bound since the last maintenance, this step included (a statistic)
+        self.step_travel = 0.0
         self.step_stats = {}
 
     # -- set-up ----------------------------------------------------------------------
@@ -174,9 +180,8 @@ class HybridLiquid(Solver):
         c = band.volume_fraction(nodes, volume, self.H, self.kind_id)
         cf = np.zeros_like(c)
         if self.layer.n:
-            xf, _ = self.layer.host()
-            cf = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device).volume_fraction(
-                nodes, volume, self.H, self.kind_id)
+            layer = PointSet.sorted_in(self.layer.x, self.layer.n, self.layer.cells, self.layer.reach(self.H))
+            cf = layer.volume_fraction(nodes, volume, self.H, self.kind_id)
         c = c + cf
         depth = np.minimum(surface.nearest(nodes) + self.r, self.depth_reach)
         # inside: the colour field says so, or the node is W or more from the surface particles
@@ -242,17 +247,21 @@ class HybridLiquid(Solver):
         self.step_stats = stats
 
     def _couple(self, dt: float, stats: dict[str, float]) -> None:
-        """Steps 2-4 of the module notes."""
+        """Steps 2-4 of the module notes; absorbing, seeding and the floor's drop and fill only
+        when :meth:`_maintenance_due` (the blend and the floor's velocity every step)."""
         ps, g, geo = self.particles, self.grid, self.geometry
         with self.timer.phase("band maintenance"):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
+            maintain = self._maintenance_due(v, dt)
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
                                       self._colour_gradient())
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            depth = surface.nearest(x) + self.r
+            depth = self._band_depth(x, at_surface)
+        with self.timer.phase("grid"):
             g.advect(dt)
+        with self.timer.phase("band maintenance"):
             g.phi = self._level_set(band, surface, g.phi)
         with self.timer.phase("grid"):
             xf, vf = self.layer.host()
@@ -274,17 +283,25 @@ class HybridLiquid(Solver):
             if blend.any():
                 v[blend] += beta[blend, None] * (g.sample_velocity(x[blend]) - v[blend])
                 ps.v.assign(padded(v, ps.capacity))
-            absorbed = geo.absorbed(depth, g.sample_phi(x))
-            if absorbed.any():
-                ps.compact((~absorbed).astype(np.int32))
-                self.rho_out = self.rho_out[~absorbed]
-                x = x[~absorbed]
-            kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            seeds = self._sample_fictitious(x, surface, kept, dt)
+            absorbed = np.zeros(ps.n, dtype=bool)
+            seeds = np.zeros((0, 3))
+            if not maintain:  # the floor still moves as the band's solve predicted, with the grid's velocity
+                moved = xf.astype(np.float64) + dt * vf.astype(np.float64)
+                self.layer.set(moved, g.sample_velocity(moved))
+            else:
+                absorbed = geo.absorbed(depth, g.sample_phi(x))
+                if absorbed.any():
+                    ps.compact((~absorbed).astype(np.int32))
+                    self.rho_out = self.rho_out[~absorbed]
+                    x = x[~absorbed]
+                kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
+                seeds = self._sample_fictitious(x, surface, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
                 self.rho_out = np.concatenate([self.rho_out, np.full(len(seeds), self.rho0, np.float32)])
+            stats["maintained"] = float(maintain)
+            stats["travel"] = self.step_travel
             stats["absorbed"] = float(absorbed.sum())
             stats["seeded"] = float(len(seeds))
             stats["band_particles"] = float(ps.n)
@@ -297,6 +314,27 @@ class HybridLiquid(Solver):
         g = self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
         return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
 
+    def _band_depth(self, x: np.ndarray, at_surface: np.ndarray) -> np.ndarray:
+        """The band particles' depths as far as the blend and the absorption read them: exact
+        up to W + H and above it for deeper ones (a search reach of W + H - r + d/2, cells
+        of that size instead of the level set's reach)."""
+        reach = self.W + self.H - self.r + 0.5 * self.d
+        surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, reach, self.device)
+        return surface.nearest(x) + self.r
+
+    def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
+        """Whether this step absorbs, seeds and moves the floor: once the band's fastest
+        particle may have travelled ``maintenance_travel`` diameters since the last time
+        (the sum of the steps' largest speed x dt bounds every particle's displacement);
+        every step at 0."""
+        speed = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
+        self.travel += speed * float(dt)
+        self.step_travel = self.travel
+        if self.travel < self.cfg.maintenance_travel * self.d:
+            return False
+        self.travel = 0.0
+        return True
+
     def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
         """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
         saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
@@ -304,18 +342,28 @@ class HybridLiquid(Solver):
         as band particles (holes in the band). A floor that only dropped and filled stood
         still under a sinking band (the band cannot press into it), so a surface that should
         go down stayed up while the rising side rose: the liquid's volume grew."""
-        geo, g = self.geometry, self.grid
+        geo, g, lattice = self.geometry, self.grid, self.lattice
+        # depth of every rest-lattice point, exact below W + H (only shallower points are
+        # seeded or join the floor, and kept fictitious particles need only depth >= H)
+        lattice_depth = lattice.nearest(surface, self.W + self.H - self.r + 0.5 * self.d) + self.r
         xf, vf = self.layer.host()
         xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
         if len(xf):
-            keep = geo.fictitious_kept(surface.nearest(xf) + self.r, band.nearest(xf), g.sample_phi(xf))
+            on = lattice.index_of(xf)
+            depth = lattice_depth[on] if on is not None else surface.nearest(xf) + self.r
+            keep = geo.fictitious_kept(depth, band.nearest(xf), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
-        cand = lattice_points(g, self.d, -(self.W + self.H + g.dx), g.dx)
+        # the candidates: lattice points H .. W + H deep and inside the liquid (conditions of
+        # both seeds and new fictitious particles)
+        flat = np.flatnonzero((lattice_depth < self.W + self.H) & (lattice_depth >= self.H))
+        cand, depth = lattice.points(flat), lattice_depth[flat]
+        phi = g.sample_phi(cand)
+        inside = phi < 0.0
+        cand, depth, phi = cand[inside], depth[inside], phi[inside]
         seeds = cand[:0]
         if len(cand):
-            depth = surface.nearest(cand) + self.r
             layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), g.sample_phi(cand))
+            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), phi)
             if seed.any():  # a real hole: the liquid's colour field there is low
                 seed[seed] = self._colour(cand[seed], band, layer) < HOLE_COLOUR
             seeds = cand[seed]
@@ -403,6 +451,7 @@ class HybridLiquid(Solver):
         data["steps"] = np.array([self.steps], dtype=np.int64)
         data["target_volume"] = np.array([self.target_volume], dtype=np.float64)
         data["volume"] = np.array([self.volume], dtype=np.float64)
+        data["maintenance_travel"] = np.array([self.travel], dtype=np.float64)
         return data
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
@@ -421,4 +470,5 @@ class HybridLiquid(Solver):
         self.steps = int(np.asarray(data["steps"]).reshape(-1)[0])
         self.target_volume = float(np.asarray(data["target_volume"])[0])
         self.volume = float(np.asarray(data.get("volume", data["target_volume"])).reshape(-1)[0])
+        self.travel = float(np.asarray(data.get("maintenance_travel", [0.0]))[0])
 
