@@ -165,9 +165,13 @@ def main() -> None:
     ap.add_argument("--note", default="", help="a line kept in the result (why this size, what was stopped)")
     ap.add_argument("--maintenance-travel", type=float, default=None,
                     help="the hybrid's solver.maintenance_travel (diameters; default: the solver's)")
+    ap.add_argument("--coarse-factor", type=float, default=5.0,
+                    help="the hybrid's solver.coarse_factor (5: cells that fill the 1 m pool at r = 0.01 and 0.005)")
     args = ap.parse_args()
     if args.maintenance_travel is not None:
         HYBRID_SETTINGS["maintenance_travel"] = args.maintenance_travel
+    if args.coarse_factor is not None:
+        HYBRID_SETTINGS["coarse_factor"] = args.coarse_factor
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
 

@@ -145,3 +145,20 @@ def test_bitwise_resume():
     np.testing.assert_array_equal(a.state()["position"], c.state()["position"])
     np.testing.assert_array_equal(a.state()["velocity"], c.state()["velocity"])
     np.testing.assert_array_equal(a.grid.phi, c.grid.phi)
+
+
+def test_domain_not_a_whole_number_of_coarse_cells_refused():
+    """A domain side that is not a whole number of coarse cells is refused naming
+    solver.coarse_factor and the factors that fit (the grid's part cell at a wall let the
+    liquid drain: a pool 4.5 cells wide lost 27 % of its volume in 0.3 s); one that fits runs."""
+    scene = scene_from_dict({
+        "domain": {"min": [0, 0, 0], "max": [0.36, 0.72, 0.36]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.36, 0.32, 0.36]}],
+        "solver": {"type": "hybrid", "particle_radius": R}}, check_geometry=False)
+    with pytest.raises(SceneError, match=r"solver.coarse_factor: the domain \(0.36 x 0.72 x 0.36 m\) is 4.5 x 9 x "
+                                         r"4.5 coarse cells .*coarse factors that fit: 3.6, 4.5, 3, 2.571\)"):
+        make_solver(scene, "cpu")
+    fitted = scene_from_dict({**scene.model_dump(mode="json"),
+                              "solver": {"type": "hybrid", "particle_radius": R, "coarse_factor": 4.5}},
+                             check_geometry=False)
+    assert make_solver(fitted, "cpu").grid.dims == (4, 8, 4)

@@ -54,6 +54,18 @@ class HybridSolver(DFSPHSettings):
         """W in metres."""
         return self.band_width * 2.0 * self.particle_radius
 
+    def fitting_coarse_factors(self, extent) -> list[float]:
+        """The coarse factors in 2 .. 16 whose cells fill every side of a domain of ``extent``
+        (m, per axis) a whole number of times, finest first."""
+        d = 2.0 * self.particle_radius
+        shortest = float(min(extent))
+        out = []
+        for k in range(1, int(shortest / (2.0 * d)) + 1):
+            cell = shortest / k
+            if 2.0 <= cell / d <= 16.0 and all(abs(e / cell - round(e / cell)) < 1e-6 * e / cell for e in extent):
+                out.append(cell / d)
+        return sorted(out)
+
     def coarse_cell(self) -> float:
         """The coarse grid's cell size in metres."""
         return self.coarse_factor * 2.0 * self.particle_radius

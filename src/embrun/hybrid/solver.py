@@ -74,6 +74,22 @@ OMEGA = 0.5
 WARM = 0.5
 
 
+def _check_grid_fits(scene: Scene, cfg: HybridConfig) -> None:
+    """Refuse a domain whose sides are not whole numbers of coarse cells: the grid's part
+    cell at a wall lets the bulk's liquid drain (a 4.5-cell pool lost 27 % of its volume in
+    0.3 s); name the coarse factors that fit."""
+    extent = np.asarray(scene.domain.max, dtype=np.float64) - np.asarray(scene.domain.min, dtype=np.float64)
+    cells = extent / cfg.coarse_cell()
+    if np.all(np.abs(cells - np.round(cells)) < 1e-6 * cells):
+        return
+    fits = sorted(cfg.fitting_coarse_factors(extent), key=lambda f: abs(f - cfg.coarse_factor))
+    hint = (f"the nearest coarse factors that fit: {', '.join(f'{f:.4g}' for f in fits[:4])}" if fits
+            else "no coarse factor in 2 .. 16 fits: change the domain or the particle radius")
+    raise SceneError(f"solver.coarse_factor: the domain ({' x '.join(f'{e:g}' for e in extent)} m) is "
+                     f"{' x '.join(f'{c:g}' for c in cells)} coarse cells of {cfg.coarse_cell():g} m; the "
+                     f"hybrid's grid needs a whole number along every side ({hint})")
+
+
 class HybridLiquid(Solver):
     def __init__(self, scene: Scene, device: str, timer: PhaseTimer | None = None) -> None:
         super().__init__(scene, device, timer)
@@ -82,6 +98,7 @@ class HybridLiquid(Solver):
             raise SceneError(f"solver.type: the hybrid solver needs a hybrid solver section, got '{cfg.type}'")
         if scene.obstacles:
             raise SceneError("obstacles: the hybrid solver runs liquid in the domain box only (no obstacles yet)")
+        _check_grid_fits(scene, cfg)
         check_sph_scene(scene, device)
         self.cfg = cfg
         c = SPHConstants.of(scene)
