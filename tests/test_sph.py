@@ -127,12 +127,36 @@ def test_wcsph_tank_density_and_rest():
     assert np.linalg.norm(st["velocity"], axis=1).max() < 0.1
 
 
+def _wcsph_rest_speeds(alpha: float) -> tuple[float, float]:
+    """Median and max speed after 1 s of a resting WCSPH pool (8 x 16 x 8 diameters at water's
+    viscosity, 1e-3 m^2/s) with artificial viscosity ``alpha``."""
+    s = make_solver(scene_from_dict({
+        "domain": {"min": [0, 0, 0], "max": [0.16, 0.42, 0.16]},
+        "fluids": [{"shape": "box", "min": [0, 0, 0], "max": [0.16, 0.32, 0.16]}],
+        "solver": {"type": "wcsph", "particle_radius": 0.01, "artificial_viscosity": alpha},
+    }, check_geometry=False), "cpu")
+    _run_until(s, 1.0)
+    v = np.linalg.norm(s.state()["velocity"], axis=1)
+    return float(np.median(v)), float(v.max())
+
+
+def test_wcsph_tank_stays_at_rest_with_artificial_viscosity():
+    """WCSPH's explicit pressure needs Monaghan's artificial viscosity: with the default alpha
+    a resting pool keeps a median speed under 0.1 m/s and a max under 1 m/s over 1 s (measured
+    0.05 and 0.5); without it the same pool gains energy to a max above 2 m/s (measured 5.8)."""
+    median, top = _wcsph_rest_speeds(0.08)
+    assert median < 0.1 and top < 1.0, (median, top)
+    _, top_without = _wcsph_rest_speeds(0.0)
+    assert top_without > 2.0, top_without
+
+
 @pytest.mark.parametrize("kind", ["dfsph", "wcsph"])
 def test_dam_break_front_matches_martin_moyce(kind):
     """Column of width a and height 2a (Martin & Moyce 1952, n^2 = 2) in a slab 4 particles
     deep; walls with a small viscosity (their tank was no-slip). The front (99th percentile x
     of the particles within 4 r of the floor) within 10 % of the measured one for 0 < T < 3.
-    Measured here: DFSPH at most 5.8 % (2.8 % to 5.8 %), WCSPH at most 4.2 %."""
+    Measured here: DFSPH at most 5.8 % (2.8 % to 5.8 %), WCSPH at most 5.6 % (4.2 % without
+    its artificial viscosity)."""
     a, r = 0.1, 0.0035
     scene = scene_from_dict({
         "domain": {"min": [0, 0, 0], "max": [5 * a, 2.4 * a, 8 * r]},

@@ -49,6 +49,10 @@ class WCSPHSolver(SPHSettings):
     #: largest expected speed (sqrt(2 g H))
     stiffness: PositiveFloat | None = None
     exponent: Annotated[float, Field(ge=1, le=10)] = 7.0
+    #: Monaghan's artificial viscosity alpha, added to the Laplacian viscosity as
+    #: nu = alpha c h / (2 (d + 2)) with the speed of sound c and h = H / 2: without it the
+    #: explicit pressure's noise builds up (a resting tank at water's viscosity reached 5 m/s)
+    artificial_viscosity: Annotated[float, Field(ge=0, le=1)] = 0.08
 
 
 class DFSPHSettings(SPHSettings):

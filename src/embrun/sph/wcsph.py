@@ -3,8 +3,9 @@
 p_i = max(k ((rho_i / rho0)^gamma - 1), 0), k = rho0 c^2 / gamma, with the speed of
 sound c = 10 sqrt(2 g H_fluid) unless the scene gives the stiffness. Pressure
 acceleration in the symmetric form -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad W_ij,
-boundary particles mirroring p_i (Akinci 2012). Symplectic Euler; the time step
-obeys the acoustic limit cfl * 2r / c as well as the CFL condition.
+boundary particles mirroring p_i (Akinci 2012). Monaghan's artificial viscosity alpha
+(``artificial_viscosity``) joins the Laplacian viscosity as nu = alpha c h / 10. Symplectic
+Euler; the time step obeys the acoustic limit cfl * 2r / c as well as the CFL condition.
 """
 
 from __future__ import annotations
@@ -78,6 +79,9 @@ class WCSPH(SPHSolverBase):
         else:
             self.sound_speed = 10.0 * math.sqrt(2.0 * max(g, 1e-6) * self.fluid_extent)
             self.stiffness = self.rho0 * self.sound_speed**2 / self.gamma
+        # Monaghan's artificial viscosity as a Laplacian viscosity (3D: 2 (d + 2) = 10)
+        self.nu += float(cfg.artificial_viscosity) * self.sound_speed * 0.5 * self.H / 10.0
+        self.params.nu = self.nu
         self.p_over_rho2 = wp.zeros(self.n, dtype=float, device=device)
 
     def acoustic_dt(self) -> float:
