@@ -14,6 +14,11 @@ from embrun.schema import PositiveFloat
 from embrun.sph.config import DFSPHSettings
 
 
+def fills(extent, cell: float) -> bool:
+    """Whether cells of ``cell`` fill every side of ``extent`` a whole number of times."""
+    return all(abs(e / cell - round(e / cell)) < 1e-6 * e / cell for e in extent)
+
+
 class HybridSolver(DFSPHSettings):
     type: Literal["hybrid"] = "hybrid"
     #: the band's width W in particle diameters: particles within W of the surface are SPH
@@ -59,12 +64,8 @@ class HybridSolver(DFSPHSettings):
         (m, per axis) a whole number of times, finest first."""
         d = 2.0 * self.particle_radius
         shortest = float(min(extent))
-        out = []
-        for k in range(1, int(shortest / (2.0 * d)) + 1):
-            cell = shortest / k
-            if 2.0 <= cell / d <= 16.0 and all(abs(e / cell - round(e / cell)) < 1e-6 * e / cell for e in extent):
-                out.append(cell / d)
-        return sorted(out)
+        cells = (shortest / k for k in range(1, int(shortest / (2.0 * d)) + 1))
+        return sorted(c / d for c in cells if 2.0 <= c / d <= 16.0 and fills(extent, c))
 
     def coarse_cell(self) -> float:
         """The coarse grid's cell size in metres."""

@@ -32,6 +32,7 @@ from embrun.errors import SceneError, SolverError
 from embrun.geometry.sampling import sample_solid_shells
 from embrun.hybrid.band import Maintenance, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
+from embrun.hybrid.config import fills
 from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet, RestLattice
@@ -58,7 +59,7 @@ from embrun.sph.steps import (
     find_neighbours,
     kick_step,
 )
-from embrun.sph.surface_tension import add_adhesion, add_surface_tension
+from embrun.sph.surface_tension import add_surface_forces
 from embrun.sph.wall_pressure import add_hydrostatic_walls
 
 #: ids of the fictitious particles in frames (they are re-sampled every step: no lasting id)
@@ -79,9 +80,9 @@ def _check_grid_fits(scene: Scene, cfg: HybridConfig) -> None:
     cell at a wall lets the bulk's liquid drain (a 4.5-cell pool lost 27 % of its volume in
     0.3 s); name the coarse factors that fit."""
     extent = np.asarray(scene.domain.max, dtype=np.float64) - np.asarray(scene.domain.min, dtype=np.float64)
-    cells = extent / cfg.coarse_cell()
-    if np.all(np.abs(cells - np.round(cells)) < 1e-6 * cells):
+    if fills(extent, cfg.coarse_cell()):
         return
+    cells = extent / cfg.coarse_cell()
     fits = sorted(cfg.fitting_coarse_factors(extent), key=lambda f: abs(f - cfg.coarse_factor))
     hint = (f"the nearest coarse factors that fit: {', '.join(f'{f:.4g}' for f in fits[:4])}" if fits
             else "no coarse factor in 2 .. 16 fits: change the domain or the particle radius")
@@ -244,11 +245,8 @@ class HybridLiquid(Solver):
         with t.phase("non-pressure forces"):
             compute_non_pressure(ps, span, self.nbrs, self.walls, self.params, self.fields, dev)
             add_hydrostatic_walls(ps, span, self.walls, self.params, self.fields, dev)
-            if self.surface_tension > 0:
-                add_surface_tension(ps, span, self.nbrs, self.params, self.fields, self.surface_tension,
-                                    self.normals, dev)
-            if self.adhesion > 0:
-                add_adhesion(ps, span, self.walls, self.params, self.fields, self.adhesion, dev)
+            add_surface_forces(ps, span, self.nbrs, self.walls, self.params, self.fields, self.surface_tension,
+                               self.adhesion, self.normals, dev)
             kick_step(ps, span, self.fields, dt, dev)
         with t.phase("pressure solve"):
             fold_moving_boundary(self.fields.rho, self.src, ps.n, dt, self.fields.rho, dev)

@@ -42,7 +42,7 @@ from embrun.sph.steps import (
     span_max,
     span_mean,
 )
-from embrun.sph.surface_tension import add_adhesion, add_surface_tension
+from embrun.sph.surface_tension import add_surface_forces
 from embrun.sph.wall_pressure import add_hydrostatic_walls
 
 
@@ -189,12 +189,8 @@ class SPHSolverBase(Solver):
 
     def add_surface_forces(self) -> None:
         """accel += the surface tension and the adhesion (Akinci 2013), where the scene turns them on."""
-        if self.surface_tension > 0:
-            add_surface_tension(self.particles, self.span, self.nbrs, self.params, self.fields, self.surface_tension,
-                                self.normals, self.device)
-        if self.adhesion > 0:
-            add_adhesion(self.particles, self.span, self.boundary, self.params, self.fields, self.adhesion,
-                         self.device)
+        add_surface_forces(self.particles, self.span, self.nbrs, self.boundary, self.params, self.fields,
+                           self.surface_tension, self.adhesion, self.normals, self.device)
 
     def kick(self, dt: float) -> None:
         kick_step(self.particles, self.span, self.fields, dt, self.device)

@@ -155,3 +155,13 @@ def add_adhesion(particles, span: Span, boundary: Boundary, params: SPHParams, f
     particles_b = BoundaryParticles.pack(bgrid=boundary.grid.info, xb=boundary.x, psi=boundary.psi, nb=boundary.n)
     ad = Adhesion.pack(b=particles_b, H=params.H, beta=float(beta))
     launch_span(_adhesion_accel, span, [particles.x, *ad, fields.accel], device)
+
+
+def add_surface_forces(particles, span: Span, nbrs: FluidNeighbours, boundary: Boundary, params: SPHParams,
+                       fields: SPHFields, gamma: float, beta: float, normals: wp.array | None, device: str) -> None:
+    """fields.accel += the surface tension (``gamma``) and the adhesion (``beta``) of the span's
+    particles, each only where its coefficient is above 0 (Akinci 2013)."""
+    if gamma > 0:
+        add_surface_tension(particles, span, nbrs, params, fields, gamma, normals, device)
+    if beta > 0:
+        add_adhesion(particles, span, boundary, params, fields, beta, device)
