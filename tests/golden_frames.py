@@ -73,17 +73,22 @@ def cpu_signature() -> str:
     return f"{platform.machine()} {' '.join(ext)}"
 
 
+def _refuse(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 def record(names: list[str] | None = None) -> None:
     """Record every scene's hashes, or only those of ``names`` (file names in scenes/)."""
     out = {"frames": FRAMES, "cpu": cpu_signature(), "scenes": {}}
     if names:
         out = json.loads(DATA.read_text())
         if out["cpu"] != cpu_signature() or out["frames"] != FRAMES:
-            sys.exit("the recorded hashes are of another CPU or frame count: record them all")
+            _refuse("the recorded hashes are of another CPU or frame count: record them all")
     files = scene_files()
     unknown = sorted(set(names or []) - {p.name for p in files})
     if unknown:
-        sys.exit(f"no such scene in scenes/: {', '.join(unknown)}")
+        _refuse(f"no such scene in scenes/: {', '.join(unknown)}")
     for p in files:
         if names and p.name not in names:
             continue
@@ -97,4 +102,4 @@ if __name__ == "__main__":
     if sys.argv[1:2] == ["record"]:
         record(sys.argv[2:])
     else:
-        sys.exit("usage: python tests/golden_frames.py record [SCENE ...]")
+        _refuse("usage: python tests/golden_frames.py record [SCENE ...]")
