@@ -1,13 +1,11 @@
 """The coarse grid's Warp G2P/P2G kernels (embrun.hybrid.trilinear) give the same bits as the
 NumPy trilinear stencil they replaced (written out here as the reference), on cell- and
-face-centred arrays, with points outside the grid and non-finite points clamped; and the
-rest lattice's scattered nearest distances equal one query per lattice point."""
+face-centred arrays, with points outside the grid and non-finite points clamped."""
 
 import numpy as np
 import pytest
 
 from embrun.hybrid.coupling import CoarseGrid
-from embrun.hybrid.queries import PointSet, RestLattice
 
 
 def _corners(points, shape, lo, dx, offset):
@@ -65,20 +63,3 @@ def test_velocity_is_the_three_face_samples():
     v = grid.sample_velocity(pts)
     for a in range(3):
         assert np.array_equal(v[:, a], grid.sample_array(grid.u[a], pts, a))
-
-
-def test_rest_lattice_nearest_equals_the_point_queries():
-    """RestLattice.nearest (one scatter from the points) gives every lattice point the same
-    float32 distance as PointSet.nearest, capped at the reach; index_of finds lattice points
-    and refuses others."""
-    rng = np.random.default_rng(5)
-    lo, hi, d, reach = np.zeros(3), np.array([0.5, 0.4, 0.3]), 0.02, 0.07
-    surface = rng.uniform(0.0, 1.0, size=(200, 3)) * hi
-    surface[:, 1] = 0.2 + 0.01 * np.sin(20 * surface[:, 0])
-    pts = PointSet(surface, lo - reach, hi + reach, reach, "cpu")
-    lattice = RestLattice(lo, hi, d, "cpu")
-    flat = np.arange(int(np.prod(lattice.dims)))
-    q = lattice.points(flat)
-    assert np.array_equal(lattice.nearest(pts, reach), pts.nearest(q))
-    assert np.array_equal(lattice.index_of(q[::7]), flat[::7])
-    assert lattice.index_of(q[:5] + 0.3 * d) is None

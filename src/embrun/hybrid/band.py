@@ -40,6 +40,9 @@ COVER_SEED = 1.6
 OVERRUN = 0.3
 #: no new fictitious particle closer than GAP x d to a band or fictitious particle
 GAP = 0.9
+#: factors that keep a stop below / a reach above the threshold it stands for, by far more
+#: than float32 rounding
+_BELOW, _ABOVE = 1.0 - 1e-4, 1.0 + 1e-3
 
 
 def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None,
@@ -88,6 +91,33 @@ class Maintenance:
         OVERRUN d). The surface's own noise does not move the floor."""
         return ((phi < 0.0) & (depth >= self.H) & (nearest_band < self.reach + self.d)
                 & (nearest_band >= OVERRUN * self.d))
+
+    # The tests above compare distances with thresholds only. A nearest-point query that stops
+    # at the first point closer than a stop, or looks no farther than a reach, gives the same
+    # masks with these (a distance depth - r below the stop is below the threshold anyway;
+    # one capped at the reach is above it):
+
+    def band_depth_stop(self) -> float:
+        """Band particles: blend_weight and absorbed read depths below W as below W."""
+        return self.W - self.r - 0.25 * self.d
+
+    def lattice_depth_stop(self) -> float:
+        """Lattice points: classify (and the candidates) read depths below H as below H."""
+        return self.H - self.r - 0.25 * self.d
+
+    def floor_depth_reach(self) -> float:
+        """Fictitious particles: fictitious_kept reads depth only as below H or not."""
+        return _ABOVE * (self.H - self.r)
+
+    def kept_reach(self) -> float:
+        """fictitious_kept reads nearest_band below OVERRUN d or not (any capped query of reach
+        at most ``reach`` passes its other bound)."""
+        return _ABOVE * OVERRUN * self.d
+
+    def classify_stop(self) -> float:
+        """classify: below GAP d neither mask takes a point (both ask nearest_band and
+        nearest_fictitious >= GAP d)."""
+        return _BELOW * GAP * self.d
 
     def blend_weight(self, depth: np.ndarray) -> np.ndarray:
         """Share of the grid velocity in a band particle's: 0 above W, 1 at W + H."""

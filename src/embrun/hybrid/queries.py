@@ -1,10 +1,14 @@
 """Point-set queries of the band maintenance: nearest distance and SPH volume fraction.
 
-Both take query points and a point set sorted in a :class:`~embrun.neighbors.CellGrid`
-whose cells are at least the query radius. :class:`RestLattice` gives the nearest distance
-from every point of the domain's rest lattice at once, scattered from the point set (each
-point visits only the lattice points within the reach around it: far less work than one
-query per lattice point when the set is a thin surface).
+Both take query points and a point set sorted in a :class:`~embrun.neighbors.CellGrid`.
+The volume fraction needs cells of at least the support; the nearest distance takes any
+cells (finer cells than the reach: a query scans about its ball's footprint on a thin
+surface instead of a block three reaches wide), visits rows of cells nearest first, trims
+them to the best distance so far, and may stop at the first point closer than a given
+distance (where the caller reads a distance only against thresholds). Both are gathers
+(each query writes only its own output): split over the CPU cores. :class:`RestLattice`
+picks the points of the domain's rest lattice near a point set and gives their level set
+and nearest distance in one gather.
 """
 
 from __future__ import annotations
@@ -12,9 +16,81 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from embrun.hybrid.trilinear import trilinear_value
 from embrun.launch import launch
-from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
+from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, nonneg, support_row_range
 from embrun.sph.kernels import kernel_w
+
+
+#: squared-distance margins of the row trimming, relative and in units of the reach squared:
+#: rounding in the gaps never drops a point that would lower the minimum
+_TRIM_REL = wp.constant(1.0002)
+_TRIM_ABS = wp.constant(1.0e-6)
+
+
+@wp.func
+def _row_gap(f: float, o: int) -> float:
+    # distance, in cells, from a point at fraction f of its cell to the cells o rows away along
+    # one axis (0 for its own row)
+    g = wp.float32(0.0)
+    if o < 0:
+        g = f + float(-o - 1)
+    elif o > 0:
+        g = (1.0 - f) + float(o - 1)
+    return wp.max(g, 0.0)
+
+
+@wp.func
+def _near_first(t: int) -> int:
+    # row offsets 0, 1, -1, 2, -2, ...: nearest rows first
+    o = (t + 1) // 2
+    if t % 2 == 0:
+        o = -o
+    return o
+
+
+@wp.func
+def _nearest_in(xi: wp.vec3, grid: GridInfo, pts: wp.array(dtype=wp.vec3), reach: float, m: int,
+                stop: float) -> float:
+    # distance from xi to the nearest point of the set, at most reach: the rows of cells up to m
+    # cells from xi's (cells of at least reach / m), nearest rows first, each trimmed to the ball
+    # of the best distance so far; at the first point closer than stop it stops (the distance
+    # is then that point's, below stop)
+    c = cell_coord(xi, grid)
+    inv = grid.inv_cell_size
+    cell = 1.0 / inv
+    f = (xi - grid.origin) * inv - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
+    best = reach * reach
+    slack = _TRIM_ABS * best
+    found = bool(False)
+    for ty in range(2 * m + 1):
+        oy = _near_first(ty)
+        y = c[1] + oy
+        gy = _row_gap(f[1], oy) * cell
+        if found:
+            break
+        if y < 0 or y >= grid.dims[1] or gy * gy >= best * _TRIM_REL + slack:
+            continue
+        for tz in range(2 * m + 1):
+            oz = _near_first(tz)
+            z = c[2] + oz
+            gz = _row_gap(f[2], oz) * cell
+            rem = best * _TRIM_REL + slack - gy * gy - gz * gz
+            if found:
+                break
+            if rem > 0.0 and z >= 0 and z < grid.dims[2]:
+                # the cells of the row within the ball: gaps (f + j - 1) below, (j - f) above
+                w = wp.sqrt(rem) * inv
+                x0 = wp.max(c[0] - wp.clamp(int(wp.floor(w - f[0])) + 1, 0, m), 0)
+                x1 = wp.min(c[0] + wp.clamp(int(wp.floor(w + f[0])), 0, m), grid.dims[0] - 1)
+                k = nonneg(grid.cell_start[cell_index(wp.vec3i(x0, y, z), grid)])
+                end = grid.cell_end[cell_index(wp.vec3i(x1, y, z), grid)]
+                while k < end:
+                    d = xi - pts[k]
+                    best = wp.min(best, wp.dot(d, d))
+                    k += 1
+                found = best < stop * stop
+    return wp.sqrt(best)
 
 
 @wp.kernel
@@ -24,21 +100,46 @@ def _nearest(
     grid: GridInfo,
     pts: wp.array(dtype=wp.vec3),
     reach: float,
+    m: int,
+    stop: float,
     out: wp.array(dtype=float),
 ):
-    # distance from q to the nearest point of the set, at most reach
     i = wp.tid() + start
-    xi = q[i]
-    c = cell_coord(xi, grid)
-    best = reach * reach
-    for row in range(9):
-        slots = support_row_range(xi, c, row, grid, reach)
-        k = slots[0]
-        while k < slots[1]:
-            d = xi - pts[k]
-            best = wp.min(best, wp.dot(d, d))
-            k += 1
-    out[i] = wp.sqrt(best)
+    out[i] = _nearest_in(q[i], grid, pts, reach, m, stop)
+
+
+@wp.kernel
+def _lattice_depth(
+    start: int,
+    flat: wp.array(dtype=wp.int64),
+    ax: wp.array(dtype=wp.float64),
+    ay: wp.array(dtype=wp.float64),
+    az: wp.array(dtype=wp.float64),
+    phi: wp.array3d(dtype=wp.float64),
+    lo: wp.vec3d,
+    dx: wp.float64,
+    grid: GridInfo,
+    pts: wp.array(dtype=wp.vec3),
+    reach: float,
+    m: int,
+    stop: float,
+    phi_out: wp.array(dtype=wp.float64),
+    out: wp.array(dtype=float),
+):
+    # the level set at a lattice point (flat C index) and, inside the liquid, its distance to
+    # the nearest point of the set (as _nearest, at the point's float32 position)
+    i = wp.tid() + start
+    k = flat[i]
+    nz = wp.int64(az.shape[0])
+    ny = wp.int64(ay.shape[0])
+    p = wp.vec3d(ax[int(k / (ny * nz))], ay[int((k / nz) % ny)], az[int(k % nz)])
+    h = wp.float64(0.5)
+    v = trilinear_value(p, phi, lo, dx, wp.vec3d(h, h, h))
+    phi_out[i] = v
+    dist = reach
+    if v < wp.float64(0.0):
+        dist = _nearest_in(wp.vec3(float(p[0]), float(p[1]), float(p[2])), grid, pts, reach, m, stop)
+    out[i] = dist
 
 
 @wp.kernel
@@ -66,43 +167,6 @@ def _volume_fraction(
     out[i] = out[i] + s
 
 
-@wp.kernel
-def _lattice_nearest(
-    pts: wp.array(dtype=wp.vec3),
-    ax: wp.array(dtype=float),
-    ay: wp.array(dtype=float),
-    az: wp.array(dtype=float),
-    lo: wp.vec3,
-    spacing: float,
-    m: int,
-    reach: float,
-    best: wp.array3d(dtype=float),
-):
-    # each point lowers the squared distance of the lattice points within reach of it
-    # (atomic minimum: one launch, never split on the CPU)
-    p = pts[wp.tid()]
-    g = wp.cw_div(p - lo, wp.vec3(spacing)) - wp.vec3(0.5)
-    cx, cy = int(wp.round(g[0])), int(wp.round(g[1]))
-    r2 = reach * reach
-    nz = az.shape[0]
-    for i in range(wp.max(cx - m, 0), wp.min(cx + m + 1, ax.shape[0])):
-        for j in range(wp.max(cy - m, 0), wp.min(cy + m + 1, ay.shape[0])):
-            ex, ey = ax[i] - p[0], ay[j] - p[1]
-            # (ex^2 + ey^2) + ez^2: the order of wp.dot, so the same float32 distance as the
-            # point queries
-            exy = ex * ex + ey * ey
-            if exy < r2:
-                # the k within the ball's chord (one more either side: the test below decides)
-                half = wp.sqrt(r2 - exy) / spacing
-                k0 = wp.max(int(wp.floor(g[2] - half)) - 1, 0)
-                k1 = wp.min(int(wp.ceil(g[2] + half)) + 2, nz)
-                for k in range(k0, k1):
-                    ez = az[k] - p[2]
-                    dd = exy + ez * ez
-                    if dd < r2 and dd < best[i, j, k]:
-                        wp.atomic_min(best, i, j, k, dd)
-
-
 class RestLattice:
     """The points lo + (k + 1/2) spacing of the domain (C order over the three axes)."""
 
@@ -112,45 +176,61 @@ class RestLattice:
         self.device = device
         self.dims = tuple(max(1, int(round((float(hi[a]) - self.lo[a]) / self.spacing))) for a in range(3))
         self.axes = [self.lo[a] + self.spacing * (0.5 + np.arange(self.dims[a])) for a in range(3)]
-        self._axes_dev = [wp.array(c.astype(np.float32), dtype=float, device=device) for c in self.axes]
-        self._best = wp.zeros(self.dims, dtype=float, device=device)
+        self._axes64 = [wp.array(c, dtype=wp.float64, device=device) for c in self.axes]
 
     def points(self, flat: np.ndarray) -> np.ndarray:
         """(k, 3) positions of the lattice points of flat (C order) indices ``flat``."""
         ix, iy, iz = np.unravel_index(flat, self.dims)
         return np.stack([self.axes[0][ix], self.axes[1][iy], self.axes[2][iz]], axis=1)
 
-    def index_of(self, x: np.ndarray) -> np.ndarray | None:
-        """Flat indices of ``x`` if every point is (in float32) a lattice point, else None."""
-        x = np.asarray(x, np.float64).reshape(-1, 3)
-        k = np.rint((x - self.lo) / self.spacing - 0.5).astype(np.int64)
-        if len(k) and (k.min() < 0 or np.any(k >= np.asarray(self.dims))):
-            return None
-        flat = np.ravel_multi_index(tuple(k.T), self.dims) if len(k) else np.zeros(0, np.int64)
-        on = np.float32(x) == np.float32(self.points(flat)) if len(k) else np.ones((0, 3), bool)
-        return flat if on.all() else None
+    def near(self, x: np.ndarray, reach: float, block: int = 2) -> np.ndarray:
+        """Flat indices (C order) of the lattice points in the blocks of ``block``^3 points
+        within ``reach`` of a block that holds one of the points ``x`` (host (n, 3)): every
+        lattice point within ``reach`` of a point is among them."""
+        dims = np.asarray(self.dims)
+        nb = -(-dims // block)
+        occupied = np.zeros(tuple(nb), bool)
+        if len(x):
+            k = np.floor((np.asarray(x, np.float64) - self.lo) / (block * self.spacing)).astype(np.int64)
+            k = np.clip(k, 0, nb - 1)
+            occupied[tuple(k.T)] = True
+        # coordinates less than reach apart lie in blocks at most ceil(reach / block size) apart
+        g = int(np.ceil(reach / (block * self.spacing)))
+        for axis in range(3):
+            occupied = _dilate(occupied, axis, g)
+        mask = occupied.repeat(block, 0).repeat(block, 1).repeat(block, 2)[: dims[0], : dims[1], : dims[2]]
+        return np.flatnonzero(mask)
 
-    def nearest(self, points: PointSet, reach: float) -> np.ndarray:
-        """Flat array: distance from each lattice point to the nearest point of ``points``,
-        at most ``reach`` (the same float32 value as ``points.nearest`` at that point)."""
-        reach = float(reach)
-        self._best.fill_(np.float32(reach) * np.float32(reach))
-        if points.n:
-            m = int(np.ceil(reach / self.spacing)) + 1
-            launch(_lattice_nearest, points.n, [points.x, *self._axes_dev, wp.vec3(*self.lo), self.spacing, m,
-                                                reach, self._best], self.device)
-        return np.sqrt(self._best.numpy().reshape(-1))
+    def depths(self, flat: np.ndarray, phi: np.ndarray, lo: np.ndarray, dx: float, points: PointSet,
+               stop: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """At the lattice points of flat indices ``flat``: the trilinear value of the cell array
+        ``phi`` (cell (0, 0, 0) centred at lo + dx / 2; the same bits as
+        :func:`embrun.hybrid.trilinear.sample`) and, where it is negative, the distance to the
+        nearest point of ``points`` as :meth:`PointSet.nearest` gives it (``stop`` included);
+        the reach elsewhere."""
+        n = len(flat)
+        phi_out = wp.empty(max(n, 1), dtype=wp.float64, device=self.device)
+        out = wp.empty(max(n, 1), dtype=float, device=self.device)
+        if n:
+            grid = wp.array(np.ascontiguousarray(phi, dtype=np.float64), dtype=wp.float64, device=self.device)
+            launch(_lattice_depth, n, [wp.array(np.asarray(flat, np.int64), dtype=wp.int64, device=self.device),
+                                       *self._axes64, grid, wp.vec3d(*lo), float(dx),
+                                       *points.query_args(points.reach, stop), phi_out, out], self.device, gather=True)
+        return phi_out.numpy()[:n], out.numpy()[:n]
 
 
 class PointSet:
-    """Host points sorted into a cell grid of cell ``reach`` for the queries above."""
+    """Host points sorted into a cell grid (cells of ``cell``, default ``reach``) for the
+    queries above; ``reach``: the largest distance a query looks."""
 
-    def __init__(self, points: np.ndarray, lo, hi, reach: float, device: str) -> None:
+    def __init__(self, points: np.ndarray, lo, hi, reach: float, device: str, cell: float | None = None) -> None:
         pts = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
         self.n = len(pts)
         self.reach = float(reach)
         self.device = device
-        self.cells = CellGrid(lo, hi, self.reach, max(1, self.n), device)
+        self.cells = CellGrid(lo, hi, self.reach if cell is None else float(cell), max(1, self.n), device)
+        #: the points as given (host, float32)
+        self.host = pts
         self.x = wp.array(pts if self.n else np.zeros((1, 3), np.float32), dtype=wp.vec3, device=device)
         if self.n:
             self.cells.build(self.x, self.n)
@@ -161,26 +241,53 @@ class PointSet:
         """The first ``n`` points of ``x``, already sorted in ``cells`` (cell ``reach``): no copy."""
         self = cls.__new__(cls)
         self.n, self.reach, self.device, self.cells, self.x = int(n), float(reach), str(x.device), cells, x
+        self.host = x.numpy()[: self.n]
         return self
 
-    def nearest(self, q: np.ndarray, reach: float | None = None) -> np.ndarray:
-        """Distance from each query point to the nearest point of the set (at most the reach)."""
-        reach = self.reach if reach is None else min(float(reach), self.reach)
+    def nearest(self, q: np.ndarray, reach: float | None = None, stop: float = 0.0) -> np.ndarray:
+        """Distance from each query point to the nearest point of the set, at most ``reach``
+        (the set's by default, never more). With ``stop`` (at most the reach) a query ends at
+        the first point closer than ``stop``: the distance is exact wherever it is ``stop`` or
+        more, and below ``stop`` (not always the nearest) elsewhere."""
         qd = _device_points(q, self.device)
-        out = wp.full(max(1, len(q)), reach, dtype=float, device=self.device)
+        args = self.query_args(reach, stop)
+        out = wp.full(max(1, len(q)), args[2], dtype=float, device=self.device)
         if self.n and len(q):
-            launch(_nearest, len(q), [qd, self.cells.info, self.x, reach, out], self.device, gather=True)
+            launch(_nearest, len(q), [qd, *args, out], self.device, gather=True)
         return out.numpy()[: len(q)]
+
+    def query_args(self, reach: float | None, stop: float) -> list:
+        """The arguments grid .. stop of the nearest-point kernels (reach: the set's at most)."""
+        reach = self.reach if reach is None else min(float(reach), self.reach)
+        if stop > reach:
+            raise ValueError(f"PointSet.nearest: stop {stop} beyond the reach {reach}")
+        m = max(1, int(np.ceil(reach / self.cells.cell_size)))
+        return [self.cells.info, self.x, reach, m, float(stop)]
 
     def volume_fraction(self, q: np.ndarray, volume: float, H: float, kind: int,
                         out: np.ndarray | None = None) -> np.ndarray:
-        """sum_j volume W(q - x_j, H) added to ``out`` (zeros if None); H at most the reach."""
+        """sum_j volume W(q - x_j, H) added to ``out`` (zeros if None); H at most the cell."""
+        if H > self.cells.cell_size:
+            raise ValueError(f"PointSet.volume_fraction: support {H} beyond the cells of {self.cells.cell_size}")
         base = np.zeros(len(q), np.float32) if out is None else np.asarray(out, np.float32)
         dev = wp.array(base if len(q) else np.zeros(1, np.float32), dtype=float, device=self.device)
         if self.n and len(q):
             launch(_volume_fraction, len(q), [_device_points(q, self.device), self.cells.info, self.x,
                                               float(volume), float(H), int(kind), dev], self.device, gather=True)
         return dev.numpy()[: len(q)]
+
+
+def _dilate(mask: np.ndarray, axis: int, g: int) -> np.ndarray:
+    """``mask`` or'ed with itself shifted by up to ``g`` entries either way along ``axis``."""
+    out = mask.copy()
+    n = mask.shape[axis]
+    for s in range(1, min(g, n - 1) + 1):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, n - s), slice(s, n)
+        out[tuple(lo)] |= mask[tuple(hi)]
+        out[tuple(hi)] |= mask[tuple(lo)]
+    return out
 
 
 def _device_points(q: np.ndarray, device: str) -> wp.array:

@@ -70,6 +70,9 @@ HOLE_COLOUR = 0.6
 #: without the volume correction the volume (a diagnostic then: it samples the band's
 #: lattice, as costly as a step's SPH part) is measured every VOLUME_EVERY steps
 VOLUME_EVERY = 10
+#: cells per reach of the surface particles' set for the depth queries (finer cells: each
+#: query scans about the ball's footprint on the surface instead of a block three reaches wide)
+SURFACE_CELLS = 2
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -130,6 +133,9 @@ class HybridLiquid(Solver):
         self.geometry = Maintenance(r=self.r, d=self.d, H=self.H, W=self.W, reach=self.H)
         #: distance to the surface searched for depths; deeper points are "deep"
         self.depth_reach = self.W + self.H + 2.0 * self.d
+        #: reach of the depth queries of maintenance: exact below W + H (absorption, blend,
+        #: seeds and the floor read nothing deeper)
+        self.surface_reach = self.W + self.H - self.r + 0.5 * self.d
         self.grid = CoarseGrid(self.lo_np, self.hi_np, cfg.coarse_cell())
         # light fictitious particles: the band's spacing, mass and support
         self.layer = FictitiousLayer(self.lo_np, self.hi_np, self.d, self.particle_mass, self.H, self.H, device)
@@ -151,7 +157,8 @@ class HybridLiquid(Solver):
         self.grid.phi = self._level_set(everything, surface, None)
         self.grid.transfer(pos, vel)
         self.grid.extrapolate()
-        self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
+        self._sample_fictitious(pos[band], self._near_surface(pos[surface_mask(rho, self.rho0)]),
+                                PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
         #: the liquid volume to keep (band + grid)
         self.target_volume = self.liquid_volume()
         #: the last measured volume (every VOLUME_EVERY steps, or every step with the correction)
@@ -273,7 +280,8 @@ class HybridLiquid(Solver):
                                       self._colour_gradient())
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            depth = self._band_depth(x, at_surface)
+            near = self._near_surface(x[at_surface])
+            depth = self._band_depth(x, near)
         with self.timer.phase("grid"):
             g.advect(dt)
         with self.timer.phase("band maintenance"):
@@ -310,7 +318,7 @@ class HybridLiquid(Solver):
                     self.rho_out = self.rho_out[~absorbed]
                     x = x[~absorbed]
                 kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-                seeds = self._sample_fictitious(x, surface, kept, dt)
+                seeds = self._sample_fictitious(x, near, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
@@ -329,13 +337,16 @@ class HybridLiquid(Solver):
         g = self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
         return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
 
-    def _band_depth(self, x: np.ndarray, at_surface: np.ndarray) -> np.ndarray:
+    def _near_surface(self, points: np.ndarray) -> PointSet:
+        """The surface particles at ``points`` for the depth queries of maintenance."""
+        reach = self.surface_reach
+        return PointSet(points, self.grid_lo, self.grid_hi, reach, self.device, cell=reach / SURFACE_CELLS)
+
+    def _band_depth(self, x: np.ndarray, near: PointSet) -> np.ndarray:
         """The band particles' depths as far as the blend and the absorption read them: exact
-        up to W + H and above it for deeper ones (a search reach of W + H - r + d/2, cells
-        of that size instead of the level set's reach)."""
-        reach = self.W + self.H - self.r + 0.5 * self.d
-        surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, reach, self.device)
-        return surface.nearest(x) + self.r
+        from W to W + H and above it for deeper ones, below W for the others (a query stops
+        at the first surface particle closer than that, :meth:`Maintenance.band_depth_stop`)."""
+        return near.nearest(x, stop=self.geometry.band_depth_stop()) + self.r
 
     def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
         """Whether this step absorbs, seeds and moves the floor: once the band's fastest
@@ -350,35 +361,35 @@ class HybridLiquid(Solver):
         self.travel = 0.0
         return True
 
-    def _sample_fictitious(self, x: np.ndarray, surface: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+    def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
         """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
         saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
         from the rest lattice, give all the grid's velocity; return the lattice points to seed
-        as band particles (holes in the band). A floor that only dropped and filled stood
-        still under a sinking band (the band cannot press into it), so a surface that should
-        go down stayed up while the rising side rose: the liquid's volume grew."""
+        as band particles (holes in the band). ``near``: the surface particles
+        (:meth:`_near_surface`). A floor that only dropped and filled stood still under a
+        sinking band (the band cannot press into it), so a surface that should go down stayed
+        up while the rising side rose: the liquid's volume grew."""
         geo, g, lattice = self.geometry, self.grid, self.lattice
-        # depth of every rest-lattice point, exact below W + H (only shallower points are
-        # seeded or join the floor, and kept fictitious particles need only depth >= H)
-        lattice_depth = lattice.nearest(surface, self.W + self.H - self.r + 0.5 * self.d) + self.r
         xf, vf = self.layer.host()
         xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
         if len(xf):
-            on = lattice.index_of(xf)
-            depth = lattice_depth[on] if on is not None else surface.nearest(xf) + self.r
-            keep = geo.fictitious_kept(depth, band.nearest(xf), g.sample_phi(xf))
+            # the queries look only as far as the floor's tests read (Maintenance.floor_depth_reach)
+            depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
+            keep = geo.fictitious_kept(depth, band.nearest(xf, geo.kept_reach()), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
-        # the candidates: lattice points H .. W + H deep and inside the liquid (conditions of
-        # both seeds and new fictitious particles)
-        flat = np.flatnonzero((lattice_depth < self.W + self.H) & (lattice_depth >= self.H))
-        cand, depth = lattice.points(flat), lattice_depth[flat]
-        phi = g.sample_phi(cand)
-        inside = phi < 0.0
-        cand, depth, phi = cand[inside], depth[inside], phi[inside]
+        # the candidates: lattice points inside the liquid H .. W + H deep (conditions of both
+        # seeds and new fictitious particles), among those within the depth reach of a surface
+        # particle; the queries stop where classify reads no further (Maintenance.*_stop)
+        flat = lattice.near(near.host, near.reach)
+        phi, dist = lattice.depths(flat, g.phi, g.lo, g.dx, near, stop=geo.lattice_depth_stop())
+        depth = dist + self.r
+        shell = (phi < 0.0) & (depth < self.W + self.H) & (depth >= self.H)
+        cand, depth, phi = lattice.points(flat[shell]), depth[shell], phi[shell]
         seeds = cand[:0]
         if len(cand):
             layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-            seed, new = geo.classify(depth, band.nearest(cand), layer.nearest(cand), phi)
+            stop = geo.classify_stop()
+            seed, new = geo.classify(depth, band.nearest(cand, stop=stop), layer.nearest(cand, stop=stop), phi)
             if seed.any():  # a real hole: the liquid's colour field there is low
                 seed[seed] = self._colour(cand[seed], band, layer) < HOLE_COLOUR
             seeds = cand[seed]

@@ -45,7 +45,7 @@ def _corner(i0: int, f: wp.float64, upper: int, n: int) -> wp.vec2d:
 
 
 @wp.func
-def _value(pt: wp.vec3d, arr: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64, off: wp.vec3d) -> wp.float64:
+def trilinear_value(pt: wp.vec3d, arr: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64, off: wp.vec3d) -> wp.float64:
     # the trilinear value of arr at pt
     nx, ny, nz = arr.shape[0], arr.shape[1], arr.shape[2]
     ax = _axis(pt[0], lo[0], dx, off[0], nx)
@@ -74,7 +74,7 @@ def _sample(
     out: wp.array(dtype=wp.float64),
 ):
     i = wp.tid() + start
-    out[i] = _value(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), arr, lo, dx, off)
+    out[i] = trilinear_value(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), arr, lo, dx, off)
 
 
 @wp.kernel
@@ -100,8 +100,8 @@ def _mac(pt: wp.vec3d, u0: wp.array3d(dtype=wp.float64), u1: wp.array3d(dtype=wp
          u2: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64) -> wp.vec3d:
     # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
     h, z = wp.float64(0.5), wp.float64(0.0)
-    return wp.vec3d(_value(pt, u0, lo, dx, wp.vec3d(z, h, h)), _value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
-                    _value(pt, u2, lo, dx, wp.vec3d(h, h, z)))
+    return wp.vec3d(trilinear_value(pt, u0, lo, dx, wp.vec3d(z, h, h)), trilinear_value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
+                    trilinear_value(pt, u2, lo, dx, wp.vec3d(h, h, z)))
 
 
 @wp.kernel
@@ -123,7 +123,7 @@ def _advect(
     i = wp.tid() + start
     p = wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2])
     mid = p - half_dt * _mac(p, u0, u1, u2, lo, dx)
-    out[i] = _value(p - dt * _mac(mid, u0, u1, u2, lo, dx), arr, lo, dx, off)
+    out[i] = trilinear_value(p - dt * _mac(mid, u0, u1, u2, lo, dx), arr, lo, dx, off)
 
 
 @wp.kernel
