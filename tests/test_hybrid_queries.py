@@ -2,8 +2,7 @@
 float32 minimum over the whole set (the same bits as a brute-force NumPy minimum) for cells
 of the reach and finer; with a stop it is exact wherever it is the stop or more and below the
 stop elsewhere; the rest lattice's points near a set hold every lattice point within the
-reach, and their level set and distances are those of the trilinear sample and the point
-query."""
+reach, and their level set from flat indices is the trilinear sample at their positions."""
 
 import numpy as np
 import pytest
@@ -48,7 +47,7 @@ def test_nearest_is_the_exact_minimum(cells):
     assert (~beyond).sum() > 100  # the stop was exercised
 
 
-def test_lattice_points_near_a_set_and_their_depths():
+def test_lattice_points_near_a_set_and_their_level_set():
     rng = np.random.default_rng(8)
     d, reach = 0.02, 0.07
     pts = _surface(rng, 300)
@@ -61,11 +60,4 @@ def test_lattice_points_near_a_set_and_their_depths():
     assert len(flat) < len(every)  # it does leave points out
     grid = CoarseGrid(LO, HI, 0.1)
     grid.phi = rng.normal(size=grid.dims)
-    ps = PointSet(pts, LO - reach, HI + reach, reach, "cpu", cell=reach / 2)
-    phi, dist = lattice.depths(flat, grid.phi, grid.lo, grid.dx, ps, stop=0.01)
-    at = lattice.points(flat)
-    assert np.array_equal(phi, grid.sample_phi(at))
-    inside = phi < 0.0
-    assert inside.any() and (~inside).any()
-    assert np.array_equal(dist[inside], ps.nearest(at[inside], stop=0.01))
-    assert np.all(dist[~inside] == np.float32(reach))
+    assert np.array_equal(lattice.sample(flat, grid.phi, grid.lo, grid.dx), grid.sample_phi(lattice.points(flat)))

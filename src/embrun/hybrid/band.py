@@ -78,12 +78,27 @@ class Maintenance:
         """(seed, new fictitious) masks of lattice points: holes in the band, and gaps in the
         fictitious floor W .. W + H below the surface (no new one closer than GAP d to a band or
         fictitious particle: the floor never jumps into the band)."""
-        inside = phi < 0.0
-        seed = ((phi < -0.5 * self.H) & (phi > -(self.W + self.d)) & (nearest_band >= COVER_SEED * self.d)
-                & (nearest_fictitious >= GAP * self.d) & (depth >= self.H) & (depth < self.W))
-        fict = (inside & ~seed & (depth >= self.W) & (depth < self.W + self.H) & (nearest_band < self.reach)
-                & (nearest_band >= GAP * self.d) & (nearest_fictitious >= GAP * self.d))
+        seed = self._seed_room(nearest_band, nearest_fictitious, phi) & (depth >= self.H) & (depth < self.W)
+        fict = (self._floor_room(nearest_band, nearest_fictitious, phi) & ~seed & (depth >= self.W)
+                & (depth < self.W + self.H))
         return seed, fict
+
+    def may_classify(self, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
+                     phi: np.ndarray) -> np.ndarray:
+        """Lattice points that :meth:`classify` may take at some depth (its tests without the
+        depth): only these need one."""
+        return (self._seed_room(nearest_band, nearest_fictitious, phi)
+                | self._floor_room(nearest_band, nearest_fictitious, phi))
+
+    def _seed_room(self, nearest_band: np.ndarray, nearest_fictitious: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        # a hole: inside the liquid, H / 2 .. W + d below the grid's surface, away from both kinds
+        return ((phi < -0.5 * self.H) & (phi > -(self.W + self.d)) & (nearest_band >= COVER_SEED * self.d)
+                & (nearest_fictitious >= GAP * self.d))
+
+    def _floor_room(self, nearest_band: np.ndarray, nearest_fictitious: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        # a gap in the floor: inside the liquid, within the pair reach of the band, GAP d from both kinds
+        return ((phi < 0.0) & (nearest_band < self.reach) & (nearest_band >= GAP * self.d)
+                & (nearest_fictitious >= GAP * self.d))
 
     def fictitious_kept(self, depth: np.ndarray, nearest_band: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Fictitious particles that stay: inside the liquid, more than a support from the

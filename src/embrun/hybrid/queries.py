@@ -7,8 +7,8 @@ surface instead of a block three reaches wide), visits rows of cells nearest fir
 them to the best distance so far, and may stop at the first point closer than a given
 distance (where the caller reads a distance only against thresholds). Both are gathers
 (each query writes only its own output): split over the CPU cores. :class:`RestLattice`
-picks the points of the domain's rest lattice near a point set and gives their level set
-and nearest distance in one gather.
+picks the points of the domain's rest lattice near a point set and samples the coarse grid
+there.
 """
 
 from __future__ import annotations
@@ -109,37 +109,25 @@ def _nearest(
 
 
 @wp.kernel
-def _lattice_depth(
+def _lattice_sample(
     start: int,
     flat: wp.array(dtype=wp.int64),
     ax: wp.array(dtype=wp.float64),
     ay: wp.array(dtype=wp.float64),
     az: wp.array(dtype=wp.float64),
-    phi: wp.array3d(dtype=wp.float64),
+    arr: wp.array3d(dtype=wp.float64),
     lo: wp.vec3d,
     dx: wp.float64,
-    grid: GridInfo,
-    pts: wp.array(dtype=wp.vec3),
-    reach: float,
-    m: int,
-    stop: float,
-    phi_out: wp.array(dtype=wp.float64),
-    out: wp.array(dtype=float),
+    out: wp.array(dtype=wp.float64),
 ):
-    # the level set at a lattice point (flat C index) and, inside the liquid, its distance to
-    # the nearest point of the set (as _nearest, at the point's float32 position)
+    # the trilinear value of a cell array at a lattice point (flat C index)
     i = wp.tid() + start
     k = flat[i]
     nz = wp.int64(az.shape[0])
     ny = wp.int64(ay.shape[0])
     p = wp.vec3d(ax[int(k / (ny * nz))], ay[int((k / nz) % ny)], az[int(k % nz)])
     h = wp.float64(0.5)
-    v = trilinear_value(p, phi, lo, dx, wp.vec3d(h, h, h))
-    phi_out[i] = v
-    dist = reach
-    if v < wp.float64(0.0):
-        dist = _nearest_in(wp.vec3(float(p[0]), float(p[1]), float(p[2])), grid, pts, reach, m, stop)
-    out[i] = dist
+    out[i] = trilinear_value(p, arr, lo, dx, wp.vec3d(h, h, h))
 
 
 @wp.kernel
@@ -201,22 +189,17 @@ class RestLattice:
         mask = occupied.repeat(block, 0).repeat(block, 1).repeat(block, 2)[: dims[0], : dims[1], : dims[2]]
         return np.flatnonzero(mask)
 
-    def depths(self, flat: np.ndarray, phi: np.ndarray, lo: np.ndarray, dx: float, points: PointSet,
-               stop: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """At the lattice points of flat indices ``flat``: the trilinear value of the cell array
-        ``phi`` (cell (0, 0, 0) centred at lo + dx / 2; the same bits as
-        :func:`embrun.hybrid.trilinear.sample`) and, where it is negative, the distance to the
-        nearest point of ``points`` as :meth:`PointSet.nearest` gives it (``stop`` included);
-        the reach elsewhere."""
+    def sample(self, flat: np.ndarray, arr: np.ndarray, lo: np.ndarray, dx: float) -> np.ndarray:
+        """The trilinear value of the cell array ``arr`` (cell (0, 0, 0) centred at lo + dx / 2)
+        at the lattice points of flat indices ``flat``: the same bits as
+        :func:`embrun.hybrid.trilinear.sample` at :meth:`points`, without the host points."""
         n = len(flat)
-        phi_out = wp.empty(max(n, 1), dtype=wp.float64, device=self.device)
-        out = wp.empty(max(n, 1), dtype=float, device=self.device)
+        out = wp.empty(max(n, 1), dtype=wp.float64, device=self.device)
         if n:
-            grid = wp.array(np.ascontiguousarray(phi, dtype=np.float64), dtype=wp.float64, device=self.device)
-            launch(_lattice_depth, n, [wp.array(np.asarray(flat, np.int64), dtype=wp.int64, device=self.device),
-                                       *self._axes64, grid, wp.vec3d(*lo), float(dx),
-                                       *points.query_args(points.reach, stop), phi_out, out], self.device, gather=True)
-        return phi_out.numpy()[:n], out.numpy()[:n]
+            grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=self.device)
+            launch(_lattice_sample, n, [wp.array(np.asarray(flat, np.int64), dtype=wp.int64, device=self.device),
+                                        *self._axes64, grid, wp.vec3d(*lo), float(dx), out], self.device, gather=True)
+        return out.numpy()[:n]
 
 
 class PointSet:

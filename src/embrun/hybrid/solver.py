@@ -377,19 +377,26 @@ class HybridLiquid(Solver):
             depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
             keep = geo.fictitious_kept(depth, band.nearest(xf, geo.kept_reach()), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
-        # the candidates: lattice points inside the liquid H .. W + H deep (conditions of both
-        # seeds and new fictitious particles), among those within the depth reach of a surface
-        # particle; the queries stop where classify reads no further (Maintenance.*_stop)
+        # the candidates: lattice points inside the liquid within the depth reach of a surface
+        # particle, with room for a seed or a floor particle (classify's tests but the depth),
+        # then H .. W + H deep; the queries stop where classify reads no further
+        # (Maintenance.*_stop)
         flat = lattice.near(near.host, near.reach)
-        phi, dist = lattice.depths(flat, g.phi, g.lo, g.dx, near, stop=geo.lattice_depth_stop())
-        depth = dist + self.r
-        shell = (phi < 0.0) & (depth < self.W + self.H) & (depth >= self.H)
-        cand, depth, phi = lattice.points(flat[shell]), depth[shell], phi[shell]
+        phi = lattice.sample(flat, g.phi, g.lo, g.dx)
+        flat, phi = flat[phi < 0.0], phi[phi < 0.0]
+        cand = lattice.points(flat)
+        layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
+        stop = geo.classify_stop()
+        nb = band.nearest(cand, stop=stop)
+        apart = nb >= stop  # (classify takes no point closer to the band)
+        cand, nb, phi = cand[apart], nb[apart], phi[apart]
+        nf = layer.nearest(cand, stop=stop)
+        room = geo.may_classify(nb, nf, phi)
+        cand, nb, nf, phi = cand[room], nb[room], nf[room], phi[room]
+        depth = near.nearest(cand, stop=geo.lattice_depth_stop()) + self.r
         seeds = cand[:0]
         if len(cand):
-            layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-            stop = geo.classify_stop()
-            seed, new = geo.classify(depth, band.nearest(cand, stop=stop), layer.nearest(cand, stop=stop), phi)
+            seed, new = geo.classify(depth, nb, nf, phi)
             if seed.any():  # a real hole: the liquid's colour field there is low
                 seed[seed] = self._colour(cand[seed], band, layer) < HOLE_COLOUR
             seeds = cand[seed]
