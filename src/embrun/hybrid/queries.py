@@ -21,7 +21,6 @@ from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, cell_index, nonneg, support_row_range
 from embrun.sph.kernels import kernel_w
 
-
 #: squared-distance margins of the row trimming, relative and in units of the reach squared:
 #: rounding in the gaps never drops a point that would lower the minimum
 _TRIM_REL = wp.constant(1.0002)
@@ -62,7 +61,7 @@ def _nearest_in(xi: wp.vec3, grid: GridInfo, pts: wp.array(dtype=wp.vec3), reach
     f = (xi - grid.origin) * inv - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
     best = reach * reach
     slack = _TRIM_ABS * best
-    found = bool(False)
+    found = bool(False)  # noqa: UP018 (Warp: a variable the loops change, not a constant)
     for ty in range(2 * m + 1):
         oy = _near_first(ty)
         y = c[1] + oy

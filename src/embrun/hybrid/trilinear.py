@@ -45,7 +45,8 @@ def _corner(i0: int, f: wp.float64, upper: int, n: int) -> wp.vec2d:
 
 
 @wp.func
-def trilinear_value(pt: wp.vec3d, arr: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64, off: wp.vec3d) -> wp.float64:
+def trilinear_value(pt: wp.vec3d, arr: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64,
+                    off: wp.vec3d) -> wp.float64:
     # the trilinear value of arr at pt
     nx, ny, nz = arr.shape[0], arr.shape[1], arr.shape[2]
     ax = _axis(pt[0], lo[0], dx, off[0], nx)
@@ -100,7 +101,8 @@ def _mac(pt: wp.vec3d, u0: wp.array3d(dtype=wp.float64), u1: wp.array3d(dtype=wp
          u2: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64) -> wp.vec3d:
     # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
     h, z = wp.float64(0.5), wp.float64(0.0)
-    return wp.vec3d(trilinear_value(pt, u0, lo, dx, wp.vec3d(z, h, h)), trilinear_value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
+    return wp.vec3d(trilinear_value(pt, u0, lo, dx, wp.vec3d(z, h, h)),
+                    trilinear_value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
                     trilinear_value(pt, u2, lo, dx, wp.vec3d(h, h, z)))
 
 
