@@ -154,6 +154,30 @@ def _volume_fraction(
     out[i] = out[i] + s
 
 
+@wp.kernel
+def _mark_close(
+    pts: wp.array(dtype=wp.vec3),
+    lo: wp.vec3d,
+    spacing: wp.float64,
+    dims: wp.vec3i,
+    radius: wp.float64,
+    mask: wp.array3d(dtype=wp.int8),
+):
+    # marks the lattice points closer than radius (below the spacing) to a point: only the 8
+    # corners of the lattice cell around it can be (every thread writes only ones: one launch)
+    p = wp.vec3d(wp.float64(pts[wp.tid()][0]), wp.float64(pts[wp.tid()][1]), wp.float64(pts[wp.tid()][2]))
+    g = wp.cw_div(p - lo, wp.vec3d(spacing, spacing, spacing)) - wp.vec3d(wp.float64(0.5), wp.float64(0.5),
+                                                                           wp.float64(0.5))
+    i0, j0, k0 = int(wp.floor(g[0])), int(wp.floor(g[1])), int(wp.floor(g[2]))
+    for i in range(wp.max(i0, 0), wp.min(i0 + 2, dims[0])):
+        for j in range(wp.max(j0, 0), wp.min(j0 + 2, dims[1])):
+            for k in range(wp.max(k0, 0), wp.min(k0 + 2, dims[2])):
+                e = lo + spacing * wp.vec3d(wp.float64(i) + wp.float64(0.5), wp.float64(j) + wp.float64(0.5),
+                                            wp.float64(k) + wp.float64(0.5)) - p
+                if wp.dot(e, e) < radius * radius:
+                    mask[i, j, k] = wp.int8(1)
+
+
 class RestLattice:
     """The points lo + (k + 1/2) spacing of the domain (C order over the three axes)."""
 
@@ -164,6 +188,7 @@ class RestLattice:
         self.dims = tuple(max(1, int(round((float(hi[a]) - self.lo[a]) / self.spacing))) for a in range(3))
         self.axes = [self.lo[a] + self.spacing * (0.5 + np.arange(self.dims[a])) for a in range(3)]
         self._axes64 = [wp.array(c, dtype=wp.float64, device=device) for c in self.axes]
+        self._close = wp.zeros(self.dims, dtype=wp.int8, device=device)
 
     def points(self, flat: np.ndarray) -> np.ndarray:
         """(k, 3) positions of the lattice points of flat (C order) indices ``flat``."""
@@ -187,6 +212,19 @@ class RestLattice:
             occupied = _dilate(occupied, axis, g)
         mask = occupied.repeat(block, 0).repeat(block, 1).repeat(block, 2)[: dims[0], : dims[1], : dims[2]]
         return np.flatnonzero(mask)
+
+    def close(self, sets: list[PointSet], radius: float) -> np.ndarray:
+        """Flat bool array: the lattice points closer than ``radius`` (below the spacing) to a
+        point of one of ``sets`` (in float64; a caller that needs a float32 distance test
+        exact takes a radius below its threshold)."""
+        if radius >= self.spacing:
+            raise ValueError(f"RestLattice.close: radius {radius} not below the spacing {self.spacing}")
+        self._close.zero_()
+        for ps in sets:
+            if ps.n:
+                launch(_mark_close, ps.n, [ps.x, wp.vec3d(*self.lo), self.spacing, wp.vec3i(*self.dims),
+                                           float(radius), self._close], self.device)
+        return self._close.numpy().reshape(-1).astype(bool)
 
     def sample(self, flat: np.ndarray, arr: np.ndarray, lo: np.ndarray, dx: float) -> np.ndarray:
         """The trilinear value of the cell array ``arr`` (cell (0, 0, 0) centred at lo + dx / 2)

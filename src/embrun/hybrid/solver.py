@@ -73,6 +73,9 @@ VOLUME_EVERY = 10
 #: cells per reach of the surface particles' set for the depth queries (finer cells: each
 #: query scans about the ball's footprint on the surface instead of a block three reaches wide)
 SURFACE_CELLS = 2
+#: share of the classify stop within which a lattice point is left out at once (a float64
+#: distance that far below the float32 threshold is below it in any rounding)
+CLOSE = 0.999
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -381,12 +384,13 @@ class HybridLiquid(Solver):
         # particle, with room for a seed or a floor particle (classify's tests but the depth),
         # then H .. W + H deep; the queries stop where classify reads no further
         # (Maintenance.*_stop)
+        layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
+        stop = geo.classify_stop()
         flat = lattice.near(near.host, near.reach)
+        flat = flat[~lattice.close([band, layer], CLOSE * stop)[flat]]  # (certainly within stop of one)
         phi = lattice.sample(flat, g.phi, g.lo, g.dx)
         flat, phi = flat[phi < 0.0], phi[phi < 0.0]
         cand = lattice.points(flat)
-        layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-        stop = geo.classify_stop()
         nb = band.nearest(cand, stop=stop)
         apart = nb >= stop  # (classify takes no point closer to the band)
         cand, nb, phi = cand[apart], nb[apart], phi[apart]
