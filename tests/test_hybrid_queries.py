@@ -61,3 +61,22 @@ def test_lattice_points_near_a_set_and_their_level_set():
     grid = CoarseGrid(LO, HI, 0.1)
     grid.phi = rng.normal(size=grid.dims)
     assert np.array_equal(lattice.sample(flat, grid.phi, grid.lo, grid.dx), grid.sample_phi(lattice.points(flat)))
+
+
+def test_lattice_points_close_to_sets():
+    """RestLattice.close marks exactly the lattice points closer than the radius to a point of
+    any of the sets (float64 distances), and refuses a radius of the spacing or more."""
+    rng = np.random.default_rng(9)
+    d = 0.02
+    lattice = RestLattice(LO, HI, d, "cpu")
+    a, b = rng.uniform(0.0, 1.0, size=(150, 3)) * HI, rng.uniform(0.0, 1.0, size=(80, 3)) * HI
+    sets = [PointSet(p, LO - 0.04, HI + 0.04, 0.04, "cpu") for p in (a, b)]
+    q = lattice.points(np.arange(int(np.prod(lattice.dims))))
+    both = np.float64(np.float32(np.concatenate([a, b])))
+    dist = np.sqrt(((q[:, None, :] - both[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+    radius = 0.9 * d
+    close = lattice.close(sets, radius)
+    margin = np.abs(dist - radius) > 1e-9  # (points on the sphere: either way)
+    assert np.array_equal(close[margin], (dist < radius)[margin]) and close.sum() > 100
+    with pytest.raises(ValueError, match="spacing"):
+        lattice.close(sets, d)
