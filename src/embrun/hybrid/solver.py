@@ -147,7 +147,7 @@ class HybridLiquid(Solver):
 
         # the band: the sampled liquid within W of its surface; the rest is the grid's
         rho = self._lattice_density(pos)
-        surface = PointSet(pos[surface_mask(rho, self.rho0)], self.grid_lo, self.grid_hi, self.depth_reach, device)
+        surface = self._near_surface(pos[surface_mask(rho, self.rho0)])
         depth = surface.nearest(pos) + self.r
         band = depth < self.W
         self.particles = ParticleSet(0, device, radius=self.r, mass=self.particle_mass, per_particle_mass=True,
@@ -160,8 +160,7 @@ class HybridLiquid(Solver):
         self.grid.phi = self._level_set(everything, surface, None)
         self.grid.transfer(pos, vel)
         self.grid.extrapolate()
-        self._sample_fictitious(pos[band], self._near_surface(pos[surface_mask(rho, self.rho0)]),
-                                PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
+        self._sample_fictitious(pos[band], surface, PointSet(pos[band], self.grid_lo, self.grid_hi, self.H, device))
         #: the liquid volume to keep (band + grid)
         self.target_volume = self.liquid_volume()
         #: the last measured volume (every VOLUME_EVERY steps, or every step with the correction)
@@ -281,10 +280,9 @@ class HybridLiquid(Solver):
             maintain = self._maintenance_due(v, dt)
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
                                       self._colour_gradient())
-            surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
+            surface = self._near_surface(x[at_surface])
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-            near = self._near_surface(x[at_surface])
-            depth = self._band_depth(x, near)
+            depth = self._band_depth(x, surface)
         with self.timer.phase("grid"):
             g.advect(dt)
         with self.timer.phase("band maintenance"):
@@ -320,8 +318,8 @@ class HybridLiquid(Solver):
                     ps.compact((~absorbed).astype(np.int32))
                     self.rho_out = self.rho_out[~absorbed]
                     x = x[~absorbed]
-                kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
-                seeds = self._sample_fictitious(x, near, kept, dt)
+                kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device) if absorbed.any() else band
+                seeds = self._sample_fictitious(x, surface, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
@@ -341,15 +339,16 @@ class HybridLiquid(Solver):
         return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
 
     def _near_surface(self, points: np.ndarray) -> PointSet:
-        """The surface particles at ``points`` for the depth queries of maintenance."""
-        reach = self.surface_reach
-        return PointSet(points, self.grid_lo, self.grid_hi, reach, self.device, cell=reach / SURFACE_CELLS)
+        """The surface particles at ``points`` for the depth queries (the level set's reach;
+        maintenance asks :attr:`surface_reach` or less)."""
+        return PointSet(points, self.grid_lo, self.grid_hi, self.depth_reach, self.device,
+                        cell=self.surface_reach / SURFACE_CELLS)
 
     def _band_depth(self, x: np.ndarray, near: PointSet) -> np.ndarray:
         """The band particles' depths as far as the blend and the absorption read them: exact
         from W to W + H and above it for deeper ones, below W for the others (a query stops
         at the first surface particle closer than that, :meth:`Maintenance.band_depth_stop`)."""
-        return near.nearest(x, stop=self.geometry.band_depth_stop()) + self.r
+        return near.nearest(x, self.surface_reach, stop=self.geometry.band_depth_stop()) + self.r
 
     def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
         """Whether this step absorbs, seeds and moves the floor: once the band's fastest
@@ -386,7 +385,7 @@ class HybridLiquid(Solver):
         # (Maintenance.*_stop)
         layer = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
         stop = geo.classify_stop()
-        flat = lattice.near(near.host, near.reach)
+        flat = lattice.near(near.host, self.surface_reach)
         flat = flat[~lattice.close([band, layer], CLOSE * stop)[flat]]  # (certainly within stop of one)
         phi = lattice.sample(flat, g.phi, g.lo, g.dx)
         flat, phi = flat[phi < 0.0], phi[phi < 0.0]
@@ -397,7 +396,7 @@ class HybridLiquid(Solver):
         nf = layer.nearest(cand, stop=stop)
         room = geo.may_classify(nb, nf, phi)
         cand, nb, nf, phi = cand[room], nb[room], nf[room], phi[room]
-        depth = near.nearest(cand, stop=geo.lattice_depth_stop()) + self.r
+        depth = near.nearest(cand, self.surface_reach, stop=geo.lattice_depth_stop()) + self.r
         seeds = cand[:0]
         if len(cand):
             seed, new = geo.classify(depth, nb, nf, phi)
