@@ -21,6 +21,7 @@ than W + H (the only ones that can be seeded or join the floor):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,11 +68,15 @@ class Maintenance:
     W: float
     reach: float
 
-    def absorbed(self, depth: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    def absorbed(self, depth: np.ndarray, phi_at: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         """Band particles deeper than W + H, where the grid's level set agrees that they are
         deeper than W (a surface particle missed by the density test must not empty the band
-        around it)."""
-        return (depth > self.W + self.H) & (phi < -self.W)
+        around it); ``phi_at(mask)``: the level set at the particles of a mask (asked only at
+        the deep ones)."""
+        deep = depth > self.W + self.H
+        if deep.any():
+            deep[deep] = phi_at(deep) < -self.W
+        return deep
 
     def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
                  phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
