@@ -181,15 +181,12 @@ class CoarseGrid:
             for _ in range(EXTRAPOLATION_LAYERS):
                 total = np.zeros_like(u)
                 count = np.zeros_like(u)
-                for b in range(3):
-                    for shift in (-1, 1):
-                        vs = np.roll(valid, shift, axis=b)
-                        us = np.roll(u, shift, axis=b)
-                        edge = [slice(None)] * 3
-                        edge[b] = 0 if shift == 1 else -1
-                        vs[tuple(edge)] = False
-                        total += np.where(vs, us, 0.0)
-                        count += vs
+                # the six neighbours in turn (axis b, the one after then the one before):
+                # slices of the arrays instead of rolled copies (a face at the array's edge has
+                # no neighbour on that side: it adds nothing)
+                for to, frm in _NEIGHBOURS:
+                    total[to] += np.where(valid[frm], u[frm], 0.0)
+                    count[to] += valid[frm]
                 grow = ~valid & (count > 0)
                 u[grow] = total[grow] / count[grow]
                 valid |= grow
@@ -206,6 +203,18 @@ class CoarseGrid:
             if near.any():
                 best = max(best, float(np.max(np.abs(self.u[a][near]))))
         return best
+
+
+def _shifted(b: int, shift: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
+    """(to, from) slices with np.roll(x, shift, b)[to] == x[from]: each entry's neighbour after
+    it (shift -1) or before it (+1) along axis b, the entries at the edge left out."""
+    to, frm = [slice(None)] * 3, [slice(None)] * 3
+    to[b], frm[b] = (slice(1, None), slice(0, -1)) if shift == 1 else (slice(0, -1), slice(1, None))
+    return tuple(to), tuple(frm)
+
+
+#: the six neighbours of an array entry, in the order the extrapolation adds them
+_NEIGHBOURS = [_shifted(b, shift) for b in range(3) for shift in (-1, 1)]
 
 
 def _beside(cells: np.ndarray, a: int) -> np.ndarray:
