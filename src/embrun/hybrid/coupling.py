@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import warp as wp
 
 from embrun.hybrid import trilinear
 
@@ -53,6 +54,7 @@ class CoarseGrid:
             self.solid |= (centre > self.hi[a]).reshape(shape)
         #: the last projection's scaled pressure p dt / rho (cells)
         self.pressure = np.zeros(self.dims)
+        self._device_positions: dict[int | None, wp.array] = {}
         self.iterations = 0
 
     def extend_into_solid(self, phi: np.ndarray) -> np.ndarray:
@@ -120,15 +122,25 @@ class CoarseGrid:
     def advect(self, dt: float) -> None:
         """Semi-Lagrangian RK2 advection of the face velocities and the level set."""
         old = [u.copy() for u in self.u]
+        items = [(old[a], self._offset(a), self._positions(a)) for a in range(3)]
+        items.append((self.phi, self._offset(None), self._positions(None)))
+        out = trilinear.advect_all(items, old, self.lo, self.dx, dt)
         for a in range(3):
-            self.u[a] = trilinear.advect(old[a], self._offset(a), self.face_positions(a), old, self.lo, self.dx,
-                                         dt).reshape(self.u[a].shape)
-        self.phi = trilinear.advect(self.phi, self._offset(None), self.centres(), old, self.lo, self.dx,
-                                    dt).reshape(self.dims)
+            self.u[a] = out[a].reshape(self.u[a].shape)
+        self.phi = out[3].reshape(self.dims)
+
+    def _positions(self, a: int | None) -> wp.array:
+        """The a-faces' (None: the cells') positions on the device, built once (the grid does
+        not move)."""
+        if a not in self._device_positions:
+            host = self.centres() if a is None else self.face_positions(a)
+            self._device_positions[a] = trilinear.device_points(host)
+        return self._device_positions[a]
 
     def transfer(self, points: np.ndarray, velocities: np.ndarray) -> None:
         """P2G: each face's velocity becomes the weighted mean of the particles' and its own
         (advected) value, weighted ADVECTED_WEIGHT."""
+        points = trilinear.device_points(points)  # (uploaded once for the three splats)
         for a in range(3):
             sw, swv = self.splat(points, velocities[:, a], a)
             self.u[a] = (swv + ADVECTED_WEIGHT * self.u[a]) / (sw + ADVECTED_WEIGHT)

@@ -163,8 +163,13 @@ def _splat(
                     swv[a, b, k] = swv[a, b, k] + part_wv[c, a, b, k]
 
 
-def _points(points: np.ndarray) -> wp.array:
+def device_points(points: np.ndarray | wp.array) -> wp.array:
+    """(n, 3) float64 points on the device (a device array as it is): upload once for several
+    calls on the same points."""
+    if isinstance(points, wp.array):
+        return points
     return wp.array(np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), dtype=wp.float64, device=DEVICE)
+
 
 
 def sample(arr: np.ndarray, points: np.ndarray, lo: np.ndarray, dx: float, offset: np.ndarray) -> np.ndarray:
@@ -174,7 +179,7 @@ def sample(arr: np.ndarray, points: np.ndarray, lo: np.ndarray, dx: float, offse
         return np.zeros(0)
     out = wp.empty(n, dtype=wp.float64, device=DEVICE)
     grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=DEVICE)
-    launch(_sample, n, [_points(points), grid, wp.vec3d(*lo), float(dx), wp.vec3d(*offset), out], DEVICE,
+    launch(_sample, n, [device_points(points), grid, wp.vec3d(*lo), float(dx), wp.vec3d(*offset), out], DEVICE,
            gather=True)
     return out.numpy()
 
@@ -186,7 +191,7 @@ def velocity(u: list[np.ndarray], points: np.ndarray, lo: np.ndarray, dx: float)
         return np.zeros((0, 3))
     out = wp.empty((n, 3), dtype=wp.float64, device=DEVICE)
     faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
-    launch(_velocity, n, [_points(points), *faces, wp.vec3d(*lo), float(dx), out], DEVICE, gather=True)
+    launch(_velocity, n, [device_points(points), *faces, wp.vec3d(*lo), float(dx), out], DEVICE, gather=True)
     return out.numpy()
 
 
@@ -194,21 +199,32 @@ def advect(arr: np.ndarray, offset: np.ndarray, points: np.ndarray, u: list[np.n
            dx: float, dt: float) -> np.ndarray:
     """``arr`` (entry (0, 0, 0) at lo + offset dx) sampled at ``points`` traced back over
     ``dt`` through the face velocities ``u`` (RK2: mid = x - dt/2 u(x), x - dt u(mid))."""
-    n = len(points)
-    out = wp.empty(max(n, 1), dtype=wp.float64, device=DEVICE)
+    return advect_all([(arr, offset, points)], u, lo, dx, dt)[0]
+
+
+def advect_all(items: list[tuple[np.ndarray, np.ndarray, np.ndarray | wp.array]], u: list[np.ndarray],
+               lo: np.ndarray, dx: float, dt: float) -> list[np.ndarray]:
+    """:func:`advect` of each (arr, offset, points) of ``items`` through the same ``u``
+    (uploaded once)."""
     faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
-    grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=DEVICE)
-    launch(_advect, n, [_points(points), *faces, wp.vec3d(*lo), float(dx), 0.5 * float(dt), float(dt), grid,
-                        wp.vec3d(*offset), out], DEVICE, gather=True)
-    return out.numpy()[:n]
+    result = []
+    for arr, offset, points in items:
+        n = points.shape[0]
+        out = wp.empty(max(n, 1), dtype=wp.float64, device=DEVICE)
+        grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=DEVICE)
+        launch(_advect, n, [device_points(points), *faces, wp.vec3d(*lo), float(dx), 0.5 * float(dt), float(dt),
+                            grid, wp.vec3d(*offset), out], DEVICE, gather=True)
+        result.append(out.numpy()[:n])
+    return result
 
 
-def splat(points: np.ndarray, values: np.ndarray, shape: tuple[int, int, int], lo: np.ndarray, dx: float,
+def splat(points: np.ndarray | wp.array, values: np.ndarray, shape: tuple[int, int, int], lo: np.ndarray, dx: float,
           offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sum w, sum w value) per entry of an array of ``shape`` (entry (0, 0, 0) at lo + offset dx)."""
+    """(sum w, sum w value) per entry of an array of ``shape`` (entry (0, 0, 0) at lo + offset dx);
+    ``points`` on the host or the device (:func:`device_points`)."""
     arrays = [wp.zeros((8, *shape), dtype=wp.float64, device=DEVICE) for _ in range(2)]
     arrays += [wp.zeros(shape, dtype=wp.float64, device=DEVICE) for _ in range(2)]
-    if len(points):
+    if points.shape[0]:
         vals = wp.array(np.ascontiguousarray(values, dtype=np.float64), dtype=wp.float64, device=DEVICE)
-        launch(_splat, 1, [_points(points), vals, wp.vec3d(*lo), float(dx), wp.vec3d(*offset), *arrays], DEVICE)
+        launch(_splat, 1, [device_points(points), vals, wp.vec3d(*lo), float(dx), wp.vec3d(*offset), *arrays], DEVICE)
     return arrays[2].numpy(), arrays[3].numpy()
