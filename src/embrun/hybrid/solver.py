@@ -391,8 +391,9 @@ class HybridLiquid(Solver):
         flat, phi = flat[phi < 0.0], phi[phi < 0.0]
         cand = lattice.points(flat)
         nb = band.nearest(cand, stop=stop)
-        apart = nb >= stop  # (classify takes no point closer to the band)
-        cand, nb, phi = cand[apart], nb[apart], phi[apart]
+        # classify's tests as far as the band distance decides them (any floor distance)
+        open_ = geo.may_classify(nb, np.full_like(nb, np.inf), phi)
+        cand, nb, phi = cand[open_], nb[open_], phi[open_]
         nf = layer.nearest(cand, stop=stop)
         room = geo.may_classify(nb, nf, phi)
         cand, nb, nf, phi = cand[room], nb[room], nf[room], phi[room]
