@@ -392,8 +392,8 @@ class HybridLiquid(Solver):
         cand = lattice.points(flat)
         nb = band.nearest(cand, stop=stop)
         # classify's tests as far as the band distance decides them (any floor distance)
-        open_ = geo.may_classify(nb, np.full_like(nb, np.inf), phi)
-        cand, nb, phi = cand[open_], nb[open_], phi[open_]
+        possible = geo.may_classify(nb, np.full_like(nb, np.inf), phi)
+        cand, nb, phi = cand[possible], nb[possible], phi[possible]
         nf = layer.nearest(cand, stop=stop)
         room = geo.may_classify(nb, nf, phi)
         cand, nb, nf, phi = cand[room], nb[room], nf[room], phi[room]
