@@ -210,7 +210,10 @@ class HybridLiquid(Solver):
             layer = PointSet.sorted_in(self.layer.x, self.layer.n, self.layer.cells, self.layer.reach(self.H))
             cf = layer.volume_fraction(nodes, volume, self.H, self.kind_id)
         c = c + cf
-        depth = np.minimum(surface.nearest(nodes) + self.r, self.depth_reach)
+        # (cells of the reach: most nodes are far from the surface, where the surface set's
+        # finer cells would scan 49 empty rows instead of 9)
+        coarse = PointSet(surface.host, self.grid_lo, self.grid_hi, self.depth_reach, self.device)
+        depth = np.minimum(coarse.nearest(nodes) + self.r, self.depth_reach)
         # inside: the colour field says so, or the node is W or more from the surface particles
         # at the fictitious floor (the band's inner edge) or in the grid's own liquid
         far = c <= 0.0
