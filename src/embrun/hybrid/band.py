@@ -117,9 +117,10 @@ class Maintenance:
     # masks with these (a distance depth - r below the stop is below the threshold anyway;
     # one capped at the reach is above it):
 
-    def band_depth_stop(self) -> float:
-        """Band particles: blend_weight and absorbed read depths below W as below W."""
-        return self.W - self.r - 0.25 * self.d
+    def band_depth_stop(self, blending: bool) -> float:
+        """Band particles: blend_weight and absorbed read depths below W as below W; without
+        the blend (its share 0) absorbed alone reads them, below W + H as below W + H."""
+        return (self.W if blending else self.W + self.H) - self.r - 0.25 * self.d
 
     def lattice_depth_stop(self) -> float:
         """Lattice points: classify (and the candidates) read depths below H as below H."""

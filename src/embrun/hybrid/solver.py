@@ -349,9 +349,11 @@ class HybridLiquid(Solver):
 
     def _band_depth(self, x: np.ndarray, near: PointSet) -> np.ndarray:
         """The band particles' depths as far as the blend and the absorption read them: exact
-        from W to W + H and above it for deeper ones, below W for the others (a query stops
-        at the first surface particle closer than that, :meth:`Maintenance.band_depth_stop`)."""
-        return near.nearest(x, self.surface_reach, stop=self.geometry.band_depth_stop()) + self.r
+        from W (from W + H without the blend) to W + H and above it for deeper ones, below that
+        for the others (a query stops at the first surface particle closer than that,
+        :meth:`Maintenance.band_depth_stop`)."""
+        stop = self.geometry.band_depth_stop(blending=self.cfg.velocity_blend != 0.0)
+        return near.nearest(x, self.surface_reach, stop=stop) + self.r
 
     def _maintenance_due(self, v: np.ndarray, dt: float) -> bool:
         """Whether this step absorbs, seeds and moves the floor: once the band's fastest
