@@ -63,17 +63,3 @@ def test_velocity_is_the_three_face_samples():
     v = grid.sample_velocity(pts)
     for a in range(3):
         assert np.array_equal(v[:, a], grid.sample_array(grid.u[a], pts, a))
-
-
-def test_three_face_splats_at_once_are_the_single_splats():
-    """trilinear.splat_faces (one thread per axis) gives the same bits as three splat calls."""
-    from embrun.hybrid import trilinear
-
-    rng = np.random.default_rng(12)
-    grid = CoarseGrid([0.0, 0.0, 0.0], [1.0, 0.7, 0.9], 0.1)
-    pts = _points(rng, 500)
-    vel = rng.normal(size=(len(pts), 3))
-    sums = trilinear.splat_faces(pts, vel, [grid._face_shape(a) for a in range(3)], grid.lo, grid.dx)
-    for a in range(3):
-        sw, swv = grid.splat(pts, vel[:, a], a)
-        assert np.array_equal(sums[a][0], sw) and np.array_equal(sums[a][1], swv)

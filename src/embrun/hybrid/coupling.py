@@ -140,8 +140,9 @@ class CoarseGrid:
     def transfer(self, points: np.ndarray, velocities: np.ndarray) -> None:
         """P2G: each face's velocity becomes the weighted mean of the particles' and its own
         (advected) value, weighted ADVECTED_WEIGHT."""
-        sums = trilinear.splat_faces(points, velocities, [self._face_shape(a) for a in range(3)], self.lo, self.dx)
-        for a, (sw, swv) in enumerate(sums):
+        points = trilinear.device_points(points)  # (uploaded once for the three splats)
+        for a in range(3):
+            sw, swv = self.splat(points, velocities[:, a], a)
             self.u[a] = (swv + ADVECTED_WEIGHT * self.u[a]) / (sw + ADVECTED_WEIGHT)
 
     def add_gravity(self, gravity, dt: float) -> None:

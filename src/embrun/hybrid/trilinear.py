@@ -128,8 +128,8 @@ def _advect(
     out[i] = trilinear_value(p - dt * _mac(mid, u0, u1, u2, lo, dx), arr, lo, dx, off)
 
 
-@wp.func
-def _splat_into(
+@wp.kernel
+def _splat(
     pts: wp.array2d(dtype=wp.float64),
     values: wp.array(dtype=wp.float64),
     lo: wp.vec3d,
@@ -139,9 +139,9 @@ def _splat_into(
     part_wv: wp.array4d(dtype=wp.float64),
     sw: wp.array3d(dtype=wp.float64),
     swv: wp.array3d(dtype=wp.float64),
-) -> int:
-    # each corner's sums over the points in their order, then the corners' sums added in
-    # their order
+):
+    # one thread: each corner's sums over the points in their order, then the corners' sums
+    # added in their order
     nx, ny, nz = sw.shape[0], sw.shape[1], sw.shape[2]
     for i in range(pts.shape[0]):
         ax = _axis(pts[i, 0], lo[0], dx, off[0], nx)
@@ -161,57 +161,6 @@ def _splat_into(
                 for k in range(nz):
                     sw[a, b, k] = sw[a, b, k] + part_w[c, a, b, k]
                     swv[a, b, k] = swv[a, b, k] + part_wv[c, a, b, k]
-    return 0
-
-
-@wp.kernel
-def _splat(
-    pts: wp.array2d(dtype=wp.float64),
-    values: wp.array(dtype=wp.float64),
-    lo: wp.vec3d,
-    dx: wp.float64,
-    off: wp.vec3d,
-    part_w: wp.array4d(dtype=wp.float64),
-    part_wv: wp.array4d(dtype=wp.float64),
-    sw: wp.array3d(dtype=wp.float64),
-    swv: wp.array3d(dtype=wp.float64),
-):
-    # one thread: the sums in their fixed order
-    _splat_into(pts, values, lo, dx, off, part_w, part_wv, sw, swv)
-
-
-@wp.kernel
-def _splat_faces(
-    start: int,
-    pts: wp.array2d(dtype=wp.float64),
-    v0: wp.array(dtype=wp.float64),
-    v1: wp.array(dtype=wp.float64),
-    v2: wp.array(dtype=wp.float64),
-    lo: wp.vec3d,
-    dx: wp.float64,
-    pw0: wp.array4d(dtype=wp.float64),
-    pwv0: wp.array4d(dtype=wp.float64),
-    sw0: wp.array3d(dtype=wp.float64),
-    swv0: wp.array3d(dtype=wp.float64),
-    pw1: wp.array4d(dtype=wp.float64),
-    pwv1: wp.array4d(dtype=wp.float64),
-    sw1: wp.array3d(dtype=wp.float64),
-    swv1: wp.array3d(dtype=wp.float64),
-    pw2: wp.array4d(dtype=wp.float64),
-    pwv2: wp.array4d(dtype=wp.float64),
-    sw2: wp.array3d(dtype=wp.float64),
-    swv2: wp.array3d(dtype=wp.float64),
-):
-    # thread a: the a-faces' sums (offset 0 along a, 1/2 across), as _splat: each thread
-    # writes only its own arrays (a gather over the three axes)
-    a = wp.tid() + start
-    h, z = wp.float64(0.5), wp.float64(0.0)
-    if a == 0:
-        _splat_into(pts, v0, lo, dx, wp.vec3d(z, h, h), pw0, pwv0, sw0, swv0)
-    elif a == 1:
-        _splat_into(pts, v1, lo, dx, wp.vec3d(h, z, h), pw1, pwv1, sw1, swv1)
-    else:
-        _splat_into(pts, v2, lo, dx, wp.vec3d(h, h, z), pw2, pwv2, sw2, swv2)
 
 
 def device_points(points: np.ndarray | wp.array) -> wp.array:
@@ -279,19 +228,3 @@ def splat(points: np.ndarray | wp.array, values: np.ndarray, shape: tuple[int, i
         vals = wp.array(np.ascontiguousarray(values, dtype=np.float64), dtype=wp.float64, device=DEVICE)
         launch(_splat, 1, [device_points(points), vals, wp.vec3d(*lo), float(dx), wp.vec3d(*offset), *arrays], DEVICE)
     return arrays[2].numpy(), arrays[3].numpy()
-
-
-def splat_faces(points: np.ndarray | wp.array, values: np.ndarray, shapes: list[tuple[int, int, int]],
-                lo: np.ndarray, dx: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`splat` of ``values[:, a]`` onto the a-faces (arrays of ``shapes[a]``, offset 0
-    along a and 1/2 across) for the three axes at once, one thread per axis."""
-    arrays = []
-    for shape in shapes:
-        arrays += [wp.zeros((8, *shape), dtype=wp.float64, device=DEVICE) for _ in range(2)]
-        arrays += [wp.zeros(shape, dtype=wp.float64, device=DEVICE) for _ in range(2)]
-    if points.shape[0]:
-        vals = [wp.array(np.ascontiguousarray(values[:, a], dtype=np.float64), dtype=wp.float64, device=DEVICE)
-                for a in range(3)]
-        launch(_splat_faces, 3, [device_points(points), *vals, wp.vec3d(*lo), float(dx), *arrays], DEVICE,
-               gather=True, min_chunk=1)
-    return [(arrays[4 * a + 2].numpy(), arrays[4 * a + 3].numpy()) for a in range(3)]
