@@ -23,13 +23,14 @@ def _pool():
 
 
 def test_enclosed_reads_the_share_of_band_neighbours_below_the_band():
-    """Enclosed: W or more deep and band neighbours fewer than a quarter of band + fictitious
-    ones; the band's inner edge (about half and half) and shallower particles are not."""
+    """Enclosed: more than a support inside the level set and band neighbours fewer than a
+    quarter of band + fictitious ones; the band's inner edge (about half and half) and
+    particles within a support of the surface are not."""
     geo = Maintenance(r=R, d=D, H=4 * R, W=4 * D, reach=4 * R)
-    depth = np.array([4.5, 4.5, 4.5, 3.5, 4.0]) * D
+    phi = -np.array([4.5, 4.5, 4.5, 1.5, 2.5]) * D
     band = np.array([0, 14, 5, 0, 7])
     fictitious = np.array([30, 15, 16, 30, 22])
-    np.testing.assert_array_equal(geo.enclosed(depth, band, fictitious), [True, False, True, False, True])
+    np.testing.assert_array_equal(geo.enclosed(phi, band, fictitious), [True, False, True, False, True])
 
 
 def test_a_band_particle_left_in_the_floor_is_absorbed():

@@ -40,9 +40,9 @@ COVER_SEED = 1.6
 OVERRUN = 0.3
 #: no new fictitious particle closer than GAP x d to a band or fictitious particle
 GAP = 0.9
-#: a band particle in the floor's region (W or more deep) with fewer band neighbours than this
-#: share of its band + fictitious ones is enclosed by the floor (at the band's inner edge the
-#: share is about one half)
+#: a band particle below the surface (more than a support deep, where the floor may be) with
+#: fewer band neighbours than this share of its band + fictitious ones is enclosed by the floor
+#: (at the band's inner edge the share is about one half)
 ENCLOSED_SHARE = 0.25
 
 
@@ -74,16 +74,18 @@ class Maintenance:
         around it)."""
         return (depth > self.W + self.H) & (phi < -self.W)
 
-    def enclosed(self, depth: np.ndarray, band_neighbours: np.ndarray,
+    def enclosed(self, phi: np.ndarray, band_neighbours: np.ndarray,
                  fictitious_neighbours: np.ndarray) -> np.ndarray:
-        """Band particles W or more deep that the fictitious floor encloses (band neighbours
-        fewer than ENCLOSED_SHARE of all): they belong to the grid. Their density solve has
-        almost only boundary neighbours, which do not move with its pressure, so the DFSPH
-        factor 1 / (|sum grad W|^2 + sum |grad W|^2) has nearly nothing to divide by and the
-        particle shoots between the floor's particles (a seed that the band left behind)."""
+        """Band particles more than a support inside the liquid's level set ``phi`` that the
+        fictitious floor encloses (band neighbours fewer than ENCLOSED_SHARE of all): they
+        belong to the grid. Their density
+        solve has almost only boundary neighbours, which do not move with its pressure, so the
+        DFSPH factor 1 / (|sum grad W|^2 + sum |grad W|^2) has nearly nothing to divide by and
+        the particle shoots between the floor's particles (a seed that the band left behind,
+        or one that a rising floor, kept down to a support deep, closed in)."""
         band_neighbours = np.asarray(band_neighbours, dtype=np.float64)
         total = band_neighbours + np.asarray(fictitious_neighbours, dtype=np.float64)
-        return (depth >= self.W) & (band_neighbours < ENCLOSED_SHARE * total)
+        return (phi < -self.H) & (band_neighbours < ENCLOSED_SHARE * total)
 
     def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
                  phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

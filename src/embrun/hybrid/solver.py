@@ -304,8 +304,9 @@ class HybridLiquid(Solver):
                 moved = xf.astype(np.float64) + dt * vf.astype(np.float64)
                 self.layer.set(moved, g.sample_velocity(moved))
             else:
-                absorbed = geo.absorbed(depth, g.sample_phi(x)) | geo.enclosed(
-                    depth, self.nbrs.count.numpy()[: ps.n], self.fictitious_count.numpy()[: ps.n])
+                phi = g.sample_phi(x)
+                absorbed = geo.absorbed(depth, phi) | geo.enclosed(
+                    phi, self.nbrs.count.numpy()[: ps.n], self.fictitious_count.numpy()[: ps.n])
                 if absorbed.any():
                     ps.compact((~absorbed).astype(np.int32))
                     self.rho_out = self.rho_out[~absorbed]
