@@ -269,8 +269,11 @@ class HybridLiquid(Solver):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
             maintain = self._maintenance_due(v, dt)
+            # the surface moves less than a diameter per step: a band particle more than W inside
+            # the last step's level set is not at the surface, whatever its neighbourhood (a band
+            # particle beside the grid's liquid with no floor between looks one-sided)
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
-                                      self._colour_gradient())
+                                      self._colour_gradient()) & (g.sample_phi(x) >= -self.W)
             surface = PointSet(x[at_surface], self.grid_lo, self.grid_hi, self.depth_reach, self.device)
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = self._band_depth(x, at_surface)
