@@ -44,6 +44,10 @@ GAP = 0.9
 #: factors that keep a stop below / a reach above the threshold it stands for, by far more
 #: than float32 rounding
 _BELOW, _ABOVE = 1.0 - 1e-4, 1.0 + 1e-3
+#: a band particle below the surface (more than a support deep, where the floor may be) with
+#: fewer band neighbours than this share of its band + fictitious ones is enclosed by the floor
+#: (at the band's inner edge the share is about one half)
+ENCLOSED_SHARE = 0.25
 
 
 def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None,
@@ -77,6 +81,23 @@ class Maintenance:
         if deep.any():
             deep[deep] = phi_at(deep) < -self.W
         return deep
+
+    def enclosed(self, phi_at: Callable[[np.ndarray], np.ndarray], band_neighbours: np.ndarray,
+                 fictitious_neighbours: np.ndarray) -> np.ndarray:
+        """Band particles more than a support inside the liquid's level set ``phi`` that the
+        fictitious floor encloses (band neighbours fewer than ENCLOSED_SHARE of all): they
+        belong to the grid. Their density
+        solve has almost only boundary neighbours, which do not move with its pressure, so the
+        DFSPH factor 1 / (|sum grad W|^2 + sum |grad W|^2) has nearly nothing to divide by and
+        the particle shoots between the floor's particles (a seed that the band left behind,
+        or one that a rising floor, kept down to a support deep, closed in). ``phi_at(mask)``:
+        the level set at the particles of a mask (asked only where the share is low)."""
+        band_neighbours = np.asarray(band_neighbours, dtype=np.float64)
+        total = band_neighbours + np.asarray(fictitious_neighbours, dtype=np.float64)
+        few = band_neighbours < ENCLOSED_SHARE * total
+        if few.any():
+            few[few] = phi_at(few) < -self.H
+        return few
 
     def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
                  phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -281,8 +281,11 @@ class HybridLiquid(Solver):
             x = ps.x.numpy()[: ps.n].astype(np.float64)
             v = ps.v.numpy()[: ps.n].astype(np.float64)
             maintain = self._maintenance_due(v, dt)
+            # the surface moves less than a diameter per step: a band particle more than W inside
+            # the last step's level set is not at the surface, whatever its neighbourhood (a band
+            # particle beside the grid's liquid with no floor between looks one-sided)
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
-                                      self._colour_gradient())
+                                      self._colour_gradient()) & (g.sample_phi(x) >= -self.W)
             surface = self._near_surface(x[at_surface])
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = self._band_depth(x, surface)
@@ -316,7 +319,9 @@ class HybridLiquid(Solver):
                 moved = xf.astype(np.float64) + dt * vf.astype(np.float64)
                 self.layer.set(moved, g.sample_velocity(moved))
             else:
-                absorbed = geo.absorbed(depth, lambda deep: g.sample_phi(x[deep]))
+                phi_at = lambda mask: g.sample_phi(x[mask])  # noqa: E731
+                absorbed = geo.absorbed(depth, phi_at) | geo.enclosed(
+                    phi_at, self.nbrs.count.numpy()[: ps.n], self.fictitious_count.numpy()[: ps.n])
                 if absorbed.any():
                     ps.compact((~absorbed).astype(np.int32))
                     self.rho_out = self.rho_out[~absorbed]
