@@ -106,7 +106,7 @@ def main() -> None:
         "splash_fine_particle_frames": fine_particles,
         "splash_particles_per_s": fine_particles / t_post,
         "params": {"classify": vars(params.classify), "jitter": params.jitter, "substeps": params.substeps,
-                   "follow": params.follow},
+                   "follow": params.follow, "neighbourhood": params.neighbourhood},
         **compare_splash(up_sets, coarse_sets, fine_sets),
     }
     if args.video:

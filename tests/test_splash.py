@@ -21,7 +21,7 @@ from embrun.splash import SplashParams, upsample
 from embrun.splash.ballistic import AirDrag, Solids, fly
 from embrun.splash.classify import Classifier, ClassifyParams
 from embrun.splash.process import FINE_ID_BASE
-from embrun.splash.upsample import particle_volume
+from embrun.splash.upsample import neighbour_motion, particle_volume
 
 R = 0.02          # particle radius
 FPS = 30.0
@@ -122,6 +122,26 @@ def test_fine_particles_hold_the_parents_volume_and_momentum(run):
         assert np.allclose(f.velocity[fine][sel].astype(np.float64).mean(0), pv, atol=1e-6)
         off = np.linalg.norm(f.position[fine][sel] - parent.position[n_pool + d], axis=1)
         assert np.all(off + rad <= R * (1 + 1e-5))
+
+
+def test_a_lone_splash_particle_takes_the_velocity_spread_of_farther_neighbours():
+    """A new splash particle with no splash neighbour within 4 r but 6 at 6-9 r, all moving in
+    a linear field v = v0 + G0 x plus a random part: with the widest reach 4 r it gets no
+    gradient and no spread (G = C = 0); with a wider reach the search widens until it finds
+    them and recovers G0 (to the random part's accuracy) and a spread of about that part."""
+    rng = np.random.default_rng(1)
+    g0 = np.array([[2.0, 0.5, 0.0], [0.0, -1.0, 0.0], [0.3, 0.0, 1.5]])
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
+    others = dirs * R * rng.uniform(6.0, 9.0, size=(6, 1))
+    noise = 0.01 * rng.normal(size=(6, 3))
+    v0 = np.array([1.0, 2.0, 0.0])
+    ov = v0 + others @ g0.T + noise
+    here, vhere = np.zeros((1, 3)), v0[None, :]
+    g, c = neighbour_motion(here, vhere, others, ov, 4.0 * R)
+    assert np.all(g == 0) and np.all(c == 0)
+    g, c = neighbour_motion(here, vhere, others, ov, 4.0 * R, 32.0 * R)
+    assert np.allclose(g[0], g0, atol=0.2)
+    assert 0.0 < np.sqrt(np.trace(c[0])) < 0.05
 
 
 def test_fine_particles_fall_back_into_the_pool(run):

@@ -6,8 +6,8 @@ particles: 3 lattice columns across each 0.3 m column of water, so both columns 
 alike) and at 0.025 (the fine run, 8x the particles), 1.2 s at 30 fps; the input upsampled
 x16 with the defaults; splash sets and figures as in benchmarks/splash.py
 (:func:`embrun.splash.metrics.compare_splash`). The method does NOT reach the issue's figures
-here (Chamfer at least 30 % lower than the input's over the splash frames: measured 4 %;
-splash volume within 25 %: measured +43 %): the coarse run's splash is a different flow, not a
+here (Chamfer at least 30 % lower than the input's over the splash frames: measured 11 %;
+splash volume within 25 %: measured +37 %): the coarse run's splash is a different flow, not a
 blurred fine run (benchmarks/results/splash.json, the notes). The test asserts what it reaches,
 with margins: nearer the fine run's splash volume, no farther from its splash over all the
 splash frames, and much nearer during the throw, where the input's splash is where the fine
@@ -54,17 +54,17 @@ def figures(tmp_path_factory):
 
 def test_upsampled_splash_is_nearer_the_fine_run_than_the_input(figures):
     """Over the splash frames (at least 20 of the 37, every one with upsampled splash):
-    - splash volume: the upsampled error is at most 0.75 x the input's (measured +43 % against
+    - splash volume: the upsampled error is at most 0.75 x the input's (measured +37 % against
       +73 %; the issue asks within 25 %, met only at r = 0.0075 in the benchmark);
-    - mean Chamfer distance to the fine run's splash: the upsampled one's is no larger than
-      the input's (measured 4 % lower; the issue asks 30 % lower: not met);
+    - mean Chamfer distance to the fine run's splash: the upsampled one's is at least 5 %
+      lower than the input's (measured 11 % lower; the issue asks 30 % lower: not met);
     - during the throw (splash frames before 0.25 s, before the columns meet) it is at least
-      20 % lower (measured 27-37 % per frame): there the input's splash is where the fine run's
+      20 % lower (measured 25 %, 15-30 % per frame): there the input's splash is where the fine run's
       is, and its fine particles spread as the fine run's droplets do."""
     assert figures["splash_frames"] >= 20 and figures["upsampled_empty_frames"] == 0
     assert figures["volume_error_input"] > 0.0
     assert abs(figures["volume_error_upsampled"]) <= 0.75 * figures["volume_error_input"]
-    assert figures["chamfer_reduction"] >= 0.0, figures["chamfer_reduction"]
+    assert figures["chamfer_reduction"] >= 0.05, figures["chamfer_reduction"]
     throw = [r for r in figures["frames"] if r["time"] < 0.25]
     assert len(throw) >= 3
     up = np.mean([r["chamfer_upsampled"] for r in throw])

@@ -28,7 +28,10 @@ def splash(
     seed: Annotated[int, typer.Option(help="Seed of the fine particles' placement and jitter.")] = 0,
     substeps: Annotated[int, typer.Option(help="Flight sub-steps per frame (RK4).")] = 8,
     jitter: Annotated[float, typer.Option(
-        help="Random velocity, x the splash neighbours' unexplained velocity spread.")] = 0.5,
+        help="Random velocity, x the splash neighbours' unexplained velocity spread.")] = 2.0,
+    neighbourhood: Annotated[float, typer.Option(
+        help="Widest reach (particle radii) for a new splash particle's splash neighbours: from 4 r, "
+             "doubled until 4 are found.")] = 32.0,
     min_neighbours: Annotated[int, typer.Option(
         help="Fewer neighbours within two particle spacings: not bulk.")] = 15,
     tolerance: Annotated[float, typer.Option(
@@ -51,10 +54,12 @@ def splash(
 ) -> None:
     """Replace the splash particles of IN by FACTOR fine particles each, in ballistic flight."""
     seq = read_sequence(input)
-    params = SplashParams(factor, seed, substeps, jitter, follow,
-                          ClassifyParams(min_neighbours, tolerance, enter, leave),
-                          AirDrag(rho_air, drag_coefficient, rho_liquid),
-                          WaveParams(wave_speed=wave_speed, damping=damping, source_strength=source_strength))
+    params = SplashParams(factor=factor, seed=seed, substeps=substeps, jitter=jitter, follow=follow,
+                          neighbourhood=neighbourhood,
+                          classify=ClassifyParams(min_neighbours, tolerance, enter, leave),
+                          drag=AirDrag(rho_air, drag_coefficient, rho_liquid),
+                          waves=WaveParams(wave_speed=wave_speed, damping=damping,
+                                           source_strength=source_strength))
     with frame_progress("splash") as update:
         done = upsample(seq, output, params, progress=update, resume=resume)
     console.print(f"upsampled {len(done)} frame(s) into {output or seq.path / 'splash'}")

@@ -61,8 +61,9 @@ class SplashParams:
     factor: int = 16                # fine particles per splash particle
     seed: int = 0                   # of the fine particles' placement and jitter
     substeps: int = 8               # RK4 flight sub-steps per frame
-    jitter: float = 0.5             # x the neighbours' unexplained velocity spread
+    jitter: float = 2.0             # x the neighbours' unexplained velocity spread
     follow: bool = True             # fine particles follow their parent's deviation from free flight
+    neighbourhood: float = 32.0     # widest support of the splash neighbours' velocity spread, x r
     classify: ClassifyParams = field(default_factory=ClassifyParams)
     drag: AirDrag = field(default_factory=AirDrag)
     waves: WaveParams = field(default_factory=WaveParams)
@@ -74,6 +75,8 @@ class SplashParams:
             raise SceneError(f"must be >= 1, got {self.substeps}", param="substeps")
         if not self.jitter >= 0:
             raise SceneError(f"must be >= 0, got {self.jitter}", param="jitter")
+        if not self.neighbourhood >= 4:
+            raise SceneError(f"must be >= 4 (particle radii), got {self.neighbourhood}", param="neighbourhood")
         c = self.classify
         for name in ("enter", "leave", "min_neighbours"):
             if getattr(c, name) < 1:
@@ -263,7 +266,8 @@ class SplashUpsampling(SequencePostProcess):
             born = np.flatnonzero(new)
             born = born[np.argsort(ids[born], kind="stable")]
             support = 4.0 * r
-            grads, covs = neighbour_motion(x[born], v[born], x[splash], v[splash], support)
+            grads, covs = neighbour_motion(x[born], v[born], x[splash], v[splash], support,
+                                           p.neighbourhood * r)
             fx, fv, rf = spawn(x[born], v[born], ids[born], r, p.factor, grads, covs, p.jitter, p.seed,
                                frame.index)
             fx, fv = fly(fx, fv, np.full(len(fx), rf), p.drag, self.gravity, 0.0, 1, self.solids)

@@ -9,7 +9,10 @@ the parent's plus
 
 - the velocity gradient G of its splash neighbours (least squares over the neighbours'
   relative positions and velocities) applied to the offset: a stretching sheet breaks into
-  droplets that move apart along its stretch, and
+  droplets that move apart along its stretch. The neighbours are those within 4 r, or, for a
+  parent with fewer than 4 there (a new splash particle is often alone at that range), within
+  twice that, and so on up to a widest reach: without it such a parent's fine particles would
+  get no spread at all and fly as one clump; and
 - ``jitter`` times a random velocity with the covariance of what G leaves unexplained,
 
 with the mean perturbation removed, so that the fine particles' momentum is the parent's.
@@ -47,16 +50,25 @@ def best_candidate_ball(rng: np.random.Generator, n: int, candidates: int = 16) 
 
 
 def neighbour_motion(x: np.ndarray, v: np.ndarray, others_x: np.ndarray, others_v: np.ndarray,
-                     support: float) -> tuple[np.ndarray, np.ndarray]:
+                     support: float, widest: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(G, C) per point: the least-squares velocity gradient of the ``others`` within
-    ``support`` (kernel-weighted) and the covariance of the velocity it leaves unexplained."""
+    ``support`` (kernel-weighted) and the covariance of the velocity it leaves unexplained.
+    A point with fewer than 4 others within ``support`` looks twice as far, and so on up to
+    ``widest`` (default: ``support``); with fewer still it gets G = C = 0."""
     n = len(x)
     grads = np.zeros((n, 3, 3))
     covs = np.zeros((n, 3, 3))
+    widest = support if widest is None else max(widest, support)
     for i in range(n):
         dx = others_x - x[i]
-        r2 = np.einsum("ij,ij->i", dx, dx) / support**2
-        near = (r2 < 1.0) & (r2 > 0.0)
+        d2 = np.einsum("ij,ij->i", dx, dx)
+        h = support
+        while True:
+            r2 = d2 / h**2
+            near = (r2 < 1.0) & (r2 > 0.0)
+            if np.count_nonzero(near) >= 4 or h >= widest:
+                break
+            h = min(2.0 * h, widest)
         if np.count_nonzero(near) < 4:
             continue
         dx, dv, w = dx[near], others_v[near] - v[i], (1.0 - r2[near]) ** 3
