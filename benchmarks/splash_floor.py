@@ -30,7 +30,10 @@ distance, half the sum of the two directions' mean nearest distances). Per pair:
   particles each moved uniformly within k R;
 - ``emission``: the upsampled output plus 16 points in a ball of R about every input particle
   that is ballistic and near the surface (phi > theta R) but not splash (lever: seed splash
-  where the coarse surface moves freely), with the volume that adds;
+  where the coarse surface moves freely), or (``emission_away``, Ihmsen-style) about x + R n
+  of every surface particle (phi > -R/2, not splash) moving away from the bulk (velocity
+  along the level set's outward normal n) faster than a speed; with the volume each adds
+  (the whole parent's: ``emission_volume_error``);
 - ``coarse_scale``: the fine run classified at the input's scale (its radius 2 r for the
   kernel and the radius test, ``min_neighbours`` x 8 for its density), against which the
   input and the upsampled output are measured as above: whether the gap is the classifier's
@@ -58,7 +61,7 @@ from benchmarks.common import write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
 from embrun.metrics import chamfer, nearest_distances  # noqa: E402
 from embrun.splash import SplashParams  # noqa: E402
-from embrun.splash.classify import Classifier, outside_bulk  # noqa: E402
+from embrun.splash.classify import BulkField, Classifier, outside_bulk  # noqa: E402
 from embrun.splash.metrics import splash_sets  # noqa: E402
 from embrun.splash.process import scene_gravity  # noqa: E402
 
@@ -73,8 +76,14 @@ def unit_ball(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     return d * rng.random((*shape, 1)) ** (1.0 / 3.0)
 
 
+def outward_normal(field: BulkField, points: np.ndarray, eps: float) -> np.ndarray:
+    """The unit gradient of the bulk's level set at ``points`` (central differences)."""
+    grad = np.stack([field.query(points + eps * e)[1] - field.query(points - eps * e)[1] for e in np.eye(3)], axis=1)
+    return grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
+
+
 def coarse_states(coarse, params):
-    """Per frame of the input: (splash mask, ballistic mask, phi, positions, velocities)."""
+    """Per frame of the input: (splash mask, ballistic mask, bulk mask, phi, positions, velocities)."""
     cl = Classifier(params, scene_gravity(coarse.scene), coarse.fps)
     lo, hi = coarse.meta["domain"]["min"], coarse.meta["domain"]["max"]
     out = []
@@ -83,9 +92,9 @@ def coarse_states(coarse, params):
         x, v = fr.position.astype(np.float64), fr.velocity.astype(np.float64)
         ids = np.asarray(fr["id"]).astype(np.int64)
         ballistic, j = cl.ballistic(ids, x)
-        outside, _, phi = outside_bulk(x, coarse.particle_radius, params.min_neighbours, lo, hi, "cpu")
+        outside, bulk, phi = outside_bulk(x, coarse.particle_radius, params.min_neighbours, lo, hi, "cpu")
         splash, _ = cl.update(ids, x, outside & ballistic, j)
-        out.append((splash, ballistic, phi, x, v))
+        out.append((splash, ballistic, bulk, phi, x, v))
     return out
 
 
@@ -127,7 +136,7 @@ def measure(work: Path) -> dict:
         if m.any():
             coarse_scale_rows.append((chamfer(c, xf[m]), chamfer(u, xf[m]), m.sum() * (2 * fine.particle_radius) ** 3,
                                       coarse_sets[i].volume, up_sets[i].volume))
-        splash, ballistic, phi, x, v = states[i]
+        splash, ballistic, bulk, phi, x, v = states[i]
         d = {"fine_to_input": nearest_distances(f, c), "input_to_fine": nearest_distances(c, f),
              "fine_to_up": nearest_distances(f, u), "up_to_fine": nearest_distances(u, f)}
         for k, a in d.items():
@@ -175,6 +184,16 @@ def measure(work: Path) -> dict:
             extra = (x[seeds][:, None, :] + R * unit_ball(rng, (int(seeds.sum()), SPAWN))).reshape(-1, 3)
             add(f"emission_phi_{theta:g}R", chamfer(np.concatenate([u, extra]), f))
             add(f"emission_phi_{theta:g}R_volume", float(seeds.sum() * (2 * R) ** 3))
+        # Ihmsen-style seeds: surface particles moving away from the bulk faster than s
+        surface = ~splash & (phi > -0.5 * R)
+        xs, vs = x[surface], v[surface]
+        normal = outward_normal(BulkField(x, bulk.astype(np.int32), R, lo, hi, "cpu"), xs, 0.5 * R)
+        away = (vs * normal).sum(axis=1)
+        for speed in (1.0, 2.0, 3.0):
+            m = away > speed
+            extra = ((xs[m] + R * normal[m])[:, None, :] + R * unit_ball(rng, (int(m.sum()), SPAWN))).reshape(-1, 3)
+            add(f"emission_away_{speed:g}_m_s", chamfer(np.concatenate([u, extra]), f))
+            add(f"emission_away_{speed:g}_m_s_volume", float(m.sum() * (2 * R) ** 3))
     mean = {k: float(np.mean(a)) for k, a in acc.items()}
     base = mean["input"]
     reductions = {k: 1.0 - v / base for k, v in mean.items()
