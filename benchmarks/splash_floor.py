@@ -112,6 +112,7 @@ def measure(work: Path) -> dict:
     fine_sets = splash_sets(fine, params)
     scale = replace(params, min_neighbours=8 * params.min_neighbours)
     fine_cl = Classifier(scale, scene_gravity(fine.scene), fine.fps)
+    own_cl = Classifier(params, scene_gravity(fine.scene), fine.fps)     # as splash_sets: for velocities
     lo, hi = fine.meta["domain"]["min"], fine.meta["domain"]["max"]
     states = coarse_states(coarse, params)
     rng = np.random.default_rng(0)
@@ -127,7 +128,9 @@ def measure(work: Path) -> dict:
     for i in range(len(coarse)):
         fr = fine[i]
         xf = fr.position.astype(np.float64)
-        m, _, _ = fine_cl.classify(np.asarray(fr["id"]).astype(np.int64), xf, R, lo, hi, "cpu")
+        fine_ids = np.asarray(fr["id"]).astype(np.int64)
+        m, _, _ = fine_cl.classify(fine_ids, xf, R, lo, hi, "cpu")
+        own, _, _ = own_cl.classify(fine_ids, xf, fine.particle_radius, lo, hi, "cpu")
         c, u, f = coarse_sets[i].position, up_sets[i].position, fine_sets[i].position
         if len(c) == 0 or len(f) == 0:
             continue
@@ -145,7 +148,9 @@ def measure(work: Path) -> dict:
         row = {"frame": i, "time": fr.time, "fine_splash": len(f), "input_splash": len(c), "upsampled_splash": len(u),
                **{k: float(a.mean()) for k, a in d.items()},
                "fine_to_liquid": float(to_liquid.mean()), "fine_beyond_R": float((to_liquid > R).mean()),
-               "fine_beyond_2R": float((to_liquid > 2 * R).mean())}
+               "fine_beyond_2R": float((to_liquid > 2 * R).mean()),
+               "input_splash_speed_x": float(np.abs(v[splash, 0]).mean()),
+               "fine_splash_speed_x": float(np.abs(fr.velocity[own, 0]).mean())}
         rows.append(row)
         f_to_c = d["fine_to_input"]
         for name, (a, near) in {"fine_to_input": (f_to_c, f_to_c <= 2 * R),
