@@ -18,12 +18,14 @@ distance, half the sum of the two directions' mean nearest distances). Per pair:
   the rest (each part's contribution to the mean, summed over the frames' means);
 - ``histograms``: the four directions' nearest distances (bins of 0.01 m, pooled over the
   splash frames, each frame weighted 1 / its count as in the mean);
-- ``oracle``: the best placement near a set X (the input's splash, or all its liquid) for
-  someone who knows the fine run: each fine splash particle's nearest point within delta of
-  X (delta = k R). That set's Chamfer distance to the fine run's splash is exactly the mean of
-  max(d(f, X) - delta, 0) (both directions are the same distances), and no set within delta
-  of X comes nearer than half of it (its fine-to-set direction alone): ``oracle_reduction_at_most``
-  is the largest reduction against the input's any set within delta of X can have;
+- ``oracle``: a placement near a set X (the input's splash, or all its liquid) by someone who
+  knows the fine run: each fine splash particle's nearest point within delta of X (delta = k R;
+  at delta = 0 the input particles nearest to a fine splash particle, each once: the best
+  choice of which input particles are splash). Its Chamfer distance to the fine run's splash
+  is measured. No set within delta of X can come nearer than half the mean of
+  max(d(f, X) - delta, 0) over the fine splash f (its fine-to-set direction alone):
+  ``oracle_reduction_at_most`` is the largest reduction against the input's any such set
+  can have (a proof-grade bound, loose by up to the other direction);
 - ``spread``: placements that only use the input: each input splash particle's 16 points
   uniformly in a ball of k R about it, or along its velocity, the input's splash moved
   ballistically by +-1, 2 frames, its x spread about the middle scaled; the upsampled fine
@@ -34,6 +36,12 @@ distance, half the sum of the two directions' mean nearest distances). Per pair:
   of every surface particle (phi > -R/2, not splash) moving away from the bulk (velocity
   along the level set's outward normal n) faster than a speed; with the volume each adds
   (the whole parent's: ``emission_volume_error``);
+- ``classifier_search``: the input's splash chosen by the classifier at other parameters
+  (min_neighbours 8/15/23 x tolerance 0.1/0.25/0.5 x enter 1/2 x leave 1/3/5, the measure's
+  classifier of the fine run unchanged): the best few by Chamfer reduction against the
+  default classifier's input splash (over the splash frames where both have splash; empty
+  frames counted), with their volume error — whether a choice of the classifier's thresholds
+  finds the input particles the oracle at delta = 0 picks;
 - ``coarse_scale``: the fine run classified at the input's scale (its radius 2 r for the
   kernel and the radius test, ``min_neighbours`` x 8 for its density), against which the
   input and the upsampled output are measured as above: whether the gap is the classifier's
@@ -48,6 +56,7 @@ Result: benchmarks/results/splash_floor.json (one entry per DIR).
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -59,9 +68,9 @@ sys.path[:0] = [str(ROOT)]
 
 from benchmarks.common import write_result  # noqa: E402
 from embrun.io.sequence import read_sequence  # noqa: E402
-from embrun.metrics import chamfer, nearest_distances  # noqa: E402
+from embrun.metrics import chamfer, nearest, nearest_distances  # noqa: E402
 from embrun.splash import SplashParams  # noqa: E402
-from embrun.splash.classify import BulkField, Classifier, outside_bulk  # noqa: E402
+from embrun.splash.classify import BulkField, Classifier, ClassifyParams, outside_bulk  # noqa: E402
 from embrun.splash.metrics import splash_sets  # noqa: E402
 from embrun.splash.process import scene_gravity  # noqa: E402
 
@@ -74,6 +83,20 @@ def unit_ball(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     d = rng.normal(size=(*shape, 3))
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return d * rng.random((*shape, 1)) ** (1.0 / 3.0)
+
+
+def oracle(fine: np.ndarray, near: np.ndarray, delta: float) -> tuple[float, float]:
+    """(Chamfer distance to ``fine`` of each fine point's nearest point within ``delta`` of
+    ``near``, the mean of max(d(f, near) - delta, 0): a floor for any set within ``delta``
+    of ``near`` is half of it). At delta 0, the chosen points of ``near``, each once."""
+    d, idx = nearest(fine, near)
+    centre = near[idx]
+    if delta == 0.0:
+        placed = near[np.unique(idx)]
+    else:
+        scale = np.where(d > delta, delta / np.maximum(d, 1e-300), 1.0)[:, None]
+        placed = centre + (fine - centre) * scale
+    return chamfer(placed, fine), float(np.maximum(d - delta, 0.0).mean())
 
 
 def outward_normal(field: BulkField, points: np.ndarray, eps: float) -> np.ndarray:
@@ -102,6 +125,23 @@ def split(d_from: np.ndarray, near: np.ndarray) -> tuple[float, float]:
     """Contributions to the mean of ``d_from`` of the points ``near`` and of the rest."""
     n = len(d_from)
     return float(d_from[near].sum() / n), float(d_from[~near].sum() / n)
+
+
+def classifier_search(coarse, coarse_sets, fine_sets, keep: int = 5) -> list[dict]:
+    """The input's splash under other classifier parameters against the fine run's (see the
+    module's notes): the ``keep`` best by Chamfer reduction against the default's."""
+    frames = [i for i in range(len(coarse)) if len(coarse_sets[i].position) and len(fine_sets[i].position)]
+    fine_volume = sum(fine_sets[i].volume for i in frames)
+    found = []
+    for mn, tol, enter, leave in itertools.product((8, 15, 23), (0.1, 0.25, 0.5), (1, 2), (1, 3, 5)):
+        sets = splash_sets(coarse, ClassifyParams(mn, tol, enter, leave))
+        ok = [i for i in frames if len(sets[i].position)]
+        ours = np.mean([chamfer(sets[i].position, fine_sets[i].position) for i in ok])
+        default = np.mean([chamfer(coarse_sets[i].position, fine_sets[i].position) for i in ok])
+        found.append({"min_neighbours": mn, "tolerance": tol, "enter": enter, "leave": leave,
+                      "chamfer_reduction": float(1.0 - ours / default), "empty_frames": len(frames) - len(ok),
+                      "volume_error": float(sum(sets[i].volume for i in frames) / fine_volume - 1.0)})
+    return sorted(found, key=lambda r: -r["chamfer_reduction"])[:keep]
 
 
 def measure(work: Path) -> dict:
@@ -163,8 +203,10 @@ def measure(work: Path) -> dict:
         add("input", chamfer(c, f))
         add("upsampled", chamfer(u, f))
         for k in ks:
-            add(f"oracle_input_splash_{k:g}R", float(np.maximum(f_to_c - k * R, 0.0).mean()))
-            add(f"oracle_input_liquid_{k:g}R", float(np.maximum(to_liquid - k * R, 0.0).mean()))
+            for name, near in (("splash", c), ("liquid", x)):
+                got, floor = oracle(f, near, k * R)
+                add(f"oracle_input_{name}_{k:g}R", got)
+                add(f"floor_input_{name}_{k:g}R", floor)
         cv = v[splash]
         for k in (1.0, 2.0, 4.0, 6.0):
             ball = c[:, None, :] + k * R * unit_ball(rng, (len(c), SPAWN))
@@ -202,7 +244,7 @@ def measure(work: Path) -> dict:
     mean = {k: float(np.mean(a)) for k, a in acc.items()}
     base = mean["input"]
     reductions = {k: 1.0 - v / base for k, v in mean.items()
-                  if not k.startswith("region") and not k.endswith("volume")}
+                  if not k.startswith(("region", "floor")) and not k.endswith("volume")}
     fine_vol = float(sum(fine_sets[r["frame"]].volume for r in rows))
     up_vol = float(sum(up_sets[r["frame"]].volume for r in rows))
     emission_volume = {k: (up_vol + float(np.sum(acc[k]))) / fine_vol - 1.0 for k in acc if k.endswith("volume")}
@@ -225,9 +267,11 @@ def measure(work: Path) -> dict:
             "directions": {k: float(np.mean([r[k] for r in rows])) for k in hist},
             "fine_to_liquid_mean": float(np.mean([r["fine_to_liquid"] for r in rows])),
             "reductions": reductions,
-            "oracle_reduction_at_most": {k: 1.0 - 0.5 * mean[k] / base for k in mean if k.startswith("oracle")},
+            "oracle_reduction_at_most": {k.replace("floor", "oracle"): 1.0 - 0.5 * mean[k] / base
+                                         for k in mean if k.startswith("floor")},
             "emission_volume_error": emission_volume, "upsampled_volume_error": up_vol / fine_vol - 1.0,
             "phases": phases, "regions": regions, "coarse_scale": coarse_scale,
+            "classifier_search": classifier_search(coarse, coarse_sets, fine_sets),
             "histograms": {"bins_m": BINS.tolist(), **{k: (h / len(rows)).tolist() for k, h in hist.items()}},
             "frames": rows}
 
