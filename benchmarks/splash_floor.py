@@ -26,6 +26,8 @@ distance, half the sum of the two directions' mean nearest distances). Per pair:
   max(d(f, X) - delta, 0) over the fine splash f (its fine-to-set direction alone):
   ``oracle_reduction_at_most`` is the largest reduction against the input's any such set
   can have (a proof-grade bound, loose by up to the other direction);
+  ``phases.*.picked``: what those picked input particles are (shares the input's classifier
+  calls splash, ballistic, outside the bulk, with few neighbours; median phi / R);
 - ``spread``: placements that only use the input: each input splash particle's 16 points
   uniformly in a ball of k R about it, or along its velocity, the input's splash moved
   ballistically by +-1, 2 frames, its x spread about the middle scaled; the upsampled fine
@@ -97,6 +99,19 @@ def oracle(fine: np.ndarray, near: np.ndarray, delta: float) -> tuple[float, flo
         scale = np.where(d > delta, delta / np.maximum(d, 1e-300), 1.0)[:, None]
         placed = centre + (fine - centre) * scale
     return chamfer(placed, fine), float(np.maximum(d - delta, 0.0).mean())
+
+
+def picked_summary(picks: list[dict]) -> dict:
+    """The oracle's picks over some frames: how many, and which share of them the input's
+    classifier calls splash, is ballistic, is outside the bulk (phi > 0), has few neighbours."""
+    total = {k: sum(p[k] for p in picks) for k in ("count", "input_splash", "picked_splash", "picked_ballistic",
+                                                 "picked_outside", "picked_few_neighbours")}
+    n = max(total["count"], 1)
+    return {"picked": total["count"], "input_splash": total["input_splash"],
+            "share_splash": total["picked_splash"] / n, "share_ballistic": total["picked_ballistic"] / n,
+            "share_outside": total["picked_outside"] / n, "share_few_neighbours": total["picked_few_neighbours"] / n,
+            "input_splash_picked": total["picked_splash"] / max(total["input_splash"], 1),
+            "median_phi_R": float(np.median([p["median_phi_R"] for p in picks]))}
 
 
 def outward_normal(field: BulkField, points: np.ndarray, eps: float) -> np.ndarray:
@@ -207,6 +222,15 @@ def measure(work: Path) -> dict:
                 got, floor = oracle(f, near, k * R)
                 add(f"oracle_input_{name}_{k:g}R", got)
                 add(f"floor_input_{name}_{k:g}R", floor)
+        # what the oracle at delta = 0 picks: the input particles nearest to the fine splash
+        picked = np.zeros(len(x), dtype=bool)
+        picked[nearest(f, x)[1]] = True
+        row["picked"] = {"count": int(picked.sum()), "input_splash": int(splash.sum()),
+                         "picked_splash": int((picked & splash).sum()),
+                         "picked_ballistic": int((picked & ballistic).sum()),
+                         "picked_outside": int((picked & (phi > 0)).sum()),
+                         "picked_few_neighbours": int((picked & ~bulk).sum()),
+                         "median_phi_R": float(np.median(phi[picked]) / R)}
         cv = v[splash]
         for k in (1.0, 2.0, 4.0, 6.0):
             ball = c[:, None, :] + k * R * unit_ball(rng, (len(c), SPAWN))
@@ -255,7 +279,8 @@ def measure(work: Path) -> dict:
         phases[name] = {"frames": int(sel.sum()),
                         "input_share": float(np.array(acc["input"])[sel].sum() / np.sum(acc["input"])),
                         "input_mean": float(np.array(acc["input"])[sel].mean()),
-                        "upsampled_mean": float(np.array(acc["upsampled"])[sel].mean())}
+                        "upsampled_mean": float(np.array(acc["upsampled"])[sel].mean()),
+                        "picked": picked_summary([r["picked"] for r, s in zip(rows, sel, strict=True) if s])}
     cs = np.array(coarse_scale_rows)
     coarse_scale = {"frames": len(cs), "min_neighbours": scale.min_neighbours,
                     "chamfer_reduction": float(1.0 - cs[:, 1].mean() / cs[:, 0].mean()),
