@@ -19,7 +19,8 @@ particles), so its columns meet off the middle and its splash is not the fine ru
 
 With ``--keep DIR`` the two simulations are kept in DIR and reused by the next run with the
 same DIR (only the post-process and the measures run again: how to try a change of the
-method on the same runs).
+method on the same runs). benchmarks/splash_floor.py reads such a DIR: where the Chamfer
+distance comes from and what placements about the input could reach.
 """
 
 from __future__ import annotations
