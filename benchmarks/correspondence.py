@@ -11,11 +11,15 @@ particles are moved by their target displacement:
   ``--measure-cells``; 0 inside: no sampling floor), and the fraction of them outside it;
 - the level mismatch |phi_HR(x + d) - phi_LR(x)| (what the flow matches: a particle at a
   depth under the LR surface should land at that depth under the HR one);
+- the Chamfer distance between the two liquids' surfaces (the displaced LR liquid rebuilt
+  from its particles at the LR radius): the issue's "Chamfer at least 40 % lower", without
+  the particles' sampling floor (benchmarks/correspondence_floor.py measures that floor);
 
 the forward-backward consistency, and the time the correspondence takes per frame against
 the time of simulating one HR frame. Results: benchmarks/results/correspondence[_TAG].json.
 
     uv run python benchmarks/correspondence.py [--radius 0.01] [--end-time 1.0] [--cells 64] [--tag long]
+        [--project-steps 0]   # the flow's displacement alone (no projection onto the levels)
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +43,7 @@ from embrun.simulation import simulate  # noqa: E402
 from embrun.upres import correspond  # noqa: E402
 from embrun.upres.correspondence import PairParams  # noqa: E402
 from embrun.upres.grid import common_grid  # noqa: E402
+from embrun.upres.level_projection import ProjectionParams  # noqa: E402
 from embrun.upres.measures import MEASURES, mean_measures, pair_measures  # noqa: E402
 
 
@@ -56,6 +62,8 @@ def main() -> None:
     ap.add_argument("--cells", type=int, default=64)
     ap.add_argument("--measure-cells", type=int, default=128, help="cells of the SDF grid of the measures")
     ap.add_argument("--no-align", action="store_true", help="pair frame i with frame i")
+    ap.add_argument("--project-steps", type=int, default=ProjectionParams.steps,
+                    help="Newton steps of the projection onto the levels (0: none)")
     ap.add_argument("--tag", default="", help="results/correspondence_TAG.json")
     ap.add_argument("--lr", type=Path, help="an LR run to use instead of simulating one")
     ap.add_argument("--hr", type=Path, help="an HR run to use instead of simulating one")
@@ -70,7 +78,8 @@ def main() -> None:
         hr_frame_s = float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
     lr, hr = read_sequence(lr_path), read_sequence(hr_path)
     t = time.perf_counter()
-    out = correspond(lr, hr, tmp / "corr", PairParams(cells=args.cells, align=not args.no_align))
+    params = PairParams(cells=args.cells, align=not args.no_align, project=ProjectionParams(steps=args.project_steps))
+    out = correspond(lr, hr, tmp / "corr", params)
     per_frame = (time.perf_counter() - t) / len(lr)
     pairs = out.derived_from["params"]["paired_frames"]
     grid = common_grid(lr, hr, args.measure_cells)
@@ -81,7 +90,8 @@ def main() -> None:
                      **pair_measures(lr, hr, grid, f.position, f["target_displacement"], hr[pairs[i]].position),
                      "consistency_mean": float(np.mean(f["target_consistency"]))})
     result = {"lr_particles": len(lr[0]), "hr_particles": len(hr[0]), "end_time": args.end_time,
-              "cells": args.cells, "measure_cells": args.measure_cells, "align": not args.no_align}
+              "cells": args.cells, "measure_cells": args.measure_cells, "align": not args.no_align,
+              "params": asdict(params), "lr_run": str(lr_path), "hr_run": str(hr_path)}
     whole, late = mean_measures(rows), mean_measures(rows[len(rows) // 2:])
     lines = []
 

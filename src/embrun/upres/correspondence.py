@@ -3,7 +3,8 @@
 For each frame of run A, the frame of run B that the key-event time warp pairs it with
 (:mod:`embrun.upres.align`), both liquids' SDFs on the runs' common grid
 (:mod:`embrun.upres.sdf`), and the flow between them (:mod:`embrun.upres.flow`), sampled
-trilinearly at A's particles:
+trilinearly at A's particles, then each particle near A's surface projected onto its level of
+B's liquid on SDFs finer than the flow's grid (:mod:`embrun.upres.level_projection`):
 
 - :func:`correspond` (A a low-resolution run, B the high-resolution one): the displacement
   that carries each LR particle onto the HR liquid is the particle attribute
@@ -32,6 +33,7 @@ from embrun.post.base import Progress, SequencePostProcess
 from embrun.upres.align import align
 from embrun.upres.flow import Flow, FlowParams, sdf_flow
 from embrun.upres.grid import common_grid, sample_field
+from embrun.upres.level_projection import ProjectionParams, project_levels
 from embrun.upres.sdf import REACH, liquid_sdf
 
 
@@ -46,6 +48,7 @@ class PairParams:
     #: how far from the interface the SDFs are distances, in cells
     reach: float = REACH
     flow: FlowParams = field(default_factory=FlowParams)
+    project: ProjectionParams = field(default_factory=ProjectionParams)
 
     def check(self) -> None:
         if not (isinstance(self.cells, int) and not isinstance(self.cells, bool) and 4 <= self.cells <= 1024):
@@ -53,6 +56,7 @@ class PairParams:
         if not (isinstance(self.reach, int | float) and math.isfinite(self.reach) and self.reach >= 1):
             raise SceneError(f"must be a finite number >= 1, got {self.reach!r}", param="reach")
         self.flow.check()
+        self.project.check()
 
 
 class _Paired(SequencePostProcess):
@@ -63,10 +67,13 @@ class _Paired(SequencePostProcess):
         self.other = other
         self.pairs: list[int] | None = None
         self.grid = None
+        self.fine_grid = None
 
     def prepare(self, seq: Sequence) -> None:
         """The common grid and the frame pairing of ``seq`` (A) with the other run."""
-        self.grid = common_grid(seq, self.other, self.pair_params().cells)
+        p = self.pair_params()
+        self.grid = common_grid(seq, self.other, p.cells)
+        self.fine_grid = common_grid(seq, self.other, p.cells * p.project.refine)
         if len(self.other) == 0:
             raise SequenceError(f"'{self.other.path}' has no frames")
         if self.pair_params().align:
@@ -90,6 +97,23 @@ class _Paired(SequencePostProcess):
         phi_b = liquid_sdf(other.position, self.other.particle_radius, self.grid, p.reach, self.other.bounds)
         return sdf_flow(phi_a, phi_b, self.grid, p.flow)
 
+    def displacement_of(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, Flow]:
+        """The displacement (N, 3) of this frame's particles onto B's liquid (the flow, then
+        the projection onto their levels), and the flow."""
+        flow = self.flow_of(frame, seq)
+        pos = frame.position
+        d = sample_field(flow.forward, self.grid, pos)
+        proj = self.pair_params().project
+        if proj.steps == 0 or len(pos) == 0:
+            return d, flow
+        grid, spacing = self.fine_grid, 2.0 * seq.particle_radius
+        reach = proj.sdf_reach(spacing, self.grid.h, grid.h)
+        other = self.other[self.pairs[frame.index]]
+        phi_a = liquid_sdf(pos, seq.particle_radius, grid, reach, seq.bounds)
+        phi_b = liquid_sdf(other.position, self.other.particle_radius, grid, reach, self.other.bounds)
+        depth = sample_field(phi_a, grid, pos)
+        return project_levels(pos, d, depth, phi_b, grid, spacing, self.grid.h, proj), flow
+
     def run(self, seq: Sequence, output: str | Path | None = None, frames: list[int] | None = None,
             resume: bool = False, progress: Progress | None = None) -> list[int]:
         self.prepare(seq)
@@ -107,10 +131,8 @@ class Correspondence(_Paired):
         return replace(meta, attributes=[*meta.attributes, *extra])
 
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
-        flow = self.flow_of(frame, seq)
-        pos = frame.position
-        d = sample_field(flow.forward, self.grid, pos)
-        c = sample_field(flow.consistency, self.grid, pos)
+        d, flow = self.displacement_of(frame, seq)
+        c = sample_field(flow.consistency, self.grid, frame.position)
         return replace(frame, attributes={**frame.attributes, "target_displacement": d.astype(np.float32),
                                           "target_consistency": c.astype(np.float32)})
 
@@ -140,9 +162,8 @@ class Interpolation(_Paired):
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         if self.params.alpha == 0:
             return frame
-        flow = self.flow_of(frame, seq)
+        d, _ = self.displacement_of(frame, seq)
         pos = frame.position
-        d = sample_field(flow.forward, self.grid, pos)
         moved = (pos.astype(np.float64) + self.params.alpha * d.astype(np.float64)).astype(pos.dtype)
         return replace(frame, attributes={**frame.attributes, "position": moved})
 

@@ -31,7 +31,7 @@ import warp as wp
 
 from embrun.errors import SceneError
 from embrun.launch import launch
-from embrun.upres.grid import CellGrid3, cell_of, flat_index, trilinear
+from embrun.upres.grid import CellGrid3, cell_of, central_gradient, flat_index, trilinear
 
 
 @dataclass
@@ -69,19 +69,6 @@ class Flow:
     mean_consistency: float
 
 
-@wp.func
-def _difference(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3, e: wp.vec3) -> float:
-    zero = wp.float32(0.0)
-    return trilinear(f, dims, q + e, zero) - trilinear(f, dims, q - e, zero)
-
-
-@wp.func
-def _gradient(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3) -> wp.vec3:
-    """Central differences of the trilinear f at q, one cell apart."""
-    return wp.vec3(_difference(f, dims, q, wp.vec3(0.5, 0.0, 0.0)), _difference(f, dims, q, wp.vec3(0.0, 0.5, 0.0)),
-                   _difference(f, dims, q, wp.vec3(0.0, 0.0, 0.5)))
-
-
 @wp.kernel
 def _linearise(start: int, phi_a: wp.array(dtype=float), phi_b: wp.array(dtype=float),
                u: wp.array(dtype=wp.vec3), dims: wp.vec3i, grad: wp.array(dtype=wp.vec3),
@@ -90,7 +77,7 @@ def _linearise(start: int, phi_a: wp.array(dtype=float), phi_b: wp.array(dtype=f
     t = wp.tid() + start
     c = cell_of(t, dims)
     q = wp.vec3(float(c[0]), float(c[1]), float(c[2])) + u[t]
-    grad[t] = _gradient(phi_b, dims, q)
+    grad[t] = central_gradient(phi_b, dims, q)
     residual[t] = trilinear(phi_b, dims, q, wp.float32(0.0)) - phi_a[t]
 
 

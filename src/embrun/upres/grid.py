@@ -109,6 +109,20 @@ def trilinear(f: wp.array(dtype=Any), dims: wp.vec3i, q: wp.vec3, zero: Any):
     return s
 
 
+@wp.func
+def _difference(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3, e: wp.vec3) -> float:
+    zero = wp.float32(0.0)
+    return trilinear(f, dims, q + e, zero) - trilinear(f, dims, q - e, zero)
+
+
+@wp.func
+def central_gradient(f: wp.array(dtype=float), dims: wp.vec3i, q: wp.vec3) -> wp.vec3:
+    """Central differences of the trilinear scalar field f at index coordinates q, one cell
+    apart (per cell)."""
+    return wp.vec3(_difference(f, dims, q, wp.vec3(0.5, 0.0, 0.0)), _difference(f, dims, q, wp.vec3(0.0, 0.5, 0.0)),
+                   _difference(f, dims, q, wp.vec3(0.0, 0.0, 0.5)))
+
+
 @wp.kernel
 def _sample_points(start: int, f: wp.array(dtype=Any), dims: wp.vec3i, origin: wp.vec3, inv_h: float,
                    points: wp.array(dtype=wp.vec3), zero: Any, out: wp.array(dtype=Any)):
