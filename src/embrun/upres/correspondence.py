@@ -19,18 +19,18 @@ B's liquid on SDFs finer than the flow's grid (:mod:`embrun.upres.level_projecti
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from embrun.errors import SceneError, SequenceError
+from embrun.errors import SequenceError
 from embrun.io.sequence import Frame, Sequence
 from embrun.io.sequence_writer import SequenceMeta, meta_identity
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.upres.align import align
+from embrun.upres.checks import check_integer, check_number
 from embrun.upres.flow import Flow, FlowParams, sdf_flow
 from embrun.upres.grid import common_grid, sample_field
 from embrun.upres.level_projection import ProjectionParams, project_levels
@@ -51,10 +51,8 @@ class PairParams:
     project: ProjectionParams = field(default_factory=ProjectionParams)
 
     def check(self) -> None:
-        if not (isinstance(self.cells, int) and not isinstance(self.cells, bool) and 4 <= self.cells <= 1024):
-            raise SceneError(f"must be an integer from 4 to 1024, got {self.cells!r}", param="cells")
-        if not (isinstance(self.reach, int | float) and math.isfinite(self.reach) and self.reach >= 1):
-            raise SceneError(f"must be a finite number >= 1, got {self.reach!r}", param="reach")
+        check_integer("cells", self.cells, 4, 1024)
+        check_number("reach", self.reach, 1)
         self.flow.check()
         self.project.check()
 
@@ -144,9 +142,7 @@ class InterpolateParams:
     pair: PairParams = field(default_factory=PairParams)
 
     def check(self) -> None:
-        a = self.alpha
-        if not (isinstance(a, int | float) and not isinstance(a, bool) and math.isfinite(a) and 0 <= a <= 1):
-            raise SceneError(f"must be a finite number from 0 to 1, got {a!r}", param="alpha")
+        check_number("alpha", self.alpha, 0, 1)
         self.pair.check()
 
 

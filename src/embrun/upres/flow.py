@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from embrun.errors import SceneError
 from embrun.launch import launch
+from embrun.upres.checks import check_integer, check_number
 from embrun.upres.grid import CellGrid3, cell_of, central_gradient, flat_index, trilinear
 
 
@@ -49,13 +49,9 @@ class FlowParams:
 
     def check(self) -> None:
         for name in ("levels", "warps", "iterations"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 1000):
-                raise SceneError(f"must be an integer from 1 to 1000, got {v!r}", param=name)
+            check_integer(name, getattr(self, name), 1, 1000)
         for name in ("smoothness", "band"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
-                raise SceneError(f"must be a finite number > 0, got {v!r}", param=name)
+            check_number(name, getattr(self, name), 0, strict=True)
 
 
 @dataclass

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from embrun.errors import SceneError
 from embrun.launch import launch
 from embrun.neighbors import CellGrid, GridInfo, cell_coord, support_row_range
+from embrun.upres.checks import check_integer, check_number
 from embrun.upres.grid import CellGrid3, central_gradient, trilinear
 
 #: |grad phi|^2 below which a Newton step is bounded (phi a distance: |grad phi| is 1 elsewhere)
@@ -52,17 +52,11 @@ class ProjectionParams:
     radius: float = 1.5
 
     def check(self) -> None:
-        for name, lo, hi in (("steps", 0, 100), ("refine", 1, 8)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi):
-                raise SceneError(f"must be an integer from {lo} to {hi}, got {v!r}", param=name)
+        check_integer("steps", self.steps, 0, 100)
+        check_integer("refine", self.refine, 1, 8)
         for name in ("band", "reach", "radius"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise SceneError(f"must be a finite number > 0, got {v!r}", param=name)
-        b = self.blend
-        if not (isinstance(b, int | float) and not isinstance(b, bool) and math.isfinite(b) and 0 <= b <= 1):
-            raise SceneError(f"must be a finite number from 0 to 1, got {b!r}", param="blend")
+            check_number(name, getattr(self, name), 0, strict=True)
+        check_number("blend", self.blend, 0, 1)
 
     def sdf_reach(self, spacing: float, flow_h: float, h: float) -> float:
         """How far (in cells of size h) the projection reads the SDFs: the band plus the
