@@ -16,7 +16,9 @@ particles are moved by their target displacement:
   the particles' sampling floor (benchmarks/correspondence_floor.py measures that floor);
 
 the forward-backward consistency, and the time the correspondence takes per frame against
-the time of simulating one HR frame. Results: benchmarks/results/correspondence[_TAG].json.
+the time of simulating one HR frame; and the same measures and time of the flow's
+displacement alone (``flow_alone``: the projection onto the levels off) on the same runs.
+Results: benchmarks/results/correspondence[_TAG].json.
 
     uv run python benchmarks/correspondence.py [--radius 0.01] [--end-time 1.0] [--cells 64] [--tag long]
         [--project-steps 0]   # the flow's displacement alone (no projection onto the levels)
@@ -28,7 +30,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +57,22 @@ def run(radius: float, end_time: float, out: Path) -> tuple[Path, float]:
     return out, float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
 
 
+def measured(lr, hr, out_path: Path, params: PairParams, measure_cells: int):
+    """The correspondence of lr towards hr, its time per LR frame and the measures per frame."""
+    t = time.perf_counter()
+    out = correspond(lr, hr, out_path, params)
+    per_frame = (time.perf_counter() - t) / len(lr)
+    pairs = out.derived_from["params"]["paired_frames"]
+    grid = common_grid(lr, hr, measure_cells)
+    rows = []
+    for i in range(len(out)):
+        f = out[i]
+        rows.append({"frame": i, "hr_frame": pairs[i],
+                     **pair_measures(lr, hr, grid, f.position, f["target_displacement"], hr[pairs[i]].position),
+                     "consistency_mean": float(np.mean(f["target_consistency"]))})
+    return out, per_frame, rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--radius", type=float, default=0.01, help="HR particle radius (LR: twice it)")
@@ -77,18 +95,11 @@ def main() -> None:
         summary = json.loads((hr_path / "summary.json").read_text())
         hr_frame_s = float(summary["wall_time"]) / max(1, int(summary["frames_written"]))
     lr, hr = read_sequence(lr_path), read_sequence(hr_path)
-    t = time.perf_counter()
     params = PairParams(cells=args.cells, align=not args.no_align, project=ProjectionParams(steps=args.project_steps))
-    out = correspond(lr, hr, tmp / "corr", params)
-    per_frame = (time.perf_counter() - t) / len(lr)
-    pairs = out.derived_from["params"]["paired_frames"]
-    grid = common_grid(lr, hr, args.measure_cells)
-    rows = []
-    for i in range(len(out)):
-        f = out[i]
-        rows.append({"frame": i, "hr_frame": pairs[i],
-                     **pair_measures(lr, hr, grid, f.position, f["target_displacement"], hr[pairs[i]].position),
-                     "consistency_mean": float(np.mean(f["target_consistency"]))})
+    out, per_frame, rows = measured(lr, hr, tmp / "corr", params, args.measure_cells)
+    # the flow's displacement alone on the same runs, at the same load: what the projection adds
+    flow_params = replace(params, project=ProjectionParams(steps=0))
+    _, flow_per_frame, flow_rows = measured(lr, hr, tmp / "flow", flow_params, args.measure_cells)
     result = {"lr_particles": len(lr[0]), "hr_particles": len(hr[0]), "end_time": args.end_time,
               "cells": args.cells, "measure_cells": args.measure_cells, "align": not args.no_align,
               "params": asdict(params), "lr_run": str(lr_path), "hr_run": str(hr_path)}
@@ -106,6 +117,11 @@ def main() -> None:
     # the first frame holds the same box of liquid at both resolutions: its Chamfer is the
     # sampling floor there (only roughly elsewhere: it changes with the liquid's shape)
     result["chamfer_frame0"] = rows[0]["chamfer_before"]
+    flow_whole = mean_measures(flow_rows)
+    result["flow_alone"] = {"s_per_frame": flow_per_frame, **{m: flow_whole[m] for m in MEASURES},
+                            "frames": flow_rows}
+    lines.append(f"the flow alone: surface_chamfer {pct(flow_whole['surface_chamfer']['reduction'])} lower, "
+                 f"chamfer {pct(flow_whole['chamfer']['reduction'])}, {flow_per_frame:.2f} s/frame")
     result.update({"correspondence_s_per_frame": per_frame, "hr_simulation_s_per_frame": hr_frame_s,
                    "ratio_to_hr_frame": per_frame / hr_frame_s if hr_frame_s else None, "frames": rows})
     path = write_result("correspondence" + (f"_{args.tag}" if args.tag else ""), result)
