@@ -3,7 +3,8 @@
 For each frame of run A, the frame of run B that the key-event time warp pairs it with
 (:mod:`embrun.upres.align`), both liquids' SDFs on the runs' common grid
 (:mod:`embrun.upres.sdf`), and the flow between them (:mod:`embrun.upres.flow`), sampled
-trilinearly at A's particles:
+trilinearly at A's particles, then each particle near A's surface projected onto its level of
+B's liquid on SDFs finer than the flow's grid (:mod:`embrun.upres.level_projection`):
 
 - :func:`correspond` (A a low-resolution run, B the high-resolution one): the displacement
   that carries each LR particle onto the HR liquid is the particle attribute
@@ -18,20 +19,21 @@ trilinearly at A's particles:
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from embrun.errors import SceneError, SequenceError
+from embrun.errors import SequenceError
 from embrun.io.sequence import Frame, Sequence
 from embrun.io.sequence_writer import SequenceMeta, meta_identity
 from embrun.post.base import Progress, SequencePostProcess
 from embrun.upres.align import align
+from embrun.upres.checks import check_integer, check_number
 from embrun.upres.flow import Flow, FlowParams, sdf_flow
 from embrun.upres.grid import common_grid, sample_field
+from embrun.upres.level_projection import ProjectionParams, project_levels
 from embrun.upres.sdf import REACH, liquid_sdf
 
 
@@ -46,13 +48,13 @@ class PairParams:
     #: how far from the interface the SDFs are distances, in cells
     reach: float = REACH
     flow: FlowParams = field(default_factory=FlowParams)
+    project: ProjectionParams = field(default_factory=ProjectionParams)
 
     def check(self) -> None:
-        if not (isinstance(self.cells, int) and not isinstance(self.cells, bool) and 4 <= self.cells <= 1024):
-            raise SceneError(f"must be an integer from 4 to 1024, got {self.cells!r}", param="cells")
-        if not (isinstance(self.reach, int | float) and math.isfinite(self.reach) and self.reach >= 1):
-            raise SceneError(f"must be a finite number >= 1, got {self.reach!r}", param="reach")
+        check_integer("cells", self.cells, 4, 1024)
+        check_number("reach", self.reach, 1)
         self.flow.check()
+        self.project.check()
 
 
 class _Paired(SequencePostProcess):
@@ -63,10 +65,13 @@ class _Paired(SequencePostProcess):
         self.other = other
         self.pairs: list[int] | None = None
         self.grid = None
+        self.fine_grid = None
 
     def prepare(self, seq: Sequence) -> None:
         """The common grid and the frame pairing of ``seq`` (A) with the other run."""
-        self.grid = common_grid(seq, self.other, self.pair_params().cells)
+        p = self.pair_params()
+        self.grid = common_grid(seq, self.other, p.cells)
+        self.fine_grid = common_grid(seq, self.other, p.cells * p.project.refine)
         if len(self.other) == 0:
             raise SequenceError(f"'{self.other.path}' has no frames")
         if self.pair_params().align:
@@ -90,6 +95,23 @@ class _Paired(SequencePostProcess):
         phi_b = liquid_sdf(other.position, self.other.particle_radius, self.grid, p.reach, self.other.bounds)
         return sdf_flow(phi_a, phi_b, self.grid, p.flow)
 
+    def displacement_of(self, frame: Frame, seq: Sequence) -> tuple[np.ndarray, Flow]:
+        """The displacement (N, 3) of this frame's particles onto B's liquid (the flow, then
+        the projection onto their levels), and the flow."""
+        flow = self.flow_of(frame, seq)
+        pos = frame.position
+        d = sample_field(flow.forward, self.grid, pos)
+        proj = self.pair_params().project
+        if proj.steps == 0 or len(pos) == 0:
+            return d, flow
+        grid, spacing = self.fine_grid, 2.0 * seq.particle_radius
+        reach = proj.sdf_reach(spacing, self.grid.h, grid.h)
+        other = self.other[self.pairs[frame.index]]
+        phi_a = liquid_sdf(pos, seq.particle_radius, grid, reach, seq.bounds)
+        phi_b = liquid_sdf(other.position, self.other.particle_radius, grid, reach, self.other.bounds)
+        depth = sample_field(phi_a, grid, pos)
+        return project_levels(pos, d, depth, phi_b, grid, spacing, self.grid.h, proj), flow
+
     def run(self, seq: Sequence, output: str | Path | None = None, frames: list[int] | None = None,
             resume: bool = False, progress: Progress | None = None) -> list[int]:
         self.prepare(seq)
@@ -107,10 +129,8 @@ class Correspondence(_Paired):
         return replace(meta, attributes=[*meta.attributes, *extra])
 
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
-        flow = self.flow_of(frame, seq)
-        pos = frame.position
-        d = sample_field(flow.forward, self.grid, pos)
-        c = sample_field(flow.consistency, self.grid, pos)
+        d, flow = self.displacement_of(frame, seq)
+        c = sample_field(flow.consistency, self.grid, frame.position)
         return replace(frame, attributes={**frame.attributes, "target_displacement": d.astype(np.float32),
                                           "target_consistency": c.astype(np.float32)})
 
@@ -122,9 +142,7 @@ class InterpolateParams:
     pair: PairParams = field(default_factory=PairParams)
 
     def check(self) -> None:
-        a = self.alpha
-        if not (isinstance(a, int | float) and not isinstance(a, bool) and math.isfinite(a) and 0 <= a <= 1):
-            raise SceneError(f"must be a finite number from 0 to 1, got {a!r}", param="alpha")
+        check_number("alpha", self.alpha, 0, 1)
         self.pair.check()
 
 
@@ -140,9 +158,8 @@ class Interpolation(_Paired):
     def process_frame(self, frame: Frame, seq: Sequence) -> Frame:
         if self.params.alpha == 0:
             return frame
-        flow = self.flow_of(frame, seq)
+        d, _ = self.displacement_of(frame, seq)
         pos = frame.position
-        d = sample_field(flow.forward, self.grid, pos)
         moved = (pos.astype(np.float64) + self.params.alpha * d.astype(np.float64)).astype(pos.dtype)
         return replace(frame, attributes={**frame.attributes, "position": moved})
 
