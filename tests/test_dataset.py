@@ -83,15 +83,18 @@ def test_same_seed_same_samples_and_a_named_split(tmp_path):
     ('"material.viscosity" = { uniform = [-2, -1] }', None, "material.viscosity"),
     ("", "samples = 2\nname='x'\nseed=1\nsceness=[]", "sceness"),
     ("", None, "resolution.radius"),
+    ("", None, "correspondence.projection_steps"),
 ])
 def test_bad_spec_refused_before_anything_starts(tmp_path, extra, spec_text, named):
     """A wrong key, an inverted range, a drawn value the scene refuses, an unknown spec field,
-    a bad resolution: exit 2 naming it, and the output folder is not created."""
+    a bad resolution or projection: exit 2 naming it, and the output folder is not created."""
     p = _spec(tmp_path, extra=extra)
     if spec_text is not None:
         p.write_text(spec_text)
-    if named == "resolution.radius":
-        p.write_text(p.read_text().replace("radius = 0.0125", "radius = -0.01"))
+    edits = {"resolution.radius": ("radius = 0.0125", "radius = -0.01"),
+             "correspondence.projection_steps": ("cells = 24", "cells = 24\nprojection_steps = -1")}
+    if named in edits:
+        p.write_text(p.read_text().replace(*edits[named]))
     out = tmp_path / "out"
     r = runner.invoke(app, ["dataset", str(p), "-o", str(out), "--no-progress"])
     assert r.exit_code == 2, r.output

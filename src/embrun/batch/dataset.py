@@ -209,7 +209,8 @@ def make_dataset(
                             refs.append(results[which])
                     c = spec.correspondence
                     refs.append(pair.remote(results["lr"], results["hr"], str(out / s.folder("lr")),
-                                            str(out / s.folder("hr")), c.cells, c.align, cpus_per_run))
+                                            str(out / s.folder("hr")), c.cells, c.align, cpus_per_run,
+                                            c.projection_steps))
                     return refs
 
                 return Job(s.index, submit)

@@ -109,6 +109,9 @@ class PairSpec(SchemaModel):
     cells: Annotated[int, Field(ge=4, le=1024)] = 64
     #: pair frames through key events
     align: bool = True
+    #: Newton steps of the projection onto the HR liquid's levels after the flow
+    #: (:class:`embrun.upres.level_projection.ProjectionParams`; 0: the flow's displacement alone)
+    projection_steps: Annotated[int, Field(ge=0, le=10)] = 3
 
 
 class DatasetSpec(SchemaModel):

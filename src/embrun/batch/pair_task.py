@@ -19,6 +19,7 @@ from embrun.io.sequence import Sequence, sequence_problem
 from embrun.io.sequence_writer import meta_identity
 from embrun.upres import correspond
 from embrun.upres.correspondence import Correspondence, PairParams
+from embrun.upres.level_projection import ProjectionParams
 
 
 def correspondence_path(lr: Path) -> Path:
@@ -37,7 +38,7 @@ def correspondence_complete(lr: Path, hr: Path) -> bool:
 
 
 def pair_sample(lr_result: dict[str, Any], hr_result: dict[str, Any], lr_dir: str, hr_dir: str,
-                cells: int, align: bool, cpus: int) -> dict[str, Any]:
+                cells: int, align: bool, cpus: int, projection_steps: int = 3) -> dict[str, Any]:
     """The correspondence of the runs ``lr_dir`` and ``hr_dir`` (their tasks' results first:
     a failed run fails the sample), written to ``LR/correspondence``; the sample's status,
     error and wall times (s) of the two runs and the correspondence."""
@@ -51,7 +52,7 @@ def pair_sample(lr_result: dict[str, Any], hr_result: dict[str, Any], lr_dir: st
     try:
         if not correspondence_complete(lr, hr):
             out = correspondence_path(lr)
-            params = PairParams(cells=cells, align=align)
+            params = PairParams(cells=cells, align=align, project=ProjectionParams(steps=projection_steps))
             resume = sequence_problem(out) is None
             try:
                 correspond(Sequence(lr), Sequence(hr), params=params, resume=resume)
