@@ -14,6 +14,7 @@ from embrun.io.sequence import read_sequence
 from embrun.upres import interpolate as blend
 from embrun.upres.correspondence import PairParams
 from embrun.upres.flow import FlowParams
+from embrun.upres.level_projection import ProjectionParams
 
 
 @app.command()
@@ -27,12 +28,16 @@ def interpolate(
     cells: Annotated[int, typer.Option(help="Cells of the common grid along the domain's longest side.")] = 64,
     align: Annotated[bool, typer.Option(help="Pair frames through key events (else frame i with frame i).")] = True,
     levels: Annotated[int, typer.Option(help="Pyramid levels of the optical flow.")] = FlowParams.levels,
+    project_steps: Annotated[int, typer.Option(
+        help="Newton steps of the projection onto B's liquid levels after the flow (0: the flow alone).")
+    ] = ProjectionParams.steps,
     resume: Annotated[bool, typer.Option(help="Continue an interpolation stopped midway.")] = False,
 ) -> None:
     """Carry A's particles ALPHA of the way along the optical flow from A's liquid to B's
     (frames paired by key events) into a new Sequence OUTPUT; alpha 0 is A."""
     seq_a, seq_b = read_sequence(a), read_sequence(b)
-    params = PairParams(cells=cells, align=align, flow=FlowParams(levels=levels))
+    params = PairParams(cells=cells, align=align, flow=FlowParams(levels=levels),
+                        project=ProjectionParams(steps=project_steps))
     with frame_progress("interpolate") as update:
         out = blend(seq_a, seq_b, alpha, output, params, resume=resume, progress=update)
     console.print(f"wrote {len(out)} frames to {out.path} (alpha {alpha:g})", highlight=False)
