@@ -48,6 +48,13 @@ _BELOW, _ABOVE = 1.0 - 1e-4, 1.0 + 1e-3
 #: fewer band neighbours than this share of its band + fictitious ones is enclosed by the floor
 #: (at the band's inner edge the share is about one half)
 ENCLOSED_SHARE = 0.25
+#: a seed this many steps old or younger whose open side faces the grid's liquid
+#: (:func:`open_to_grid_liquid`) is no surface particle: the floor reaches under a seed within
+#: a maintenance or two (it then has fictitious neighbours, never surface)
+SEED_GRACE = 3
+#: the open side faces the grid's liquid where the level set a support out is this many
+#: supports inside the liquid
+OPEN_SIDE_DEPTH = 0.5
 
 
 def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray | None = None,
@@ -60,6 +67,17 @@ def surface_mask(rho: np.ndarray, rho0: float, fictitious_neighbours: np.ndarray
     if gradient is not None:
         low |= gradient > SURFACE_GRADIENT
     return low if fictitious_neighbours is None else low & (fictitious_neighbours == 0)
+
+
+def open_to_grid_liquid(x: np.ndarray, gradient: np.ndarray, phi: Callable[[np.ndarray], np.ndarray],
+                        H: float) -> np.ndarray:
+    """Band particles at ``x`` whose open side, a support H out from the particle against the
+    colour gradient ``gradient`` (sum_j grad W_ij: it points towards the neighbours), the
+    level set ``phi`` (a sampler) holds more than OPEN_SIDE_DEPTH x H inside the liquid: their
+    one-sided neighbourhood faces the grid's liquid, not a free surface."""
+    norm = np.sqrt(np.einsum("ij,ij->i", gradient, gradient))
+    outward = -gradient / np.maximum(norm, 1e-30)[:, None]
+    return (norm > 0.0) & (phi(x + H * outward) < -OPEN_SIDE_DEPTH * H)
 
 
 @dataclass
@@ -98,6 +116,14 @@ class Maintenance:
         if few.any():
             few[few] = phi_at(few) < -self.H
         return few
+
+    @staticmethod
+    def young_seed(seeded: np.ndarray, steps: int) -> np.ndarray:
+        """Band particles seeded at most SEED_GRACE steps before the step after ``steps``
+        (``seeded``: the step count after the seeding step, 0 for the particles sampled at the
+        start)."""
+        seeded = np.asarray(seeded)
+        return (seeded > 0) & (steps + 1 - seeded <= SEED_GRACE)
 
     def classify(self, depth: np.ndarray, nearest_band: np.ndarray, nearest_fictitious: np.ndarray,
                  phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

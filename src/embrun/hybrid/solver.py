@@ -30,7 +30,7 @@ import warp as wp
 
 from embrun.errors import SceneError, SolverError
 from embrun.geometry.sampling import sample_solid_shells
-from embrun.hybrid.band import Maintenance, surface_mask
+from embrun.hybrid.band import Maintenance, open_to_grid_liquid, surface_mask
 from embrun.hybrid.config import HybridSolver as HybridConfig
 from embrun.hybrid.config import fills
 from embrun.hybrid.coupling import CoarseGrid
@@ -153,6 +153,8 @@ class HybridLiquid(Solver):
         self.particles = ParticleSet(0, device, radius=self.r, mass=self.particle_mass, per_particle_mass=True,
                                      kind=ParticleKind.BAND)
         self.kappa = self.particles.register("kappa", float)
+        #: the step count after the step that seeded a band particle (0: sampled at the start)
+        self.particles.register("seeded", wp.int32)
         self._allocate(int(2 * band.sum()) + 1024)
         self.particles.load(pos[band], vel[band])
         self.rho_out = np.full(self.particles.n, self.rho0, dtype=np.float32)
@@ -283,9 +285,17 @@ class HybridLiquid(Solver):
             maintain = self._maintenance_due(v, dt)
             # the surface moves less than a diameter per step: a band particle more than W inside
             # the last step's level set is not at the surface, whatever its neighbourhood (a band
-            # particle beside the grid's liquid with no floor between looks one-sided)
+            # particle beside the grid's liquid with no floor between looks one-sided); nor is a
+            # new seed whose open side the last level set holds inside the liquid: it lies H .. W
+            # deep by construction, over the grid's liquid until the floor reaches under it, and
+            # taken for a surface particle it has the lattice under it seeded in turn, a chain
+            # of seeds into the grid's liquid
+            grad = self._gradient_sum()
             at_surface = surface_mask(self.rho_out, self.rho0, self.fictitious_count.numpy()[: ps.n],
-                                      self._colour_gradient()) & (g.sample_phi(x) >= -self.W)
+                                      np.sqrt(np.einsum("ij,ij->i", grad, grad)) * (self.H / self.rho0))
+            at_surface[at_surface] = g.sample_phi(x[at_surface]) >= -self.W
+            young = at_surface & self.geometry.young_seed(ps.seeded.numpy()[: ps.n], self.steps)
+            at_surface[young] = ~open_to_grid_liquid(x[young], grad[young], g.sample_phi, self.H)
             surface = self._near_surface(x[at_surface])
             band = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device)
             depth = self._band_depth(x, surface)
@@ -330,7 +340,8 @@ class HybridLiquid(Solver):
                 seeds = self._sample_fictitious(x, surface, kept, dt)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
-                ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32))
+                ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32),
+                          seeded=np.full(len(seeds), self.steps + 1, np.int32))
                 self.rho_out = np.concatenate([self.rho_out, np.full(len(seeds), self.rho0, np.float32)])
             stats["maintained"] = float(maintain)
             stats["travel"] = self.step_travel
@@ -339,12 +350,12 @@ class HybridLiquid(Solver):
             stats["band_particles"] = float(ps.n)
             stats["fictitious_particles"] = float(self.layer.n)
 
-    def _colour_gradient(self) -> np.ndarray:
-        """|sum_j m_j grad W_ij| H / rho0 of the band particles over their fluid, wall and
-        fictitious neighbours (this step's sums): about 1 on a free surface, 0 inside."""
+    def _gradient_sum(self) -> np.ndarray:
+        """sum_j m_j grad W_ij of the band particles over their fluid, wall and fictitious
+        neighbours (this step's sums; it points towards the neighbours): its magnitude x H / rho0
+        is about 1 on a free surface, 0 inside."""
         n = self.particles.n
-        g = self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
-        return np.sqrt(np.einsum("ij,ij->i", g, g)) * (self.H / self.rho0)
+        return self.nbrs.grad_sum.numpy()[:n] + self.fields.gb.numpy()[:n]
 
     def _near_surface(self, points: np.ndarray) -> PointSet:
         """The surface particles at ``points`` for the depth queries (the level set's reach;
@@ -506,6 +517,8 @@ class HybridLiquid(Solver):
             if key not in data:
                 raise SolverError(f"checkpoint lacks '{key}', needed by solver '{self.name}'")
         self._ensure_capacity(int(np.shape(data["band_x"])[0]))
+        if "band_seeded" not in data:  # a checkpoint from before the seeds' step count: none young
+            data = {**data, "band_seeded": np.zeros(np.shape(data["band_x"])[0], np.int32)}
         self.particles.restore(data, prefix="band_")
         g = self.grid
         for a in range(3):
