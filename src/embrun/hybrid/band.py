@@ -178,9 +178,13 @@ class Maintenance:
         return _ABOVE * (self.H - self.r)
 
     def kept_reach(self) -> float:
-        """fictitious_kept reads nearest_band below OVERRUN d or not (any capped query of reach
-        at most ``reach`` passes its other bound)."""
-        return _ABOVE * OVERRUN * self.d
+        """fictitious_kept reads nearest_band up to the pair reach + d (a query capped there
+        fails its bound)."""
+        return _ABOVE * (self.reach + self.d)
+
+    def kept_stop(self) -> float:
+        """fictitious_kept reads nearest_band below OVERRUN d as below it."""
+        return _BELOW * OVERRUN * self.d
 
     def classify_stop(self) -> float:
         """classify: below GAP d neither mask takes a point (both ask nearest_band and

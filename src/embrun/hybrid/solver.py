@@ -398,7 +398,9 @@ class HybridLiquid(Solver):
         if len(xf):
             # the queries look only as far as the floor's tests read (Maintenance.floor_depth_reach)
             depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
-            keep = geo.fictitious_kept(depth, band.nearest(xf, geo.kept_reach()), g.sample_phi(xf))
+            # (the band's set reaches H: the floor's test reads a diameter farther)
+            wide = PointSet(band.host, self.grid_lo, self.grid_hi, geo.kept_reach(), self.device)
+            keep = geo.fictitious_kept(depth, wide.nearest(xf, stop=geo.kept_stop()), g.sample_phi(xf))
             xf = xf[keep & self.fictitious_enabled]
         # the candidates: lattice points inside the liquid within the depth reach of a surface
         # particle, with room for a seed or a floor particle (classify's tests but the depth),
