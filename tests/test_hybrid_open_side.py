@@ -6,7 +6,7 @@ into the grid's liquid."""
 import numpy as np
 
 import embrun.hybrid.solver as hybrid_solver
-from embrun.hybrid.band import open_to_grid_liquid
+from embrun.hybrid.band import OVERRUN, Maintenance, open_to_grid_liquid
 from embrun.scene import scene_from_dict
 from embrun.solver import make_solver
 
@@ -80,3 +80,33 @@ def test_mutation_without_the_open_side_test_the_band_grows_down(monkeypatch):
     monkeypatch.setattr(hybrid_solver, "open_to_grid_liquid", lambda x, *_: np.zeros(len(x), dtype=bool))
     (n0, y0), history = _run_with_a_hole_in_the_floor()
     assert min(y for _, y, _ in history) < y0 - D or max(n for n, _, _ in history) > 1.01 * n0
+
+
+def _run_with_a_lone_floor_particle(steps: int = 2) -> bool:
+    """The resting pool with a fictitious particle put 10 diameters below the band's bottom
+    (in the grid's liquid, no band particle within reach): whether it is still there after
+    ``steps`` steps."""
+    s = _pool()
+    s.step(s.max_stable_dt())
+    xf, vf = s.layer.host()
+    bottom = float(s.particles.x.numpy()[: s.n, 1].min())
+    lone = np.array([[0.16 + 0.1 * D, bottom - 10 * D, 0.16]], dtype=np.float32)
+    s.layer.set(np.concatenate([xf, lone]), np.concatenate([vf, np.zeros((1, 3), np.float32)]))
+    for _ in range(steps):
+        s.step(s.max_stable_dt())
+    xf, _ = s.layer.host()
+    return bool(np.any(np.linalg.norm(xf - lone, axis=1) < 0.5 * D))
+
+
+def test_a_floor_particle_out_of_the_bands_reach_is_dropped():
+    """A fictitious particle with no band particle within the pair reach + d takes part in no
+    band particle's sums: it is dropped (kept, the floor grows wherever the level set stays
+    liquid and holds the level set liquid in turn)."""
+    assert not _run_with_a_lone_floor_particle()
+
+
+def test_mutation_a_floor_test_blind_beyond_the_overrun_keeps_it(monkeypatch):
+    """The mutation check of the test above: with the band distance read no farther than the
+    overrun distance (the bound then always passes) the lone floor particle stays."""
+    monkeypatch.setattr(Maintenance, "kept_reach", lambda self: 1.001 * OVERRUN * self.d)
+    assert _run_with_a_lone_floor_particle()
