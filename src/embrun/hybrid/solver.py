@@ -76,11 +76,6 @@ SURFACE_CELLS = 2
 #: share of the classify stop within which a lattice point is left out at once (a float64
 #: distance that far below the float32 threshold is below it in any rounding)
 CLOSE = 0.999
-#: colour fields (band + fictitious volume fraction) beyond which the level set's colour phi
-#: hands over to the distances, inside and outside (rest lattice with the cubic spline at
-#: support 4 r: 0.95 lies 0.8 d inside the surface, 0.1 lies 0.6 d outside it)
-SATURATED_INSIDE = 0.95
-SATURATED_OUTSIDE = 0.1
 #: Jacobi relaxation and warm start of the band's density solve (as DFSPH's)
 OMEGA = 0.5
 WARM = 0.5
@@ -205,12 +200,10 @@ class HybridLiquid(Solver):
     # -- the liquid's level set --------------------------------------------------------
     def _level_set(self, band: PointSet, surface: PointSet, advected: np.ndarray | None) -> np.ndarray:
         """phi at the coarse cell centres (negative inside, metres): near band (and
-        fictitious) particles from their colour field c (:meth:`_near_phi`) and the distance
-        to the surface particles (deeper, and outside beyond a support of the band: a signed
-        distance, so that the trilinear level set between nodes a coarse cell apart crosses
-        zero where the band's surface is); elsewhere the advected grid level set, as liquid
-        only where it is deeper than the band (any shallower liquid would have band
-        particles)."""
+        fictitious) particles from their colour field c (phi = (1/2 - c) H near the surface)
+        and the distance to the surface particles (deeper); elsewhere the advected grid
+        level set, as liquid only where it is deeper than the band (any shallower liquid
+        would have band particles)."""
         nodes = self.grid.centres()
         volume = self.particle_mass / self.rho0
         c = band.volume_fraction(nodes, volume, self.H, self.kind_id)
@@ -237,30 +230,10 @@ class HybridLiquid(Solver):
         # the nearest surface particle + r overstates the depth of a node beside or above that
         # particle's centre (and the coarse level set then reads liquid above the band's top)
         deep = inside & (floor | grid_liquid | (depth > self.H))
-        phi = np.where(deep, -depth, self._near_phi(c, depth, band.nearest(nodes) - self.r))
-        # far outside: the distance to the surface particles' spheres (no band particle within
-        # H); capped at the support (H - r), a node a cell above the surface read a third of
-        # its distance and the level set stood up to 2 d above the band's top
-        phi = np.where(far & ~inside, np.maximum(depth - self.d, self.H - self.r), phi)
+        outside = np.maximum(band.nearest(nodes) - self.r, 0.5 * self.H)
+        phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
         phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
         return self.grid.extend_into_solid(phi.reshape(self.grid.dims))
-
-    def _near_phi(self, c: np.ndarray, depth: np.ndarray, gap: np.ndarray) -> np.ndarray:
-        """phi of nodes within a support of the band from its colour field ``c``: (1/2 - c) H,
-        the signed distance to the surface within about 0.6 d of it (zero at the surface of a
-        rest lattice, slope 1.6), handed over to the distances where the colour saturates at
-        -+H/2 (about 1.2 d from the surface): inside (c from SATURATED_INSIDE to 1) to the
-        ``depth`` below the surface particles, outside (c from SATURATED_OUTSIDE to 0) to the
-        ``gap`` to the nearest band particle's sphere. Saturated, a node 1.2 .. 2 d inside read
-        H/2 deep: between coarse nodes the level set then placed the surface up to 2 d too
-        low or, outside, too high (empty voxels of the band read as air, air above it as
-        liquid)."""
-        colour = (0.5 - c) * self.H
-        w_in = np.clip((c - SATURATED_INSIDE) / (1.0 - SATURATED_INSIDE), 0.0, 1.0)
-        w_out = np.clip((SATURATED_OUTSIDE - c) / SATURATED_OUTSIDE, 0.0, 1.0)
-        inside = colour + w_in * np.minimum(-depth - colour, 0.0)
-        outside = colour + w_out * np.maximum(gap - colour, 0.0)
-        return np.where(c >= 0.5, inside, outside)
 
     # -- Solver interface ----------------------------------------------------------------
     @property
