@@ -21,6 +21,7 @@ import numpy as np
 import warp as wp
 
 from embrun.launch import launch
+from embrun.param_groups import ParamGroup, flatten_groups
 
 DEVICE = "cpu"
 
@@ -78,43 +79,48 @@ def _sample(
     out[i] = trilinear_value(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), arr, lo, dx, off)
 
 
+class MacFaces(ParamGroup):
+    """The coarse grid's face velocities (u0 on the x-faces, ...) with its origin and spacing."""
+
+    u0: wp.array3d(dtype=wp.float64)
+    u1: wp.array3d(dtype=wp.float64)
+    u2: wp.array3d(dtype=wp.float64)
+    lo: wp.vec3d
+    dx: wp.float64
+
+
+def _mac_faces(u: list[np.ndarray], lo: np.ndarray, dx: float) -> list:
+    """The launch arguments of a :class:`MacFaces` group (the face arrays uploaded once)."""
+    faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
+    return MacFaces.pack(u0=faces[0], u1=faces[1], u2=faces[2], lo=wp.vec3d(*lo), dx=float(dx))
+
+
+@wp.func
+@flatten_groups
+def _mac(pt: wp.vec3d, g: MacFaces) -> wp.vec3d:
+    # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
+    h, z = wp.float64(0.5), wp.float64(0.0)
+    return wp.vec3d(trilinear_value(pt, g.u0, g.lo, g.dx, wp.vec3d(z, h, h)),
+                    trilinear_value(pt, g.u1, g.lo, g.dx, wp.vec3d(h, z, h)),
+                    trilinear_value(pt, g.u2, g.lo, g.dx, wp.vec3d(h, h, z)))
+
+
 @wp.kernel
-def _velocity(
-    start: int,
-    pts: wp.array2d(dtype=wp.float64),
-    u0: wp.array3d(dtype=wp.float64),
-    u1: wp.array3d(dtype=wp.float64),
-    u2: wp.array3d(dtype=wp.float64),
-    lo: wp.vec3d,
-    dx: wp.float64,
-    out: wp.array2d(dtype=wp.float64),
-):
+@flatten_groups
+def _velocity(start: int, pts: wp.array2d(dtype=wp.float64), g: MacFaces, out: wp.array2d(dtype=wp.float64)):
     i = wp.tid() + start
-    v = _mac(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), u0, u1, u2, lo, dx)
+    v = _mac(wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2]), g)
     out[i, 0] = v[0]
     out[i, 1] = v[1]
     out[i, 2] = v[2]
 
 
-@wp.func
-def _mac(pt: wp.vec3d, u0: wp.array3d(dtype=wp.float64), u1: wp.array3d(dtype=wp.float64),
-         u2: wp.array3d(dtype=wp.float64), lo: wp.vec3d, dx: wp.float64) -> wp.vec3d:
-    # the MAC velocity: component a from the a-faces (offset 0 along a, 1/2 across)
-    h, z = wp.float64(0.5), wp.float64(0.0)
-    return wp.vec3d(trilinear_value(pt, u0, lo, dx, wp.vec3d(z, h, h)),
-                    trilinear_value(pt, u1, lo, dx, wp.vec3d(h, z, h)),
-                    trilinear_value(pt, u2, lo, dx, wp.vec3d(h, h, z)))
-
-
 @wp.kernel
+@flatten_groups
 def _advect(
     start: int,
     pts: wp.array2d(dtype=wp.float64),
-    u0: wp.array3d(dtype=wp.float64),
-    u1: wp.array3d(dtype=wp.float64),
-    u2: wp.array3d(dtype=wp.float64),
-    lo: wp.vec3d,
-    dx: wp.float64,
+    g: MacFaces,
     half_dt: wp.float64,
     dt: wp.float64,
     arr: wp.array3d(dtype=wp.float64),
@@ -124,8 +130,8 @@ def _advect(
     # semi-Lagrangian RK2: back-trace the point through the velocity, sample arr there
     i = wp.tid() + start
     p = wp.vec3d(pts[i, 0], pts[i, 1], pts[i, 2])
-    mid = p - half_dt * _mac(p, u0, u1, u2, lo, dx)
-    out[i] = trilinear_value(p - dt * _mac(mid, u0, u1, u2, lo, dx), arr, lo, dx, off)
+    mid = p - half_dt * _mac(p, g)
+    out[i] = trilinear_value(p - dt * _mac(mid, g), arr, g.lo, g.dx, off)
 
 
 @wp.kernel
@@ -190,8 +196,7 @@ def velocity(u: list[np.ndarray], points: np.ndarray, lo: np.ndarray, dx: float)
     if n == 0:
         return np.zeros((0, 3))
     out = wp.empty((n, 3), dtype=wp.float64, device=DEVICE)
-    faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
-    launch(_velocity, n, [device_points(points), *faces, wp.vec3d(*lo), float(dx), out], DEVICE, gather=True)
+    launch(_velocity, n, [device_points(points), *_mac_faces(u, lo, dx), out], DEVICE, gather=True)
     return out.numpy()
 
 
@@ -206,14 +211,14 @@ def advect_all(items: list[tuple[np.ndarray, np.ndarray, np.ndarray | wp.array]]
                lo: np.ndarray, dx: float, dt: float) -> list[np.ndarray]:
     """:func:`advect` of each (arr, offset, points) of ``items`` through the same ``u``
     (uploaded once)."""
-    faces = [wp.array(np.ascontiguousarray(ua, dtype=np.float64), dtype=wp.float64, device=DEVICE) for ua in u]
+    faces = _mac_faces(u, lo, dx)
     result = []
     for arr, offset, points in items:
         n = points.shape[0]
         out = wp.empty(max(n, 1), dtype=wp.float64, device=DEVICE)
         grid = wp.array(np.ascontiguousarray(arr, dtype=np.float64), dtype=wp.float64, device=DEVICE)
-        launch(_advect, n, [device_points(points), *faces, wp.vec3d(*lo), float(dx), 0.5 * float(dt), float(dt),
-                            grid, wp.vec3d(*offset), out], DEVICE, gather=True)
+        launch(_advect, n, [device_points(points), *faces, 0.5 * float(dt), float(dt), grid, wp.vec3d(*offset), out],
+               DEVICE, gather=True)
         result.append(out.numpy()[:n])
     return result
 
