@@ -248,11 +248,11 @@ def test_interpolate_refuses_bad_alpha(two_runs, alpha):
 
 
 def test_interpolate_refuses_a_negative_projection(two_runs):
-    """--project-steps below 0: exit 2 naming the projection's steps, nothing written."""
+    """--project-steps below 0: exit 2 naming --project-steps, nothing written."""
     a, b, tmp = two_runs
     res = CliRunner().invoke(app, ["interpolate", str(a.path), str(b.path), "--project-steps", "-1",
                                    "-o", str(tmp / "o")])
-    assert res.exit_code == 2 and "steps" in res.output, res.output
+    assert res.exit_code == 2 and "--project-steps" in res.output, res.output
     assert not (tmp / "o" / "sequence.json").exists()
 
 

@@ -47,7 +47,8 @@ BAD_INPUT = (SceneError, SequenceError, DeviceError, UsageError, OutputExistsErr
 
 
 #: library parameters whose option is not ``--`` and the parameter with dashes
-_OPTION_OF = {"overrides": "--set", "fmt": "--format", "out_dir": "--output", "zip_values": "--zip"}
+_OPTION_OF = {"overrides": "--set", "fmt": "--format", "out_dir": "--output", "zip_values": "--zip",
+              "steps": "--project-steps"}
 
 
 def option_name(param: str, switch: bool) -> str:
