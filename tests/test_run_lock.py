@@ -150,11 +150,14 @@ def _embrun(*args: str) -> subprocess.Popen:
 
 
 def _wait_for_lock(folder: Path, pid: int, proc: subprocess.Popen, timeout: float = 300.0) -> None:
+    """Until ``proc`` holds the folder's lock and has written its first frame (an interrupt
+    before that frame would leave an empty Sequence, on a loaded machine)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         assert proc.poll() is None, proc.stdout.read()
         try:
-            if json.loads((folder / LOCK_FILE).read_text()).get("pid") == pid and (folder / "frames").is_dir():
+            if (json.loads((folder / LOCK_FILE).read_text()).get("pid") == pid
+                    and any((folder / "frames").glob("frame_*.npz"))):
                 return
         except (FileNotFoundError, ValueError):
             pass
