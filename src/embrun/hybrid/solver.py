@@ -330,14 +330,16 @@ class HybridLiquid(Solver):
                 self.layer.set(moved, g.sample_velocity(moved))
             else:
                 phi_at = lambda mask: g.sample_phi(x[mask])  # noqa: E731
-                absorbed = geo.absorbed(depth, phi_at) | geo.enclosed(
+                deep = geo.absorbed(depth, phi_at)
+                absorbed = deep | geo.enclosed(
                     phi_at, self.nbrs.count.numpy()[: ps.n], self.fictitious_count.numpy()[: ps.n])
+                joining = x[deep]
                 if absorbed.any():
                     ps.compact((~absorbed).astype(np.int32))
                     self.rho_out = self.rho_out[~absorbed]
                     x = x[~absorbed]
                 kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device) if absorbed.any() else band
-                seeds = self._sample_fictitious(x, surface, kept, dt)
+                seeds = self._sample_fictitious(x, surface, kept, dt, joining)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32),
@@ -384,17 +386,21 @@ class HybridLiquid(Solver):
         self.travel = 0.0
         return True
 
-    def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+    def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0,
+                           joining: np.ndarray | None = None) -> np.ndarray:
         """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
-        saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
-        from the rest lattice, give all the grid's velocity; return the lattice points to seed
-        as band particles (holes in the band). ``near``: the surface particles
-        (:meth:`_near_surface`). A floor that only dropped and filled stood still under a
-        sinking band (the band cannot press into it), so a surface that should go down stayed
-        up while the rising side rose: the liquid's volume grew."""
+        saw (its moving-boundary term predicted that motion), add the absorbed band particles
+        ``joining`` (:meth:`_join_floor`), drop those off it, fill its gaps from the rest
+        lattice, give all the grid's velocity; return the lattice points to seed as band
+        particles (holes in the band). ``near``: the surface particles (:meth:`_near_surface`).
+        A floor that only dropped and filled stood still under a sinking band (the band cannot
+        press into it), so a surface that should go down stayed up while the rising side rose:
+        the liquid's volume grew."""
         geo, g, lattice = self.geometry, self.grid, self.lattice
         xf, vf = self.layer.host()
         xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
+        if joining is not None and len(joining):
+            xf = self._join_floor(xf, joining)
         if len(xf):
             # the queries look only as far as the floor's tests read (Maintenance.floor_depth_reach)
             depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
@@ -431,6 +437,17 @@ class HybridLiquid(Solver):
                 xf = np.concatenate([xf, cand[new]])
         self.layer.set(xf, g.sample_velocity(xf))
         return seeds
+
+    def _join_floor(self, xf: np.ndarray, joining: np.ndarray) -> np.ndarray:
+        """The floor ``xf`` with the band particles absorbed below the band (``joining``) in it
+        where no floor particle is within GAP d: the grid's liquid takes their place, as floor
+        under the band. Absorbed where the surface rose faster than the grid lifted the floor,
+        they left a gap between the band and the floor that the band above fell into: the
+        band's liquid then overlapped the grid's and the volume fell (the floor fills only
+        W .. W + H deep, and the band filled that)."""
+        floor = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
+        room = floor.nearest(joining, stop=self.geometry.classify_stop())
+        return np.concatenate([xf, joining[self.geometry.joins_floor(room)]])
 
     def _colour(self, points: np.ndarray, band: PointSet, layer: PointSet) -> np.ndarray:
         """The liquid's volume fraction (band, fictitious and wall particles) at ``points``."""
