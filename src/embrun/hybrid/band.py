@@ -152,12 +152,6 @@ class Maintenance:
         return ((phi < 0.0) & (nearest_band < self.reach) & (nearest_band >= GAP * self.d)
                 & (nearest_fictitious >= GAP * self.d))
 
-    def joins_floor(self, nearest_fictitious: np.ndarray) -> np.ndarray:
-        """Absorbed band particles that join the fictitious floor where they are: no floor
-        particle within GAP d (the floor's own spacing rule; the band's particles around them
-        are the floor's neighbours as before)."""
-        return nearest_fictitious >= GAP * self.d
-
     def fictitious_kept(self, depth: np.ndarray, nearest_band: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Fictitious particles that stay: inside the liquid, more than a support from the
         surface, within reach of the band and not overrun by a band particle (closer than

@@ -389,8 +389,8 @@ class HybridLiquid(Solver):
     def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0,
                            joining: np.ndarray | None = None) -> np.ndarray:
         """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
-        saw (its moving-boundary term predicted that motion), add the absorbed band particles
-        ``joining`` (:meth:`_join_floor`), drop those off it, fill its gaps from the rest
+        saw (its moving-boundary term predicted that motion), add the band particles absorbed
+        below the band (``joining``), drop those off it, fill its gaps from the rest
         lattice, give all the grid's velocity; return the lattice points to seed as band
         particles (holes in the band). ``near``: the surface particles (:meth:`_near_surface`).
         A floor that only dropped and filled stood still under a sinking band (the band cannot
@@ -399,8 +399,14 @@ class HybridLiquid(Solver):
         geo, g, lattice = self.geometry, self.grid, self.lattice
         xf, vf = self.layer.host()
         xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
-        if joining is not None and len(joining):
-            xf = self._join_floor(xf, joining)
+        if joining is not None:
+            # an absorbed band particle becomes a floor particle in its place: as light as a band
+            # particle, with the same support, so no neighbour's density changes, and the grid's
+            # liquid (the floor) takes its place under the band. Absorbed where the surface rose
+            # faster than the grid lifted the floor, a removed particle left a gap between the band
+            # and the floor (which fills only W .. W + H deep, where the band is) that the band
+            # above fell into: its liquid then overlapped the grid's and the volume fell
+            xf = np.concatenate([xf, joining])
         if len(xf):
             # the queries look only as far as the floor's tests read (Maintenance.floor_depth_reach)
             depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
@@ -437,17 +443,6 @@ class HybridLiquid(Solver):
                 xf = np.concatenate([xf, cand[new]])
         self.layer.set(xf, g.sample_velocity(xf))
         return seeds
-
-    def _join_floor(self, xf: np.ndarray, joining: np.ndarray) -> np.ndarray:
-        """The floor ``xf`` with the band particles absorbed below the band (``joining``) in it
-        where no floor particle is within GAP d: the grid's liquid takes their place, as floor
-        under the band. Absorbed where the surface rose faster than the grid lifted the floor,
-        they left a gap between the band and the floor that the band above fell into: the
-        band's liquid then overlapped the grid's and the volume fell (the floor fills only
-        W .. W + H deep, and the band filled that)."""
-        floor = PointSet(xf, self.grid_lo, self.grid_hi, self.H, self.device)
-        room = floor.nearest(joining, stop=self.geometry.classify_stop())
-        return np.concatenate([xf, joining[self.geometry.joins_floor(room)]])
 
     def _colour(self, points: np.ndarray, band: PointSet, layer: PointSet) -> np.ndarray:
         """The liquid's volume fraction (band, fictitious and wall particles) at ``points``."""
