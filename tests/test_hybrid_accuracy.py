@@ -13,8 +13,8 @@ from their frames with embrun.surface_measures.
   (its particles at the box's vertical edges keep moving), so the hybrid is held to DFSPH's
   rest state;
 - deep dam break (a column collapsing into a pool twice its width deep): the surge front
-  (the furthest edge of the largest connected piece of the liquid above the pool's surface) within
-  5 % in every frame while it runs over the pool.
+  (the furthest edge of the largest connected piece of the liquid above the pool's surface,
+  averaged over a diameter of heights) within 5 % in every frame while it runs over the pool.
 """
 
 import numpy as np
@@ -96,8 +96,9 @@ def _missed(measured: str):
     return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f"{measured} ({_AT})")
 
 
-_MISSED_FRONT = _missed("surge front off by up to 17.2 % vs goal 5 %: -17 % at the first frame (the column's toe "
-                        "half a diameter lower than DFSPH's), +10 % at the last")
+_MISSED_FRONT = _missed("surge front (averaged over pool + 0.5 d .. pool + 1.5 d) off by up to 7.2 % vs goal 5 %: "
+                        "-7 % at t = 0.1 s (the column's face spills less liquid over the pool), +7 % at 0.275 s "
+                        "(the surge reaches the far wall early over a pool standing 0.5-1 d higher)")
 _MISSED_COVER = _missed("1-3 of ~625 voxels within W - d of the surface uncovered at 2 s (main 6f34d3c: 158 of 927); "
                         "they lie 1-2 d above the band's top in a trough, where the coarse level set still "
                         "reads liquid")
@@ -194,14 +195,20 @@ def test_drop_crown_within_ten_percent(runs):
                              f"with droplets {hybrid.highest:.4f} vs {full.highest:.4f}")
 
 
+#: the heights the surge front is read above: half a diameter either side of the pool's surface + one diameter
+SURGE_BAND = (DAM_POOL_DEPTH + 0.5 * D, DAM_POOL_DEPTH + 1.5 * D)
+
+
 @_MISSED_FRONT
 def test_deep_dam_break_surge_front_within_five_percent(runs):
     """The surge front over the pool (the largest connected piece of the liquid above the
-    pool's surface + one diameter) is within 5 % of full DFSPH's, measured from the back wall, in
-    every frame between the column's face and the far wall."""
-    above = DAM_POOL_DEPTH + D
-    t_h, x_h = sequence_fronts(runs("dam", "hybrid"), above=above)
-    t_d, x_d = sequence_fronts(runs("dam", "dfsph"), above=above)
+    pool's surface + one diameter, averaged over heights half a diameter either side of it:
+    embrun.surface_measures.mean_front) is within 5 % of full DFSPH's, measured from the back
+    wall, in every frame between the column's face and the far wall. (The front above one
+    height alone jumps by a toe's length where a thin toe lies at that height, between two
+    DFSPH runs that differ only in their solver settings as much as the goal.)"""
+    t_h, x_h = sequence_fronts(runs("dam", "hybrid"), above=SURGE_BAND)
+    t_d, x_d = sequence_fronts(runs("dam", "dfsph"), above=SURGE_BAND)
     assert np.allclose(t_h, t_d)
     running = (x_d > COLUMN_WIDTH + 2 * D) & (x_d < DAM[0] - 2 * D)
     assert running.sum() >= 4  # the front has run over the pool in several frames

@@ -18,6 +18,7 @@ from embrun.surface_measures import (
     largest_piece,
     liquid_positions,
     liquid_volume,
+    mean_front,
     surface_rms,
     surge_front,
 )
@@ -161,6 +162,30 @@ def test_surge_front_of_connected_liquid():
     # above 0.1 only the part of the wedge higher than it counts
     high = x[x[:, 1] > 0.1]
     assert surge_front(x, R, above=0.1) == pytest.approx(high[:, 0].max() + R, abs=1e-9)
+
+
+def _tongue(toe_height: float) -> np.ndarray:
+    """A pool 10 diameters deep, a column 6 diameters wide and 20 high at its back, and one
+    layer of toe 6 diameters long ahead of the column's foot with its centres at
+    ``toe_height``, all 2 diameters thick."""
+    pool = _lattice([0, 0, 0], [0.6, 10 * D, 2 * D])
+    column = _lattice([0, 10 * D, 0], [6 * D, 20 * D, 2 * D])
+    toe = _lattice([6 * D, 0, 0], [12 * D, D, 2 * D]) + [0, toe_height - R, 0]
+    return np.concatenate([pool, column, toe])
+
+
+def test_mean_front_moves_continuously_with_a_toe_at_its_height():
+    """A thin toe lying at the height the front is read above: lifted from a twentieth of a
+    diameter below to a twentieth above, the front above that one height jumps by the toe's
+    length (6 diameters); averaged over heights half a diameter either side it moves by at
+    most a fifth of that, and a toe well below all the heights leaves it at the column."""
+    level = 10 * D + D
+    low, high = _tongue(level - 0.05 * D), _tongue(level + 0.05 * D)
+    assert surge_front(high, R, above=level) - surge_front(low, R, above=level) == pytest.approx(6 * D, abs=1e-9)
+    band = (level - 0.5 * D, level + 0.5 * D)
+    step = mean_front(high, R, band) - mean_front(low, R, band)
+    assert 0.0 < step <= 0.2 * 6 * D
+    assert mean_front(_tongue(level - D), R, band) == pytest.approx(6 * D, abs=1e-9)
 
 
 def test_pieces_around_bends():

@@ -287,14 +287,30 @@ def surge_front(positions: np.ndarray, radius: float, axis: int = 0, above: floa
     return float(x[body, axis].max() + radius)
 
 
-def sequence_fronts(seq: Any, axis: int = 0, above: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The surge front of every frame of a Sequence: (times, fronts)."""
+def sequence_fronts(seq: Any, axis: int = 0,
+                    above: float | tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The surge front of every frame of a Sequence: (times, fronts); ``above`` a pair of
+    heights: :func:`mean_front` between them."""
     radius = float(seq.particle_radius)
     times, fronts = [], []
     for f in seq:
         times.append(f.time)
-        fronts.append(surge_front(liquid_positions(f), radius, axis, above))
+        x = liquid_positions(f)
+        fronts.append(mean_front(x, radius, above, axis=axis) if isinstance(above, tuple)
+                      else surge_front(x, radius, axis, above))
     return np.asarray(times), np.asarray(fronts)
+
+
+def mean_front(positions: np.ndarray, radius: float, above: tuple[float, float], levels: int = 11,
+               axis: int = 0) -> float:
+    """The surge front averaged over ``levels`` heights evenly spaced in ``above`` = (low, high):
+    the mean of :func:`surge_front` above each. For a tongue of liquid running over a pool this
+    is the area of its profile between the two heights over their difference, which moves
+    continuously with the tongue's shape; the front above a single height jumps by the length of
+    any flat part of the tongue that lies at that height (a thin toe a fraction of a diameter
+    either side of it). Heights with no liquid above them are left out (NaN if none has any)."""
+    fronts = np.array([surge_front(positions, radius, axis, float(h)) for h in np.linspace(*above, levels)])
+    return float(np.nanmean(fronts)) if np.isfinite(fronts).any() else float("nan")
 
 
 # --------------------------------------------------------------------- volume
