@@ -8,6 +8,9 @@ benchmarks/upres.py), the symmetric Chamfer distance of
 - ``floor_rerun``: a second HR run of the same scene, its CFL number 0.4 -> 0.35 (an equally
   valid HR simulation that takes other time steps): how close to the HR run another HR run of
   the same scene comes; an up-resing of the LR run cannot be expected to come closer;
+  ``floor_rerun_<name>``: further independent HR reruns (``RERUNS``: CFL 0.3, a tighter
+  pressure solve, the fluid seeded a quarter HR spacing higher), so that the floor comes with its
+  spread over reruns (``floor_rerun_spread``), not one sample of it;
 - ``floor_jitter``: the HR particles themselves, each moved uniformly within its own cube
   (side 2 HR radii): naive upsampling with the exact HR shape, the part of naive's distance
   that is random placement, not shape;
@@ -46,6 +49,14 @@ from embrun.scene import scene_from_dict  # noqa: E402
 
 K = 8
 RERUN_CFL = 0.35
+#: the further reruns: name -> what changes in the HR scene (dotted key -> value; a value that
+#: is a callable takes the HR scene and returns the value)
+RERUNS = {
+    "cfl_0.3": {"solver.cfl": 0.3},
+    "tolerance": {"solver.max_density_error": 0.00025, "solver.max_divergence_error": 0.0005},
+    "seeding": {"fluids": lambda scene: [shifted_box(f, 0.5 * scene["solver"]["particle_radius"])
+                                         for f in scene["fluids"]]},
+}
 
 
 def coarse_grained(hr: np.ndarray, lr_radius: float, origin: np.ndarray) -> np.ndarray:
@@ -59,10 +70,28 @@ def coarse_grained(hr: np.ndarray, lr_radius: float, origin: np.ndarray) -> np.n
     return sums[keep] / counts[keep, None]
 
 
-def rerun(hr_path: Path, out: Path) -> embrun.Sequence:
-    """The HR run's scene again with the CFL number RERUN_CFL (positions only)."""
+def shifted_box(fluid: dict, by: float) -> dict:
+    """A fluid raised by ``by`` (along y, against gravity): its seeding lattice (which starts
+    at a box's near corner, or is centred on a sphere) holds other particles of the same shape,
+    which settle onto the floor within the first frame."""
+    if fluid.get("shape") == "box":
+        return {**fluid, "min": [fluid["min"][0], fluid["min"][1] + by, fluid["min"][2]],
+                "max": [fluid["max"][0], fluid["max"][1] + by, fluid["max"][2]]}
+    if "center" in fluid:
+        return {**fluid, "center": [fluid["center"][0], fluid["center"][1] + by, fluid["center"][2]]}
+    return fluid
+
+
+def rerun(hr_path: Path, out: Path, changes: dict | None = None) -> embrun.Sequence:
+    """The HR run's scene again (positions only) with ``changes`` (see ``RERUNS``; default: the
+    CFL number RERUN_CFL)."""
     scene = json.loads(json.dumps(read_sequence(hr_path).scene))
-    scene["solver"]["cfl"] = RERUN_CFL
+    for key, value in (changes or {"solver.cfl": RERUN_CFL}).items():
+        *path, last = key.split(".")
+        node = scene
+        for part in path:
+            node = node[part]
+        node[last] = value(scene) if callable(value) else value
     scene["output"]["attributes"] = ["position"]
     embrun.simulate(scene_from_dict(scene), out, device="cpu")
     return read_sequence(out)
@@ -75,11 +104,13 @@ def floor_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
     NeuralUpres(model).run(lr, work / f"{name}_up")
     up = read_sequence(work / f"{name}_up")
     again = rerun(hr_path, work / f"{name}_hr_cfl")
+    others = {k: rerun(hr_path, work / f"{name}_hr_{k}", v) for k, v in RERUNS.items()}
     rng = np.random.default_rng(0)
     r, r_hr = lr.particle_radius, hr.particle_radius
     origin = np.asarray(lr.bounds[0], np.float64)
     rows: dict[str, list[float]] = {k: [] for k in ("naive", "sub_lattice", "model", "floor_rerun", "floor_jitter",
                                                     "floor_coarse_sub_lattice")}
+    rows.update({f"floor_rerun_{k}": [] for k in others})
     for i in range(len(lr)):
         x = np.asarray(lr[i].position, np.float64)
         h = np.asarray(hr[paired[i]].position, np.float64)
@@ -87,6 +118,8 @@ def floor_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
         rows["sub_lattice"].append(chamfer(lattice_children(x, r, K), h))
         rows["model"].append(chamfer(up[i].position, h))
         rows["floor_rerun"].append(chamfer(again[min(paired[i], len(again) - 1)].position, h))
+        for k, seq in others.items():
+            rows[f"floor_rerun_{k}"].append(chamfer(seq[min(paired[i], len(seq) - 1)].position, h))
         rows["floor_jitter"].append(chamfer(h + rng.uniform(-r_hr, r_hr, size=h.shape), h))
         rows["floor_coarse_sub_lattice"].append(chamfer(lattice_children(coarse_grained(h, r, origin), r, K), h))
     return {"sample": name, "frames": len(lr), "lr_particles": len(lr[0]), "hr_particles": len(hr[0]),
@@ -97,12 +130,17 @@ def floor_sample(lr_path: Path, hr_path: Path, corr_path: Path, model: Path, wor
 def summary(samples: list[dict]) -> dict:
     mean = {k: float(np.mean([s["chamfer_m"][k] for s in samples])) for k in samples[0]["chamfer_m"]}
     goal = 0.6 * mean["naive"]   # the issue's -40 % vs naive
+    reruns = [k for k in mean if k.startswith("floor_rerun")]
+    below_naive = [1.0 - mean[k] / mean["naive"] for k in reruns]
     return {"held_out_samples": len(samples), "chamfer_m": mean,
             "goal_chamfer_m_40pc_below_naive": goal,
             "goal_chamfer_m_15pc_below_sub_lattice": 0.85 * mean["sub_lattice"],
             "model_vs_naive": 1.0 - mean["model"] / mean["naive"],
             "floor_rerun_vs_naive": 1.0 - mean["floor_rerun"] / mean["naive"],
             "floor_rerun_vs_sub_lattice": 1.0 - mean["floor_rerun"] / mean["sub_lattice"],
+            "floor_rerun_spread": {"reruns": reruns, "vs_naive": dict(zip(reruns, below_naive, strict=True)),
+                                   "vs_naive_min": min(below_naive), "vs_naive_max": max(below_naive),
+                                   "vs_naive_mean": float(np.mean(below_naive))},
             "floor_coarse_sub_lattice_vs_naive": 1.0 - mean["floor_coarse_sub_lattice"] / mean["naive"],
             "floor_coarse_sub_lattice_vs_sub_lattice": 1.0 - mean["floor_coarse_sub_lattice"] / mean["sub_lattice"],
             "model_gap_closed_sub_lattice_to_coarse_floor":
@@ -129,6 +167,7 @@ def main() -> None:
         per_dataset[str(data)] = summary(mine)
         samples += mine
     result = {"data": [str(d) for d in a.data], "model": str(a.model), "rerun_cfl": RERUN_CFL,
+              "reruns": {k: {c: "callable" if callable(v) else v for c, v in ch.items()} for k, ch in RERUNS.items()},
               "samples": samples, **summary(samples), "per_dataset": per_dataset}
     print(json.dumps({k: v for k, v in result.items() if k != "samples"}, indent=1))
     print("wrote", write_result(a.result, result))
