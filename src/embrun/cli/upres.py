@@ -22,8 +22,9 @@ def upres(
     output: Annotated[Path | None, typer.Option(
         "--output", "-o", help="Output Sequence folder (default IN/upres).")] = None,
     model: Annotated[Path | None, typer.Option(help="Model file of `embrun train` (default: the shipped one).")] = None,
-    blend: Annotated[float, typer.Option(
-        help="Per frame, the fraction of the way from the advected result to the new prediction.")] = 0.35,
+    blend: Annotated[float | None, typer.Option(
+        help="Per frame, the fraction of the way from the advected result to the new prediction "
+             "(default: UpresParams's, 0.6).")] = None,
     threads: Annotated[int | None, typer.Option(help="CPU threads (default: all cores)")] = None,
 ) -> None:
     """Carry IN's particles onto the shape of a high-resolution run and split each into children
@@ -35,6 +36,7 @@ def upres(
 
     use_cpu_threads(threads)
     seq = read_sequence(input)
+    params = UpresParams() if blend is None else UpresParams(blend=blend)
     with frame_progress("upres") as update:
-        done = run_upres(seq, output, model, UpresParams(blend=blend), progress=update)
+        done = run_upres(seq, output, model, params, progress=update)
     console.print(f"up-resed {len(done)} frame(s) into {output or seq.path / 'upres'}", highlight=False)

@@ -42,7 +42,7 @@ OUTPUT_ATTRIBUTES = ["position", "velocity", "id"]
 
 @dataclass
 class UpresParams:
-    blend: float = 0.35     # fraction of the way from the advected children to the new prediction
+    blend: float = 0.6      # fraction of the way from the advected children to the new prediction
 
     def check(self) -> None:
         if not 0.0 < self.blend <= 1.0:
