@@ -330,14 +330,16 @@ class HybridLiquid(Solver):
                 self.layer.set(moved, g.sample_velocity(moved))
             else:
                 phi_at = lambda mask: g.sample_phi(x[mask])  # noqa: E731
-                absorbed = geo.absorbed(depth, phi_at) | geo.enclosed(
+                deep = geo.absorbed(depth, phi_at)
+                absorbed = deep | geo.enclosed(
                     phi_at, self.nbrs.count.numpy()[: ps.n], self.fictitious_count.numpy()[: ps.n])
+                joining = x[deep]
                 if absorbed.any():
                     ps.compact((~absorbed).astype(np.int32))
                     self.rho_out = self.rho_out[~absorbed]
                     x = x[~absorbed]
                 kept = PointSet(x, self.grid_lo, self.grid_hi, self.H, self.device) if absorbed.any() else band
-                seeds = self._sample_fictitious(x, surface, kept, dt)
+                seeds = self._sample_fictitious(x, surface, kept, dt, joining)
             if len(seeds):
                 self._ensure_capacity(ps.n + len(seeds))
                 ps.append(seeds.astype(np.float32), g.sample_velocity(seeds).astype(np.float32),
@@ -384,17 +386,27 @@ class HybridLiquid(Solver):
         self.travel = 0.0
         return True
 
-    def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0) -> np.ndarray:
+    def _sample_fictitious(self, x: np.ndarray, near: PointSet, band: PointSet, dt: float = 0.0,
+                           joining: np.ndarray | None = None) -> np.ndarray:
         """Update the fictitious floor: move it over ``dt`` with the velocity the band's solve
-        saw (its moving-boundary term predicted that motion), drop those off it, fill its gaps
-        from the rest lattice, give all the grid's velocity; return the lattice points to seed
-        as band particles (holes in the band). ``near``: the surface particles
-        (:meth:`_near_surface`). A floor that only dropped and filled stood still under a
-        sinking band (the band cannot press into it), so a surface that should go down stayed
-        up while the rising side rose: the liquid's volume grew."""
+        saw (its moving-boundary term predicted that motion), add the band particles absorbed
+        below the band (``joining``), drop those off it, fill its gaps from the rest
+        lattice, give all the grid's velocity; return the lattice points to seed as band
+        particles (holes in the band). ``near``: the surface particles (:meth:`_near_surface`).
+        A floor that only dropped and filled stood still under a sinking band (the band cannot
+        press into it), so a surface that should go down stayed up while the rising side rose:
+        the liquid's volume grew."""
         geo, g, lattice = self.geometry, self.grid, self.lattice
         xf, vf = self.layer.host()
         xf = xf.astype(np.float64) + dt * vf.astype(np.float64)  # the motion the band's solve predicted
+        if joining is not None:
+            # an absorbed band particle becomes a floor particle in its place: as light as a band
+            # particle, with the same support, so no neighbour's density changes, and the grid's
+            # liquid (the floor) takes its place under the band. Absorbed where the surface rose
+            # faster than the grid lifted the floor, a removed particle left a gap between the band
+            # and the floor (which fills only W .. W + H deep, where the band is) that the band
+            # above fell into: its liquid then overlapped the grid's and the volume fell
+            xf = np.concatenate([xf, joining])
         if len(xf):
             # the queries look only as far as the floor's tests read (Maintenance.floor_depth_reach)
             depth = near.nearest(xf, geo.floor_depth_reach()) + self.r
