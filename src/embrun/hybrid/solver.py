@@ -223,6 +223,7 @@ class HybridLiquid(Solver):
         grid_liquid = far & (depth >= self.W)
         if advected is not None:
             grid_liquid &= advected.reshape(-1) < 0.0
+            grid_liquid |= self._held_liquid(advected.reshape(-1), cf)
         else:
             grid_liquid[:] = False
         inside = (c >= 0.5) | floor | grid_liquid
@@ -234,6 +235,17 @@ class HybridLiquid(Solver):
         phi = np.where(deep, -depth, np.where(far, outside, (0.5 - c) * self.H))
         phi = np.where(inside, np.minimum(phi, 0.0), np.maximum(phi, 1e-6 * self.H))
         return self.grid.extend_into_solid(phi.reshape(self.grid.dims))
+
+    def _held_liquid(self, advected: np.ndarray, floor_colour: np.ndarray) -> np.ndarray:
+        """Nodes at the fictitious floor (its colour reaches them) that the last step's
+        (advected) level set holds more than a support inside: the grid's liquid, whatever
+        their distance to the surface particles (the surface moves less than a diameter per
+        step, and the floor lies a support deep or more). The grid's liquid under the floor
+        has no particles, so the colour field at the floor's lower edge is about one half:
+        where the band is thinner than W such a node is less than W from the surface, and
+        with the colour a little under one half it read air for a step, an air cell inside
+        the grid's liquid (in the projection and in the volume)."""
+        return (advected < -self.H) & (floor_colour > 0.0)
 
     # -- Solver interface ----------------------------------------------------------------
     @property
