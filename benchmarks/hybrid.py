@@ -24,6 +24,8 @@ to the band).
 
     uv run python -m benchmarks.hybrid --radius 0.02 --end-time 0.2 --repeats 1   # a smoke run
     uv run python -m benchmarks.hybrid                                            # r = 0.005, 1 s
+    uv run python -m benchmarks.hybrid --no-depth-scaling --dfsph-output RUN      # the surface only, against
+                                                                                  # a finished DFSPH run
 """
 
 from __future__ import annotations
@@ -123,7 +125,8 @@ def surface_difference(hybrid: Path, full: Path, radius: float) -> dict[str, Any
     lo, hi = a.bounds
     diff = surface_rms(a, b, Columns.over(lo, hi, 4 * radius))
     return {"rms_diameters": diff.rms, "per_frame_max_diameters": float(diff.per_frame.max()),
-            "frames": len(diff.times), "columns_diameters": 2.0}
+            "frames": len(diff.times), "columns_diameters": 2.0,
+            "per_frame_diameters": [round(float(v), 3) for v in diff.per_frame]}
 
 
 def depth_scaling(radius: float, end_time: float, threads: int, device: str,
@@ -162,6 +165,10 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=None,
                     help="stop a run after this many wall seconds (it is then reported as failed)")
     ap.add_argument("--result", default="hybrid", help="name of the result file in benchmarks/results")
+    ap.add_argument("--dfsph-output", type=Path, default=None,
+                    help="a finished full-DFSPH run of the same scene and radius (benchmarks.hybrid.scene): "
+                         "the hybrid's surface is measured against it and DFSPH is not run again (no speed-up "
+                         "is reported: a ratio needs both sides in one run)")
     ap.add_argument("--note", default="", help="a line kept in the result (why this size, what was stopped)")
     ap.add_argument("--maintenance-travel", type=float, default=None,
                     help="the hybrid's solver.maintenance_travel (diameters; default: the solver's)")
@@ -172,14 +179,19 @@ def main() -> None:
         HYBRID_SETTINGS["maintenance_travel"] = args.maintenance_travel
     if args.coarse_factor is not None:
         HYBRID_SETTINGS["coarse_factor"] = args.coarse_factor
+    if args.dfsph_output is not None and not (args.dfsph_output / "sequence.json").is_file():
+        ap.error(f"--dfsph-output {args.dfsph_output}: not a finished run (no sequence.json)")
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
         ap.error("--radius and --end-time must be > 0, --repeats >= 1")
 
+    solvers = ("hybrid",) if args.dfsph_output else ("hybrid", "dfsph")
     sides = {s: (lambda s=s: side(s, args.radius, args.end_time, args.threads, args.device, timeout=args.timeout))
-             for s in ("hybrid", "dfsph")}
+             for s in solvers}
     labels = {s: f"{s}, r = {args.radius}, {args.end_time} s, {args.threads} threads on {args.device}" for s in sides}
     best = alternate(args.repeats, sides, labels, "wall_per_simulated_second")
-    hyb, full = best["hybrid"], best["dfsph"]
+    hyb = best["hybrid"]
+    full = best.get("dfsph") or {"solver": "dfsph", "output": str(args.dfsph_output), "reused": True,
+                                 **frame_counts(args.dfsph_output)}
     result: dict[str, Any] = {
         "setup": {"scene": "drop_in_pool", "particle_radius": args.radius, "end_time": args.end_time,
                   "repeats": args.repeats, "threads": args.threads, "device": args.device,
@@ -190,9 +202,10 @@ def main() -> None:
         "hybrid": hyb, "dfsph": full, "speedup_goal_min": 6.0, "surface_rms_goal_max_diameters": 1.0,
     }
     both = "failed" not in hyb and "failed" not in full
-    if both:
+    if both and not full.get("reused"):
         result["speedup_wall_per_simulated_second"] = (full["wall_per_simulated_second"]
                                                        / hyb["wall_per_simulated_second"])
+    if both:
         result["surface_rms"] = surface_difference(Path(hyb["output"]), Path(full["output"]), args.radius)
     if args.depth_scaling:
         result["depth_scaling"] = depth_scaling(args.radius, args.scaling_end or args.end_time, args.threads,
@@ -206,9 +219,10 @@ def main() -> None:
         ("grid cells", "grid_cells", "{:d}"),
         ("bytes per liquid particle", "bytes_per_liquid_particle", "{:.0f}"),
     ])
+    if "speedup_wall_per_simulated_second" in result:
+        print(f"  speed-up: {result['speedup_wall_per_simulated_second']:.2f}x (goal >= 6x)")
     if both:
-        print(f"  speed-up: {result['speedup_wall_per_simulated_second']:.2f}x (goal >= 6x); "
-              f"surface RMS {result['surface_rms']['rms_diameters']:.3f} diameters (goal < 1)")
+        print(f"  surface RMS {result['surface_rms']['rms_diameters']:.3f} diameters (goal < 1)")
     if args.depth_scaling:
         ds = result["depth_scaling"]
         print(f"  per-step cost at double depth: hybrid {ds['hybrid_per_step_ratio']:.2f}x (goal <= 1.15), "
