@@ -36,7 +36,7 @@ from embrun.hybrid.config import fills
 from embrun.hybrid.coupling import CoarseGrid
 from embrun.hybrid.fictitious import FictitiousLayer, padded
 from embrun.hybrid.queries import PointSet, RestLattice
-from embrun.hybrid.two_scale import add_fictitious_sums, fold_moving_boundary
+from embrun.hybrid.two_scale import add_fictitious_sums, floor_reaction, fold_moving_boundary
 from embrun.hybrid.volume import band_fraction, correction_source, liquid_volume
 from embrun.io.grid_levelset import encode_levelset
 from embrun.neighbors import CellGrid
@@ -172,6 +172,9 @@ class HybridLiquid(Solver):
         #: the bound since the last maintenance, this step included (a statistic)
         self.step_travel = 0.0
         self.step_stats = {}
+        #: the fictitious particles' velocity change from the band's pressure in the last step
+        #: (``band_to_grid = "floor_reaction"``), in the layer's order
+        self.floor_push = np.zeros((0, 3))
 
     # -- set-up ----------------------------------------------------------------------
     def _allocate(self, capacity: int) -> None:
@@ -268,6 +271,9 @@ class HybridLiquid(Solver):
                                  self.kappa, dt, self.density_settings(), dev)
             stats["pressure_iterations"] = result.iterations
             stats["density_error"] = result.error
+            if self.cfg.band_to_grid == "floor_reaction":  # (the positions and kappa of this solve)
+                self.floor_push = floor_reaction(self.layer, ps.x, ps.mass, self.kappa, self.cells, self.H,
+                                                 self.kind_id, dt, dev)
         with t.phase("integration"):
             drift_step(ps, span, dt, self.lo, self.hi, dev)
         self._couple(dt, stats)
@@ -305,7 +311,10 @@ class HybridLiquid(Solver):
             g.phi = self._level_set(band, surface, g.phi)
         with self.timer.phase("grid"):
             xf, vf = self.layer.host()
-            g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
+            if self.cfg.band_to_grid == "floor_reaction":
+                g.transfer(xf, vf + self.floor_push)
+            else:
+                g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
             g.add_gravity(self.gravity, dt)
             if self.cfg.volume_correction or self.steps % VOLUME_EVERY == 0:
                 self.volume = self.liquid_volume()

@@ -11,14 +11,20 @@ kernels, as Solenthaler & Gross 2011 use them for two resolutions). A band parti
   (``src``): the fictitious particles move with the grid, so the band's predicted density
   after dt changes by -dt src_i even where the band stands still
   (:func:`fold_moving_boundary` puts it into the density the constant-density solve reads).
+
+The other way (:func:`floor_reaction`, for ``band_to_grid = "floor_reaction"``): the push the
+band's pressure gives each fictitious particle over the step, the reaction of the boundary
+term that pushed the band.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from embrun.launch import launch
 from embrun.neighbors import GridInfo, cell_coord, support_row_range
+from embrun.sph.boundary import BOUNDARY_PRESSURE_WEIGHT
 from embrun.sph.kernels import kernel_w_dwr
 
 
@@ -96,3 +102,53 @@ def fold_moving_boundary(rho: wp.array, src: wp.array, n: int, dt: float, out: w
     """out = rho - dt src: the density the constant-density solve predicts from, with the
     fictitious particles' motion over the step in it."""
     launch(_fold, n, [rho, src, float(dt), out], device, gather=True)
+
+
+@wp.kernel
+def _floor_reaction(
+    start: int,
+    xf: wp.array(dtype=wp.vec3),
+    hf: wp.array(dtype=float),
+    grid: GridInfo,
+    x: wp.array(dtype=wp.vec3),
+    m: wp.array(dtype=float),
+    kappa: wp.array(dtype=float),
+    H: float,
+    reach: float,
+    kind: int,
+    dt: float,
+    dv: wp.array(dtype=wp.vec3),
+):
+    # the band's mirrored pressure on a fictitious particle (Newton's third law of the boundary
+    # term of the DFSPH pressure, Akinci 2012): dv_f = w dt sum_i m_i kappa_i grad_i W(x_if, h_if),
+    # w the boundary pressure weight
+    k = wp.tid() + start
+    xk = xf[k]
+    c = cell_coord(xk, grid)
+    acc = wp.vec3(0.0)
+    h = 0.5 * (H + hf[k])
+    for row in range(9):
+        slots = support_row_range(xk, c, row, grid, reach)
+        j = slots[0]
+        while j < slots[1]:
+            xjk = x[j] - xk
+            r2 = wp.dot(xjk, xjk)
+            if r2 < h * h and r2 > 1.0e-18 * h * h:
+                wd = kernel_w_dwr(wp.sqrt(r2), h, kind)
+                acc += (m[j] * kappa[j] * wd[1]) * xjk
+            j += 1
+    dv[k] = (BOUNDARY_PRESSURE_WEIGHT * dt) * acc
+
+
+def floor_reaction(layer, x: wp.array, mass: wp.array, kappa: wp.array, cells, H: float, kind: int, dt: float,
+                   device: str) -> np.ndarray:
+    """Velocity change (host (n_f, 3)) of the fictitious particles of ``layer`` from the band's
+    pressure over this step's solve (final ``kappa``): the reaction of the push the floor gave
+    the band, for the grid's transfer. ``cells``: the band particles' cell grid (``x`` sorted in
+    it, support H)."""
+    if layer.n == 0:
+        return np.zeros((0, 3))
+    dv = wp.zeros(layer.n, dtype=wp.vec3, device=device)
+    launch(_floor_reaction, layer.n, [layer.x, layer.h, cells.info, x, mass, kappa, float(H), layer.reach(H),
+                                      int(kind), float(dt), dv], device, gather=True)
+    return dv.numpy().astype(np.float64)
