@@ -46,3 +46,17 @@ def test_the_velocity_coupling_pushes_nothing():
     s = _pool("velocity")
     s.step(s.max_stable_dt())
     assert s.floor_push.shape == (0, 3)
+
+
+def test_the_grid_gains_the_momentum_given():
+    """CoarseGrid.add_momentum: the vertical momentum of the grid's faces (each a cell of liquid,
+    density dx^3) grows by exactly the sum given at interior points, the other axes untouched."""
+    from embrun.hybrid.coupling import CoarseGrid
+
+    g = CoarseGrid(np.zeros(3), np.full(3, 0.5), 0.1)
+    rng = np.random.default_rng(3)
+    points = rng.uniform(0.12, 0.38, (50, 3))
+    momentum = rng.normal(0.0, 1.0, 50)
+    g.add_momentum(points, momentum, 1000.0, 1)
+    assert np.isclose(g.u[1].sum() * 1000.0 * 0.1**3, momentum.sum(), rtol=1e-9)
+    assert not g.u[0].any() and not g.u[2].any()

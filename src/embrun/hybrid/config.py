@@ -44,12 +44,11 @@ class HybridSolver(DFSPHSettings):
     #: (0: every step); the velocity blend and the floor's velocities follow the grid every step
     maintenance_travel: Annotated[float, Field(ge=0)] = 0.0
     #: how the band's motion reaches the coarse grid: "velocity" (P2G of the band particles'
-    #: velocities with the floor's), or "floor_reaction" (P2G of the fictitious floor alone, each
-    #: floor particle's velocity changed by the band's pressure on it over the step: the bulk is
-    #: pushed by the band instead of being given the band's velocity, so the band meets the
-    #: bulk's inertia: a drop no longer drags the grid's column down with it). Experimental:
-    #: explicit, it is unstable where the grid's liquid under the floor is thin (a light bulk
-    #: pushed by the band: a tank 10 diameters deep blows up within 1 s)
+    #: velocities with the floor's), or "floor_reaction" (the horizontal faces as "velocity"; the
+    #: vertical faces take the fictitious floor's velocities alone plus the band's vertical
+    #: pressure push on the floor as momentum, and the band-covered faces no gravity, the band's
+    #: weight coming through the push: the band meets the bulk's inertia, so a drop no longer
+    #: drags the grid's column down with it). Experimental
     band_to_grid: Literal["velocity", "floor_reaction"] = "velocity"
 
     @model_validator(mode="after")

@@ -137,17 +137,30 @@ class CoarseGrid:
             self._device_positions[a] = trilinear.device_points(host)
         return self._device_positions[a]
 
-    def transfer(self, points: np.ndarray, velocities: np.ndarray) -> None:
-        """P2G: each face's velocity becomes the weighted mean of the particles' and its own
-        (advected) value, weighted ADVECTED_WEIGHT."""
-        points = trilinear.device_points(points)  # (uploaded once for the three splats)
-        for a in range(3):
+    def transfer(self, points: np.ndarray, velocities: np.ndarray, axes: tuple[int, ...] = (0, 1, 2)) -> None:
+        """P2G onto the faces of ``axes``: each face's velocity becomes the weighted mean of the
+        particles' and its own (advected) value, weighted ADVECTED_WEIGHT."""
+        points = trilinear.device_points(points)  # (uploaded once for the splats)
+        for a in axes:
             sw, swv = self.splat(points, velocities[:, a], a)
             self.u[a] = (swv + ADVECTED_WEIGHT * self.u[a]) / (sw + ADVECTED_WEIGHT)
 
-    def add_gravity(self, gravity, dt: float) -> None:
+    def add_momentum(self, points: np.ndarray, momentum: np.ndarray, density: float, a: int) -> None:
+        """The a-components ``momentum`` ((n,)) given at ``points`` spread onto the a-faces by the
+        trilinear weights: each face's velocity changes by its share over the mass of a cell of
+        liquid (density dx^3), so the grid gains exactly the momentum given."""
+        _, swm = self.splat(points, momentum, a)
+        self.u[a] += swm / (density * self.dx**3)
+
+    def add_gravity(self, gravity, dt: float, below: float | None = None) -> None:
+        """Gravity on the faces; with ``below``, only on those more than ``below`` inside the
+        liquid (phi < -below): the layer above carries its own weight elsewhere."""
         for a in range(3):
-            self.u[a] += dt * float(gravity[a])
+            if below is None:
+                self.u[a] += dt * float(gravity[a])
+            else:
+                deep = self.sample_phi(self.face_positions(a)).reshape(self.u[a].shape) < -below
+                self.u[a][deep] += dt * float(gravity[a])
         self.enforce_walls()
 
     def enforce_walls(self) -> None:

@@ -312,10 +312,17 @@ class HybridLiquid(Solver):
         with self.timer.phase("grid"):
             xf, vf = self.layer.host()
             if self.cfg.band_to_grid == "floor_reaction":
-                g.transfer(xf, vf + self.floor_push)
+                # the band's velocities reach the grid's horizontal faces as in the velocity
+                # coupling (a wave's flow); the vertical faces take the floor's velocities and the
+                # band's vertical push on the floor as momentum (the band meets the bulk's inertia)
+                g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]), axes=(0, 2))
+                g.transfer(xf, vf, axes=(1,))
+                g.add_momentum(xf, self.layer.mass.numpy()[: self.layer.n] * self.floor_push[:, 1], self.rho0, 1)
             else:
                 g.transfer(np.concatenate([x, xf]), np.concatenate([v, vf]))
-            g.add_gravity(self.gravity, dt)
+            # with a force coupling the band's weight reaches the grid through the floor's push:
+            # the band-covered faces take no gravity of their own (it would count the band twice)
+            g.add_gravity(self.gravity, dt, None if self.cfg.band_to_grid == "velocity" else self.W)
             if self.cfg.volume_correction or self.steps % VOLUME_EVERY == 0:
                 self.volume = self.liquid_volume()
             source = 0.0
