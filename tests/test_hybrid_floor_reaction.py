@@ -1,6 +1,6 @@
 """The band's push on the fictitious floor (``solver.band_to_grid = "floor_reaction"``): the
-reaction of the DFSPH boundary pressure the floor gives the band, which the coarse grid then
-receives instead of the band particles' velocities."""
+reaction of the DFSPH boundary pressure the floor gives the band, which the coarse grid's
+vertical faces then receive as momentum instead of the band particles' velocities."""
 
 import numpy as np
 
