@@ -43,6 +43,13 @@ class HybridSolver(DFSPHSettings):
     #: the band's fastest particle may have moved this many diameters since the last one
     #: (0: every step); the velocity blend and the floor's velocities follow the grid every step
     maintenance_travel: Annotated[float, Field(ge=0)] = 0.0
+    #: how the band's motion reaches the coarse grid: "velocity" (P2G of the band particles'
+    #: velocities with the floor's), or "floor_reaction" (the horizontal faces as "velocity"; the
+    #: vertical faces take the fictitious floor's velocities alone plus the band's vertical
+    #: pressure push on the floor as momentum, and the band-covered faces no gravity, the band's
+    #: weight coming through the push: the band meets the bulk's inertia, so a drop no longer
+    #: drags the grid's column down with it). Experimental
+    band_to_grid: Literal["velocity", "floor_reaction"] = "velocity"
 
     @model_validator(mode="after")
     def _band_holds_support(self) -> HybridSolver:
