@@ -172,6 +172,8 @@ def main() -> None:
     ap.add_argument("--note", default="", help="a line kept in the result (why this size, what was stopped)")
     ap.add_argument("--maintenance-travel", type=float, default=None,
                     help="the hybrid's solver.maintenance_travel (diameters; default: the solver's)")
+    ap.add_argument("--band-to-grid", choices=["velocity", "floor_reaction"], default=None,
+                    help="the hybrid's solver.band_to_grid (default: the solver's)")
     ap.add_argument("--coarse-factor", type=float, default=5.0,
                     help="the hybrid's solver.coarse_factor (5: cells that fill the 1 m pool at r = 0.01 and 0.005)")
     args = ap.parse_args()
@@ -179,6 +181,8 @@ def main() -> None:
         HYBRID_SETTINGS["maintenance_travel"] = args.maintenance_travel
     if args.coarse_factor is not None:
         HYBRID_SETTINGS["coarse_factor"] = args.coarse_factor
+    if args.band_to_grid is not None:
+        HYBRID_SETTINGS["band_to_grid"] = args.band_to_grid
     if args.dfsph_output is not None and not (args.dfsph_output / "sequence.json").is_file():
         ap.error(f"--dfsph-output {args.dfsph_output}: not a finished run (no sequence.json)")
     if args.radius <= 0 or args.end_time <= 0 or args.repeats < 1:
