@@ -45,17 +45,16 @@ from embrun.neural.baselines import lattice_children, naive_children  # noqa: E4
 from embrun.neural.data import read_dataset  # noqa: E402
 from embrun.neural.train import use_cpu_threads  # noqa: E402
 from embrun.neural.upres import DEFAULT_MODEL, NeuralUpres  # noqa: E402
-from embrun.scene import scene_from_dict  # noqa: E402
+from embrun.scene import apply_overrides, scene_from_dict  # noqa: E402
 
 K = 8
 RERUN_CFL = 0.35
-#: the further reruns: name -> what changes in the HR scene (dotted key -> value; a value that
-#: is a callable takes the HR scene and returns the value)
+#: the further reruns: name -> the scene overrides (``key.sub=value``, as ``embrun run --set``)
+#: that make them, or a function of the HR scene that returns them
 RERUNS = {
-    "cfl_0.3": {"solver.cfl": 0.3},
-    "tolerance": {"solver.max_density_error": 0.00025, "solver.max_divergence_error": 0.0005},
-    "seeding": {"fluids": lambda scene: [shifted_box(f, 0.5 * scene["solver"]["particle_radius"])
-                                         for f in scene["fluids"]]},
+    "cfl_0.3": ["solver.cfl=0.3"],
+    "tolerance": ["solver.max_density_error=0.00025", "solver.max_divergence_error=0.0005"],
+    "seeding": lambda scene: raised_fluids(scene, 0.5 * scene["solver"]["particle_radius"]),
 }
 
 
@@ -70,28 +69,23 @@ def coarse_grained(hr: np.ndarray, lr_radius: float, origin: np.ndarray) -> np.n
     return sums[keep] / counts[keep, None]
 
 
-def shifted_box(fluid: dict, by: float) -> dict:
-    """A fluid raised by ``by`` (along y, against gravity): its seeding lattice (which starts
-    at a box's near corner, or is centred on a sphere) holds other particles of the same shape,
-    which settle onto the floor within the first frame."""
-    if fluid.get("shape") == "box":
-        return {**fluid, "min": [fluid["min"][0], fluid["min"][1] + by, fluid["min"][2]],
-                "max": [fluid["max"][0], fluid["max"][1] + by, fluid["max"][2]]}
-    if "center" in fluid:
-        return {**fluid, "center": [fluid["center"][0], fluid["center"][1] + by, fluid["center"][2]]}
-    return fluid
+def raised_fluids(scene: dict, by: float) -> list[str]:
+    """Overrides that raise every box or sphere fluid by ``by`` (along y, against gravity): its
+    seeding lattice (which starts at a box's near corner, or is centred on a sphere) holds other
+    particles of the same shape, which settle onto the floor within the first frame."""
+    out = []
+    for i, fluid in enumerate(scene["fluids"]):
+        keys = ("min", "max") if fluid.get("shape") == "box" else ("center",) if "center" in fluid else ()
+        out += [f"fluids.{i}.{k}.1={fluid[k][1] + by!r}" for k in keys]
+    return out
 
 
-def rerun(hr_path: Path, out: Path, changes: dict | None = None) -> embrun.Sequence:
+def rerun(hr_path: Path, out: Path, changes=None) -> embrun.Sequence:
     """The HR run's scene again (positions only) with ``changes`` (see ``RERUNS``; default: the
     CFL number RERUN_CFL)."""
-    scene = json.loads(json.dumps(read_sequence(hr_path).scene))
-    for key, value in (changes or {"solver.cfl": RERUN_CFL}).items():
-        *path, last = key.split(".")
-        node = scene
-        for part in path:
-            node = node[part]
-        node[last] = value(scene) if callable(value) else value
+    scene = read_sequence(hr_path).scene
+    changes = [f"solver.cfl={RERUN_CFL}"] if changes is None else changes
+    scene = apply_overrides(scene, changes(scene) if callable(changes) else changes)
     scene["output"]["attributes"] = ["position"]
     embrun.simulate(scene_from_dict(scene), out, device="cpu")
     return read_sequence(out)
@@ -167,7 +161,7 @@ def main() -> None:
         per_dataset[str(data)] = summary(mine)
         samples += mine
     result = {"data": [str(d) for d in a.data], "model": str(a.model), "rerun_cfl": RERUN_CFL,
-              "reruns": {k: {c: "callable" if callable(v) else v for c, v in ch.items()} for k, ch in RERUNS.items()},
+              "reruns": {k: "fluids raised by half an HR radius" if callable(v) else v for k, v in RERUNS.items()},
               "samples": samples, **summary(samples), "per_dataset": per_dataset}
     print(json.dumps({k: v for k, v in result.items() if k != "samples"}, indent=1))
     print("wrote", write_result(a.result, result))

@@ -19,19 +19,26 @@ from pathlib import Path
 
 
 def validation_split(dataset: Path, out: Path, validation: list[str]) -> dict:
-    """Write OUT's index (module notes); return it."""
-    index = json.loads((dataset / "dataset.json").read_text())
+    """Write OUT's index (module notes); return it. ValueError names what is wrong (a missing
+    index, a validation sample that is not a training sample, an OUT that holds another dataset);
+    nothing is written then."""
+    source = dataset / "dataset.json"
+    if not source.is_file():
+        raise ValueError(f"'{dataset}' is not a paired dataset (no dataset.json)")
+    index = json.loads(source.read_text())
     train = {s["name"] for s in index["samples"] if s["split"] == "train"}
     unknown = sorted(set(validation) - train)
     if unknown:
-        raise SystemExit(f"--validation: {', '.join(unknown)} not among the training samples of '{dataset}'")
+        raise ValueError(f"--validation: {', '.join(unknown)} not among the training samples of '{dataset}'")
+    link, samples_dir = out / "samples", (dataset / "samples").resolve()
+    if (link.exists() or link.is_symlink()) and not (link.is_symlink() and link.resolve() == samples_dir):
+        raise ValueError(f"-o {out}: holds another dataset's samples (not overwritten)")
     samples = [{**s, "split": "test" if s["name"] in validation else "train"}
                for s in index["samples"] if s["name"] in train]
     index = {**index, "samples": samples, "validation_of": str(dataset.resolve())}
     out.mkdir(parents=True, exist_ok=True)
-    link = out / "samples"
     if not link.is_symlink():
-        link.symlink_to((dataset / "samples").resolve(), target_is_directory=True)
+        link.symlink_to(samples_dir, target_is_directory=True)
     (out / "dataset.json").write_text(json.dumps(index, indent=1))
     return index
 
@@ -42,7 +49,10 @@ def main() -> None:
     ap.add_argument("-o", "--output", type=Path, required=True)
     ap.add_argument("--validation", nargs="+", required=True, help="training samples to validate on")
     a = ap.parse_args()
-    index = validation_split(a.dataset, a.output, a.validation)
+    try:
+        index = validation_split(a.dataset, a.output, a.validation)
+    except ValueError as e:
+        ap.error(str(e))  # exit 2
     print({s["name"]: s["split"] for s in index["samples"]})
 
 
